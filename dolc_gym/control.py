@@ -1,0 +1,300 @@
+"""Disturbance observer (paper Sec. 2, Fig. 2, eq. 48), feedback law (eq. 14-15) and filters.
+
+Disturbance observer, per joint ``j`` (realisable form of Fig. 2)::
+
+    Pn_j(s) = 1 / (Mn_j s + Bn_j)                   nominal plant, torque -> joint velocity (eq. 48)
+    tau     = tau_c + d_hat                          applied torque
+    d_hat   = Q[tau] - (Q Pn^-1)[dq]                 disturbance estimate
+
+``Q`` is a unity-DC-gain low-pass filter (first order ``wc/(s + wc)`` or second order
+``wc^2/(s^2 + 2 zeta wc s + wc^2)``). Both ``Q`` and the biproper ``Q Pn^-1`` are discretised with
+the bilinear (Tustin) transform by :func:`scipy.signal.cont2discrete`. Tustin gives ``Q`` a direct
+term ``D_Q``, so ``tau`` appears on both sides; the loop is solved exactly::
+
+    tau = (tau_c + w - y) / (1 - D_Q)
+
+with ``w`` the part of ``Q[tau]`` due to past samples and ``y = (Q Pn^-1)[dq]``. If an actuator
+torque limit is set, the saturated torque is the one fed back into ``Q[tau]`` (no wind-up) and used in ``d_hat``.
+
+Every discrete filter is stored in one padded two-state form (9 numbers: ``A`` 2x2, ``B`` 2,
+``C`` 2, ``D``) so the compiled kernel handles first- and second-order filters alike.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numba.extending import register_jitable
+from scipy import signal
+
+__all__ = [
+    "DOBConfig",
+    "FeedbackGains",
+    "DiscreteFilter",
+    "q_filter_tf",
+    "q_pn_inverse_tf",
+    "discretise",
+    "design_dob",
+    "dirty_derivative_tf",
+    "feedback_torque",
+    "DisturbanceObserver",
+]
+
+
+def _vec2(x: Any, name: str, positive: bool = True) -> tuple[float, float]:
+    a = np.asarray(x, dtype=np.float64)
+    if a.shape == ():
+        a = np.array([a, a], dtype=np.float64)
+    if a.shape != (2,):
+        raise ValueError(f"{name} must be a scalar or a pair (one per joint), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite, got {a.tolist()}")
+    if positive and np.any(a <= 0):
+        raise ValueError(f"{name} must be positive, got {a.tolist()}")
+    return float(a[0]), float(a[1])
+
+
+@dataclass(frozen=True)
+class DOBConfig:
+    """Disturbance-observer settings (paper eq. 48 defaults).
+
+    Attributes:
+        enabled: if False, ``tau = tau_c`` and ``d_hat = 0``.
+        nominal_inertia: ``Mn`` per joint (kg m^2); paper: (1.0, 0.4).
+        nominal_damping: ``Bn`` per joint (N m s/rad); paper: (1.0, 1.0).
+        q_order: order of the Q low-pass filter, 1 or 2.
+        cutoff_hz: Q-filter cutoff frequency (Hz).
+        zeta: damping ratio of the second-order Q filter (default Butterworth ``1/sqrt(2)``).
+    """
+
+    enabled: bool = True
+    nominal_inertia: tuple[float, float] = (1.0, 0.4)
+    nominal_damping: tuple[float, float] = (1.0, 1.0)
+    q_order: int = 1
+    cutoff_hz: float = 100.0
+    zeta: float = 1.0 / math.sqrt(2.0)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "enabled", bool(self.enabled))
+        object.__setattr__(self, "nominal_inertia", _vec2(self.nominal_inertia, "nominal_inertia"))
+        object.__setattr__(self, "nominal_damping", _vec2(self.nominal_damping, "nominal_damping"))
+        if self.q_order not in (1, 2):
+            raise ValueError(f"q_order must be 1 or 2, got {self.q_order!r}")
+        if not (math.isfinite(self.cutoff_hz) and self.cutoff_hz > 0):
+            raise ValueError(f"cutoff_hz must be positive and finite, got {self.cutoff_hz!r}")
+        if not (math.isfinite(self.zeta) and self.zeta > 0):
+            raise ValueError(f"zeta must be positive and finite, got {self.zeta!r}")
+
+
+@dataclass(frozen=True)
+class FeedbackGains:
+    """Diagonal gains of the feedback law eq. (14); defaults are eq. (49).
+
+    Attributes:
+        kp: position gain ``Kp`` per joint (N m/rad).
+        kv: gain ``Kv`` on the filtered error ``r = e + de`` (N m/rad, r mixes rad and rad/s).
+    """
+
+    kp: tuple[float, float] = (300.0, 300.0)
+    kv: tuple[float, float] = (20.0, 20.0)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kp", _vec2(self.kp, "kp", positive=False))
+        object.__setattr__(self, "kv", _vec2(self.kv, "kv", positive=False))
+
+
+@register_jitable
+def _feedback(kp, kv, mn, bn, e, de):
+    """Feedback law eq. (14) for one joint: ``Kv r + Kp e + (Mn - Bn) de`` with ``r = e + de`` (15)."""
+    return kv * (e + de) + kp * e + (mn - bn) * de
+
+
+def feedback_torque(gains: FeedbackGains, dob: DOBConfig, e: Any, de: Any) -> np.ndarray:
+    """Feedback torque of eq. (14) in N m for errors ``e`` (rad) and ``de`` (rad/s), ``(..., 2)``.
+
+    ``Mn`` and ``Bn`` are the observer's nominal values (used even when the observer is off).
+    """
+    e, de = np.asarray(e, dtype=np.float64), np.asarray(de, dtype=np.float64)
+    kp, kv = np.asarray(gains.kp), np.asarray(gains.kv)
+    mn, bn = np.asarray(dob.nominal_inertia), np.asarray(dob.nominal_damping)
+    return _feedback(kp, kv, mn, bn, e, de)
+
+
+# ---------------------------------------------------------------------------------------------
+# Filters
+# ---------------------------------------------------------------------------------------------
+
+
+def q_filter_tf(order: int, cutoff_hz: float, zeta: float = 1.0 / math.sqrt(2.0)):
+    """Continuous Q filter ``(num, den)`` (descending powers of s) with unit DC gain."""
+    wc = 2.0 * math.pi * cutoff_hz
+    if order == 1:
+        return np.array([wc]), np.array([1.0, wc])
+    if order == 2:
+        return np.array([wc * wc]), np.array([1.0, 2.0 * zeta * wc, wc * wc])
+    raise ValueError(f"Q-filter order must be 1 or 2, got {order!r}")
+
+
+def q_pn_inverse_tf(order: int, cutoff_hz: float, mn: float, bn: float, zeta: float = 1.0 / math.sqrt(2.0)):
+    """Continuous ``Q(s) Pn(s)^-1 = Q(s) (Mn s + Bn)``, the velocity branch of the observer."""
+    num, den = q_filter_tf(order, cutoff_hz, zeta)
+    return np.polymul(num, [mn, bn]), den
+
+
+def dirty_derivative_tf(cutoff_hz: float):
+    """Band-limited differentiator ``wv s / (s + wv)`` for velocity estimation from positions."""
+    wv = 2.0 * math.pi * cutoff_hz
+    return np.array([wv, 0.0]), np.array([1.0, wv])
+
+
+@dataclass(frozen=True)
+class DiscreteFilter:
+    """A SISO discrete state-space filter ``x+ = A x + B u, y = C x + D u`` padded to 2 states."""
+
+    A: np.ndarray = field(repr=False)
+    B: np.ndarray = field(repr=False)
+    C: np.ndarray = field(repr=False)
+    D: float = 0.0
+    dt: float = 1e-3
+
+    def packed(self) -> np.ndarray:
+        """Flat 9-vector ``[A00, A01, A10, A11, B0, B1, C0, C1, D]`` used by the kernel."""
+        return np.concatenate([self.A.ravel(), self.B, self.C, [self.D]]).astype(np.float64)
+
+    def steady_state(self, u0: float) -> np.ndarray:
+        """State reached after a constant input ``u0`` has been applied forever."""
+        return np.linalg.solve(np.eye(2) - self.A, self.B * u0)
+
+    def dc_gain(self) -> float:
+        """Gain at z = 1."""
+        return float(self.C @ np.linalg.solve(np.eye(2) - self.A, self.B) + self.D)
+
+    def frequency_response(self, f_hz: Any) -> np.ndarray:
+        """Complex response at frequencies ``f_hz`` (Hz), evaluated on the unit circle."""
+        z = np.exp(1j * 2.0 * math.pi * np.asarray(f_hz, dtype=np.float64) * self.dt)
+        out = []
+        for zi in np.atleast_1d(z):
+            out.append(self.C @ np.linalg.solve(zi * np.eye(2) - self.A, self.B) + self.D)
+        return np.asarray(out).reshape(np.shape(z))
+
+    def lfilter(self, u: Any, x0: Any = None) -> np.ndarray:
+        """Filter a 1-D sequence ``u`` from state ``x0`` (zeros by default); returns the outputs."""
+        x = np.zeros(2) if x0 is None else np.array(x0, dtype=np.float64)
+        y = np.empty(len(u))
+        for k, uk in enumerate(np.asarray(u, dtype=np.float64)):
+            y[k] = self.C @ x + self.D * uk
+            x = self.A @ x + self.B * uk
+        return y
+
+
+def discretise(num: Any, den: Any, dt: float) -> DiscreteFilter:
+    """Tustin (bilinear) discretisation of a proper continuous transfer function, sample ``dt`` s."""
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be positive and finite, got {dt!r}")
+    A, B, C, D = signal.tf2ss(num, den)
+    Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, B, C, D), dt, method="bilinear")
+    n = Ad.shape[0]
+    if n > 2:
+        raise ValueError(f"filters up to order 2 are supported, got order {n}")
+    A2, B2, C2 = np.zeros((2, 2)), np.zeros(2), np.zeros(2)
+    A2[:n, :n] = Ad
+    B2[:n] = Bd[:, 0]
+    C2[:n] = Cd[0, :]
+    return DiscreteFilter(A=A2, B=B2, C=C2, D=float(Dd[0, 0]), dt=float(dt))
+
+
+def design_dob(config: DOBConfig, dt: float) -> tuple[list[DiscreteFilter], list[DiscreteFilter]]:
+    """Discrete observer filters per joint: ``(q_filters, q_pn_inverse_filters)``, Tustin at ``dt`` s."""
+    q_f, qpn_f = [], []
+    for j in range(2):
+        q_f.append(discretise(*q_filter_tf(config.q_order, config.cutoff_hz, config.zeta), dt))
+        qpn_f.append(
+            discretise(
+                *q_pn_inverse_tf(
+                    config.q_order, config.cutoff_hz, config.nominal_inertia[j],
+                    config.nominal_damping[j], config.zeta,
+                ),
+                dt,
+            )
+        )
+    return q_f, qpn_f
+
+
+@register_jitable
+def _ss_out(f, x, u):
+    """Output ``C x + D u`` of a packed filter ``f`` (9-vector) at state ``x`` (2)."""
+    return f[6] * x[0] + f[7] * x[1] + f[8] * u
+
+
+@register_jitable
+def _ss_update(f, x, u):
+    """In-place state update ``x <- A x + B u`` of a packed filter ``f``."""
+    x0 = f[0] * x[0] + f[1] * x[1] + f[4] * u
+    x[1] = f[2] * x[0] + f[3] * x[1] + f[5] * u
+    x[0] = x0
+
+
+@register_jitable
+def _dob_joint(fq, fqp, xq, xqp, tau_c, dq, tau_max):
+    """One observer sample for one joint (Fig. 2); returns ``(tau, d_hat, saturated)``.
+
+    ``fq``/``fqp`` are the packed ``Q`` and ``Q Pn^-1`` filters, ``xq``/``xqp`` their states
+    (updated in place). The algebraic loop through ``D_Q`` is solved exactly.
+    """
+    w = fq[6] * xq[0] + fq[7] * xq[1]
+    y = _ss_out(fqp, xqp, dq)
+    tau = (tau_c + w - y) / (1.0 - fq[8])
+    sat = False
+    if tau > tau_max:
+        tau, sat = tau_max, True
+    elif tau < -tau_max:
+        tau, sat = -tau_max, True
+    d_hat = fq[8] * tau + w - y
+    _ss_update(fq, xq, tau)
+    _ss_update(fqp, xqp, dq)
+    return tau, d_hat, sat
+
+
+class DisturbanceObserver:
+    """Two-joint discrete disturbance observer with state (thin wrapper over the kernel formula).
+
+    Args:
+        config: observer settings.
+        dt: sample time (s).
+        torque_limit: optional actuator limit per joint (N m); ``None`` for none.
+    """
+
+    def __init__(self, config: DOBConfig, dt: float, torque_limit: Any = None) -> None:
+        self.config = config
+        self.dt = float(dt)
+        q_f, qpn_f = design_dob(config, dt)
+        self.q_filters, self.qpn_filters = q_f, qpn_f
+        self._fq = np.stack([f.packed() for f in q_f])
+        self._fqp = np.stack([f.packed() for f in qpn_f])
+        self.torque_limit = np.full(2, np.inf) if torque_limit is None else np.array(_vec2(torque_limit, "torque_limit"))
+        self.reset()
+
+    def reset(self, tau0: Any = (0.0, 0.0), dq0: Any = (0.0, 0.0)) -> None:
+        """Steady state of a loop that has applied ``tau0`` (N m) at constant velocity ``dq0`` (rad/s)."""
+        tau0, dq0 = np.broadcast_to(tau0, (2,)), np.broadcast_to(dq0, (2,))
+        self.xq = np.stack([self.q_filters[j].steady_state(tau0[j]) for j in range(2)])
+        self.xqp = np.stack([self.qpn_filters[j].steady_state(dq0[j]) for j in range(2)])
+
+    def step(self, tau_c: Any, dq: Any) -> tuple[np.ndarray, np.ndarray]:
+        """One sample: commanded torque ``tau_c`` (N m), measured velocity ``dq`` (rad/s).
+
+        Returns ``(tau, d_hat)``: the torque to apply and the disturbance estimate (N m).
+        """
+        tau_c, dq = np.broadcast_to(tau_c, (2,)), np.broadcast_to(dq, (2,))
+        if not self.config.enabled:
+            return np.clip(tau_c, -self.torque_limit, self.torque_limit), np.zeros(2)
+        tau, d_hat = np.empty(2), np.empty(2)
+        for j in range(2):
+            tau[j], d_hat[j], _ = _dob_joint(
+                self._fq[j], self._fqp[j], self.xq[j], self.xqp[j], float(tau_c[j]), float(dq[j]),
+                float(self.torque_limit[j]),
+            )
+        return tau, d_hat

@@ -1,0 +1,194 @@
+"""The closed loop of one simulation step, compiled once for single and batched environments.
+
+Data flow of one step ``k -> k+1`` (``sim_dt`` s), for every arm ``b`` of a batch::
+
+    measured qm, dqm (t_k) --> e = q_d - qm, de = dq_d - dqm, r = e + de         (eq. 15)
+    tau_fb = Kv r + Kp e + (Mn - Bn) de                                         (eq. 14)
+    tau_c  = tau_ff + tau_fb                                                    (eq. 17)
+    tau    = tau_c + d_hat,  d_hat = Q[tau] - Q Pn^-1[dqm]                       (Fig. 2)
+    plant RK4 over [t_k, t_k+1] with tau + tau_ext held (zero-order hold)       (eq. 1-2)
+    measure qm = q + noise, dqm = dq (or a band-limited derivative of qm)
+
+All arrays are batch-first. The kernel keeps every per-arm quantity in one float64 row of
+``state`` (named offsets ``S_*``), writes the quantities of the last sub-step into ``out``
+(offsets ``O_*``) and, if asked, one row per sample into ``rec`` (offsets ``R_*``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .control import _dob_joint, _feedback, _ss_out, _ss_update
+from .physics import _fk, _jac, _rk4
+
+# state row
+S_Q, S_DQ, S_QM, S_DQM, S_XQ, S_XQP, S_XV, S_K = 0, 2, 4, 6, 8, 12, 16, 20
+NS = 21
+# reference row (per sample k = 0..N)
+REF_Q, REF_DQ, REF_X, REF_DX = 0, 2, 4, 6
+NREF = 8
+# disturbance row (per sample): external torque (used on [t_k, t_k+1]) and measurement noise at t_k
+D_TEXT, D_NOISE = 0, 2
+ND = 4
+# config vector
+C_KP, C_KV, C_MN, C_BN, C_TMAX, C_DT, C_RK4, C_DOB, C_EST, C_MAXERR, C_MAXVEL, C_PERIOD = 0, 2, 4, 6, 8, 10, 11, 12, 13, 14, 15, 16
+NC = 17
+# out row: state after the last sub-step and the torques of that sub-step
+(O_Q, O_DQ, O_QM, O_DQM, O_QD, O_DQD, O_X, O_XD, O_E, O_DE, O_R,
+ O_TFB, O_TFF, O_TAU, O_DHAT, O_TD, O_TEXT) = range(0, 34, 2)
+O_REW, O_NSUB, O_TSAT, O_SIN, O_COS = 34, 35, 36, 37, 38
+NO = 39
+# record row (per sample k = 1..N; row 0 holds the initial errors)
+(R_EX, R_DEX, R_EQ, R_TAU, R_TFF, R_TFB, R_DHAT, R_TD, R_Q, R_DQ) = range(0, 20, 2)
+R_TSAT = 20
+NR = 21
+
+#: Reward scale: the reward of one sim step is ``-(|x - x_d| / REWARD_SCALE_M)^2``.
+REWARD_SCALE_M = 1e-3
+
+STATUS_OK, STATUS_NONFINITE, STATUS_BOUND = 0, 1, 2
+
+
+@njit(cache=True, nogil=True)
+def run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, rec, record, status):
+    """Advance every arm of the batch by ``n_sub`` simulation steps with feed-forward ``tau_ff``.
+
+    Shapes: ``pv (B, P)`` parameters, ``state (B, NS)``, ``tau_ff (B, 2)`` N m, ``ref (N+1, NREF)``,
+    ``dist (B, N+1, ND)``, ``filt (3, 2, 9)`` packed filters (Q, Q Pn^-1, velocity estimator),
+    ``cfg (NC,)``, ``out (B, NO)``, ``rec (B, N+1, NR)`` (written if ``record``), ``status (B,)``.
+    Arms with a non-zero ``status`` are skipped; an arm whose next state would be non-finite or
+    beyond the bounds is not advanced and gets ``status`` 1 (non-finite) or 2 (bound).
+    """
+    nb = state.shape[0]
+    dt = cfg[C_DT]
+    n_rk = int(cfg[C_RK4])
+    h = dt / n_rk
+    use_dob = cfg[C_DOB] != 0.0
+    use_est = cfg[C_EST] != 0.0
+    max_err = cfg[C_MAXERR]
+    max_vel = cfg[C_MAXVEL]
+    w_rew = 1.0 / (REWARD_SCALE_M * REWARD_SCALE_M)
+    for b in range(nb):
+        if status[b] != 0:
+            continue
+        s = state[b]
+        o = out[b]
+        p = pv[b]
+        rew_sum = 0.0
+        n_sat = 0
+        n_done = 0
+        for _ in range(n_sub):
+            k = int(s[S_K])
+            # feedback on measurements (eq. 14-15) and the command (eq. 17)
+            e1 = ref[k, REF_Q] - s[S_QM]
+            e2 = ref[k, REF_Q + 1] - s[S_QM + 1]
+            de1 = ref[k, REF_DQ] - s[S_DQM]
+            de2 = ref[k, REF_DQ + 1] - s[S_DQM + 1]
+            fb1 = _feedback(cfg[C_KP], cfg[C_KV], cfg[C_MN], cfg[C_BN], e1, de1)
+            fb2 = _feedback(cfg[C_KP + 1], cfg[C_KV + 1], cfg[C_MN + 1], cfg[C_BN + 1], e2, de2)
+            tc1 = tau_ff[b, 0] + fb1
+            tc2 = tau_ff[b, 1] + fb2
+            # disturbance observer (Fig. 2)
+            if use_dob:
+                t1, dh1, sat1 = _dob_joint(filt[0, 0], filt[1, 0], s[S_XQ:S_XQ + 2], s[S_XQP:S_XQP + 2],
+                                           tc1, s[S_DQM], cfg[C_TMAX])
+                t2, dh2, sat2 = _dob_joint(filt[0, 1], filt[1, 1], s[S_XQ + 2:S_XQ + 4], s[S_XQP + 2:S_XQP + 4],
+                                           tc2, s[S_DQM + 1], cfg[C_TMAX + 1])
+            else:
+                dh1 = 0.0
+                dh2 = 0.0
+                t1 = min(max(tc1, -cfg[C_TMAX]), cfg[C_TMAX])
+                t2 = min(max(tc2, -cfg[C_TMAX + 1]), cfg[C_TMAX + 1])
+                sat1 = t1 != tc1
+                sat2 = t2 != tc2
+            te1 = dist[b, k, D_TEXT]
+            te2 = dist[b, k, D_TEXT + 1]
+            # plant (eq. 1-2), RK4 with zero-order-hold torque
+            q1, q2, dq1, dq2 = s[S_Q], s[S_Q + 1], s[S_DQ], s[S_DQ + 1]
+            a1, a2, acc1, acc2 = 0.0, 0.0, 0.0, 0.0
+            for i in range(n_rk):
+                q1, q2, dq1, dq2, a1, a2, _, _ = _rk4(p, q1, q2, dq1, dq2, t1 + te1, t2 + te2, h)
+                if i == 0:
+                    acc1, acc2 = a1, a2
+            # lumped disturbance of eq. (3)-(4) at t_k: tau_d = tau - Mn ddq - Bn dq
+            td1 = t1 - cfg[C_MN] * acc1 - cfg[C_BN] * s[S_DQ]
+            td2 = t2 - cfg[C_MN + 1] * acc2 - cfg[C_BN + 1] * s[S_DQ + 1]
+            kn = k + 1
+            finite = (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(dq1) and math.isfinite(dq2))
+            if not finite:
+                status[b] = STATUS_NONFINITE
+                break
+            if (abs(ref[kn, REF_Q] - q1) > max_err or abs(ref[kn, REF_Q + 1] - q2) > max_err
+                    or abs(dq1) > max_vel or abs(dq2) > max_vel):
+                status[b] = STATUS_BOUND
+                break
+            # measurement at t_k+1
+            qm1 = q1 + dist[b, kn, D_NOISE]
+            qm2 = q2 + dist[b, kn, D_NOISE + 1]
+            if use_est:
+                dqm1 = _ss_out(filt[2, 0], s[S_XV:S_XV + 2], qm1)
+                dqm2 = _ss_out(filt[2, 1], s[S_XV + 2:S_XV + 4], qm2)
+                _ss_update(filt[2, 0], s[S_XV:S_XV + 2], qm1)
+                _ss_update(filt[2, 1], s[S_XV + 2:S_XV + 4], qm2)
+            else:
+                dqm1 = dq1
+                dqm2 = dq2
+            s[S_Q], s[S_Q + 1], s[S_DQ], s[S_DQ + 1] = q1, q2, dq1, dq2
+            s[S_QM], s[S_QM + 1], s[S_DQM], s[S_DQM + 1] = qm1, qm2, dqm1, dqm2
+            s[S_K] = kn
+            # true Cartesian tracking error at t_k+1
+            x1, x2 = _fk(p, q1, q2)
+            j11, j12, j21, j22 = _jac(p, q1, q2)
+            ex1 = x1 - ref[kn, REF_X]
+            ex2 = x2 - ref[kn, REF_X + 1]
+            rew_sum -= (ex1 * ex1 + ex2 * ex2) * w_rew
+            if sat1 or sat2:
+                n_sat += 1
+            n_done += 1
+            if record:
+                r = rec[b, kn]
+                r[R_EX], r[R_EX + 1] = ex1, ex2
+                r[R_DEX] = j11 * dq1 + j12 * dq2 - ref[kn, REF_DX]
+                r[R_DEX + 1] = j21 * dq1 + j22 * dq2 - ref[kn, REF_DX + 1]
+                r[R_EQ], r[R_EQ + 1] = ref[kn, REF_Q] - q1, ref[kn, REF_Q + 1] - q2
+                r[R_TAU], r[R_TAU + 1] = t1, t2
+                r[R_TFF], r[R_TFF + 1] = tau_ff[b, 0], tau_ff[b, 1]
+                r[R_TFB], r[R_TFB + 1] = fb1, fb2
+                r[R_DHAT], r[R_DHAT + 1] = dh1, dh2
+                r[R_TD], r[R_TD + 1] = td1, td2
+                r[R_Q], r[R_Q + 1] = q1, q2
+                r[R_DQ], r[R_DQ + 1] = dq1, dq2
+                r[R_TSAT] = 1.0 if (sat1 or sat2) else 0.0
+            # quantities of this sub-step for info
+            o[O_X], o[O_X + 1] = x1, x2
+            o[O_TFB], o[O_TFB + 1] = fb1, fb2
+            o[O_TFF], o[O_TFF + 1] = tau_ff[b, 0], tau_ff[b, 1]
+            o[O_TAU], o[O_TAU + 1] = t1, t2
+            o[O_DHAT], o[O_DHAT + 1] = dh1, dh2
+            o[O_TD], o[O_TD + 1] = td1, td2
+            o[O_TEXT], o[O_TEXT + 1] = te1, te2
+        # state-derived outputs (valid also when the arm did not move)
+        k = int(s[S_K])
+        for j in range(2):
+            o[O_Q + j] = s[S_Q + j]
+            o[O_DQ + j] = s[S_DQ + j]
+            o[O_QM + j] = s[S_QM + j]
+            o[O_DQM + j] = s[S_DQM + j]
+            o[O_QD + j] = ref[k, REF_Q + j]
+            o[O_DQD + j] = ref[k, REF_DQ + j]
+            o[O_XD + j] = ref[k, REF_X + j]
+            o[O_E + j] = ref[k, REF_Q + j] - s[S_QM + j]
+            o[O_DE + j] = ref[k, REF_DQ + j] - s[S_DQM + j]
+            o[O_R + j] = o[O_E + j] + o[O_DE + j]
+        if n_done == 0:
+            x1, x2 = _fk(p, s[S_Q], s[S_Q + 1])
+            o[O_X], o[O_X + 1] = x1, x2
+        o[O_REW] = rew_sum / n_done if n_done > 0 else 0.0
+        o[O_NSUB] = n_done
+        o[O_TSAT] = n_sat
+        ph = 2.0 * math.pi * k * dt / cfg[C_PERIOD]
+        o[O_SIN] = math.sin(ph)
+        o[O_COS] = math.cos(ph)
