@@ -1,0 +1,35 @@
+# Quick start: `make bench` runs the main job, `make test` the whole test suite.
+# Both create .venv with pip (CPU torch pinned below for this machine) on first use.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+# CPU build available from local disk here; override elsewhere, e.g. TORCH_SPEC="torch>=2.3".
+TORCH_SPEC ?= torch==2.13.0
+
+.PHONY: install test test-all bench demo speed clean
+
+$(BIN)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q "$(TORCH_SPEC)"
+	$(BIN)/pip install -q -e ".[dev]"
+	touch $@
+
+install: $(BIN)/.installed
+
+test: $(BIN)/.installed
+	$(BIN)/python -m pytest -q
+
+test-all: $(BIN)/.installed
+	$(BIN)/python -m pytest -q -m "slow or not slow"
+
+bench: demo
+
+demo: $(BIN)/.installed
+	$(BIN)/python -m dolc_gym.demo
+
+speed: $(BIN)/.installed
+	$(BIN)/python benchmarks/env_speed.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache
