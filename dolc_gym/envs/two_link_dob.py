@@ -68,7 +68,8 @@ measured ``q_meas``, ``dq_meas``; ``q_d``, ``dq_d``, ``e``, ``de``, ``r`` (measu
 ``tau_fb``, ``tau_ff``, ``tau`` (applied motor torque), ``d_hat`` (observer estimate), ``tau_d``
 (true lumped disturbance of eq. 4 at that step's start: ``tau - Mn ddq - Bn dq``), ``tau_ext``
 (scenario torque); ``ff_saturated`` (per joint), ``torque_saturated_steps``, ``reward_terms``,
-``diverged``. At the last step of a trial: ``trial_metrics`` (:func:`dolc_gym.metrics.trial_metrics`).
+``diverged``. The reset info adds ``scenario``, ``drawn`` (the scenario's random values),
+``steps_per_trial``, ``control_dt_s``, ``period_s`` and ``reset_mode``. At the last step of a trial: ``trial_metrics`` (:func:`dolc_gym.metrics.trial_metrics`).
 
 ## Arguments
 
@@ -330,6 +331,10 @@ class TwoLinkDOBEnv(gym.Env):
         info = self._info(self._out[0].copy(), np.zeros(2, dtype=bool), 0.0, False)
         info["scenario"] = self.scenario.name
         info["drawn"] = real.drawn
+        info["steps_per_trial"] = self.steps_per_trial
+        info["control_dt_s"] = self.control_dt
+        info["period_s"] = self.task.period_s
+        info["reset_mode"] = self.reset_mode
         return obs, info
 
     def _set_estimator(self, cutoff_hz: float | None) -> None:

@@ -1,0 +1,16 @@
+"""Non-neural agents acting through the environment's feed-forward torque, and the rollout runner."""
+
+from .agent import Agent, CheckpointError
+from .rlc import RepetitiveLearningController
+from .runner import TrialLog, run_trials
+from .simple import NominalFeedforward, ZeroFeedforward
+
+__all__ = [
+    "Agent",
+    "CheckpointError",
+    "RepetitiveLearningController",
+    "ZeroFeedforward",
+    "NominalFeedforward",
+    "run_trials",
+    "TrialLog",
+]

@@ -1,0 +1,152 @@
+"""The paper's repetitive learning controller (eq. 16-17, gain eq. 50).
+
+Eq. (16), at the agent's control rate, with ``i`` the step index into the trial (``t = i dt``)::
+
+    tau_l(t) = tau_l(t - T) + Kl r(t),      r = e + de   (eq. 15, from the observation)
+
+``mode="repetitive"`` (default) is eq. (16) literally: the current trial's ``r`` enters as it is
+measured, so in trial 1 (empty memory) the term is ``Kl r`` alone, and the memory slot ``i`` is
+overwritten with the value just applied. ``mode="ilc"`` is the previous-trial (ILC) reading: trial
+``k`` applies the memory as left by trial ``k-1`` and adds ``Kl r_k`` to it only at the trial's
+end (trial 1 applies zero, as the paper's text describes its first operation).
+
+Robustness options, off by default so the default is the paper:
+
+* ``memory_filter_hz``: zero-phase low-pass of the memory between trials
+  (:func:`baselines.filters.zero_phase_lowpass`; periodic in ``reset_mode="continuous"``).
+* ``forgetting``: the memory is multiplied by ``1 - forgetting`` between trials.
+
+Known behaviour (see ``python -m baselines.reproduce --long``): without a memory filter the
+learning converges over tens of trials and then slowly diverges over hundreds, as high-frequency
+error components grow; with the constant-speed law the start mismatch (arm at rest, reference
+moving) makes the memory near ``t = 0`` grow every trial.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .agent import Agent, TrialTiming
+from .filters import zero_phase_lowpass
+
+__all__ = ["RepetitiveLearningController", "MODES"]
+
+MODES = ("repetitive", "ilc")
+
+
+class RepetitiveLearningController(Agent):
+    """Repetitive learning feed-forward ``tau_l`` of eq. (16); memory persists across trials.
+
+    Args:
+        kl: learning gain ``Kl`` per joint (N m per unit of ``r``); default eq. (50): (20, 20).
+        mode: ``"repetitive"`` (eq. 16 literally, default) or ``"ilc"`` (previous-trial update).
+        memory_filter_hz: cutoff (Hz) of the zero-phase memory filter, ``None`` for none (default).
+        forgetting: forgetting factor in ``[0, 1)``, default 0.
+    """
+
+    name = "rlc"
+
+    def __init__(self, kl: Any = (20.0, 20.0), mode: str = "repetitive", memory_filter_hz: float | None = None,
+                 forgetting: float = 0.0) -> None:
+        super().__init__()
+        kl = np.asarray(kl, dtype=np.float64)
+        if kl.shape == ():
+            kl = np.array([kl, kl])
+        if kl.shape != (2,) or not np.all(np.isfinite(kl)) or np.any(kl < 0):
+            raise ValueError(f"kl must be a non-negative scalar or pair, got {kl.tolist()}")
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r}; valid: {list(MODES)}")
+        if memory_filter_hz is not None and not (np.isfinite(memory_filter_hz) and memory_filter_hz > 0):
+            raise ValueError(f"memory_filter_hz must be positive or None, got {memory_filter_hz!r}")
+        if not (np.isfinite(forgetting) and 0.0 <= forgetting < 1.0):
+            raise ValueError(f"forgetting must be in [0, 1), got {forgetting!r}")
+        self.kl = kl
+        self.mode = mode
+        self.memory_filter_hz = None if memory_filter_hz is None else float(memory_filter_hz)
+        self.forgetting = float(forgetting)
+        self.memory: np.ndarray | None = None  # tau_l over the last trial, (n, 2) N m
+        self._r: np.ndarray | None = None  # r of the current trial (ilc mode)
+
+    @property
+    def name_long(self) -> str:
+        """A descriptive name including the options."""
+        s = f"rlc[{self.mode}"
+        if self.memory_filter_hz is not None:
+            s += f", filter {self.memory_filter_hz:g} Hz"
+        if self.forgetting:
+            s += f", forgetting {self.forgetting:g}"
+        return s + "]"
+
+    def begin_trial(self, info: dict[str, Any]) -> None:
+        """Allocate the (empty) memory on the first trial; check the timing on later ones."""
+        super().begin_trial(info)
+        n = self.timing.steps_per_trial
+        if self.memory is None:
+            self.memory = np.zeros((n, 2))
+        elif self.memory.shape != (n, 2):
+            raise ValueError(f"memory has {self.memory.shape[0]} steps per trial, the env has {n}")
+        self._r = np.zeros((n, 2))
+
+    def _check_timing(self, timing: TrialTiming) -> None:
+        raise ValueError(
+            f"trial timing changed from {self.timing.steps_per_trial} steps of T={self.timing.period_s} s "
+            f"to {timing.steps_per_trial} steps of T={timing.period_s} s; the memory is indexed by time-in-trial"
+        )
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        """``tau_l(t) = tau_l(t - T) + Kl r(t)`` (eq. 16) or the stored memory (ilc mode), N m."""
+        i = self.step_index
+        if self.memory is None or i >= self.memory.shape[0]:
+            raise RuntimeError("act() called outside a trial or past its end; call begin_trial() first")
+        r = obs[0:2] + obs[2:4]
+        self._r[i] = r
+        self.step_index = i + 1
+        if self.mode == "repetitive":
+            tau = self.memory[i] + self.kl * r
+            self.memory[i] = tau
+            return tau.copy()
+        return self.memory[i].copy()
+
+    def end_trial(self, obs: np.ndarray, info: dict[str, Any]) -> None:
+        """Close the trial: ILC update, then forgetting and memory filter (if enabled)."""
+        super().end_trial(obs, info)
+        if self.step_index != self.memory.shape[0]:
+            raise RuntimeError(f"trial ended after {self.step_index} of {self.memory.shape[0]} steps; "
+                               "the memory would be indexed inconsistently")
+        if self.mode == "ilc":
+            self.memory = self.memory + self.kl * self._r
+        if self.forgetting:
+            self.memory = (1.0 - self.forgetting) * self.memory
+        if self.memory_filter_hz is not None:
+            self.memory = zero_phase_lowpass(self.memory, self.memory_filter_hz, self.timing.control_dt_s,
+                                             periodic=self.timing.reset_mode == "continuous")
+
+    def config(self) -> dict[str, Any]:
+        return {"kl": self.kl.tolist(), "mode": self.mode, "memory_filter_hz": self.memory_filter_hz,
+                "forgetting": self.forgetting}
+
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        if self.memory is not None:
+            state["memory"] = self.memory.copy()
+            state["control_dt_s"] = self.timing.control_dt_s
+            state["period_s"] = self.timing.period_s
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore the memory; its shape must be ``(n, 2)`` and match ``period_s / control_dt_s``."""
+        super().load_state_dict(state)
+        mem = state.get("memory")
+        if mem is None:
+            self.memory, self.timing = None, None
+            return
+        mem = np.asarray(mem, dtype=np.float64)
+        if mem.ndim != 2 or mem.shape[1] != 2:
+            raise ValueError(f"memory must have shape (n, 2), got {mem.shape}")
+        n = round(state["period_s"] / state["control_dt_s"])
+        if n != mem.shape[0]:
+            raise ValueError(f"memory has {mem.shape[0]} steps but period/control_dt gives {n}")
+        self.memory = mem.copy()
+        self.timing = TrialTiming(n, state["control_dt_s"], state["period_s"])

@@ -1,0 +1,115 @@
+"""Run consecutive trials of one environment with one agent and log the per-trial metrics."""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .agent import Agent
+
+__all__ = ["run_trials", "TrialLog", "flatten_metrics"]
+
+
+def flatten_metrics(m: dict[str, Any]) -> dict[str, Any]:
+    """Per-joint arrays become ``name_1``/``name_2`` columns; scalars stay."""
+    out: dict[str, Any] = {}
+    for k, v in m.items():
+        if isinstance(v, np.ndarray):
+            for j, x in enumerate(v.tolist(), start=1):
+                out[f"{k}_{j}"] = x
+        else:
+            out[k] = v
+    return out
+
+
+@dataclass
+class TrialLog:
+    """Result of :func:`run_trials`.
+
+    Attributes:
+        metrics: one ``trial_metrics`` dict per trial (:func:`dolc_gym.metrics.trial_metrics`).
+        series: per trial, the env's ``trial_series()`` (only if requested).
+        wall_s: wall time of the run (s).
+        seed: the seed of the first reset.
+    """
+
+    metrics: list[dict[str, Any]] = field(default_factory=list)
+    series: list[dict[str, np.ndarray]] = field(default_factory=list)
+    wall_s: float = 0.0
+    seed: int | None = None
+
+    def column(self, name: str) -> np.ndarray:
+        """One metric over the trials, e.g. ``log.column("cartesian_rms_m")`` -> ``(n_trials, ...)``."""
+        return np.array([m[name] for m in self.metrics])
+
+    @property
+    def diverged(self) -> bool:
+        """Whether any trial diverged."""
+        return any(m["diverged"] for m in self.metrics)
+
+    def rows(self) -> list[dict[str, Any]]:
+        """Flat rows (``trial`` numbered from 1) for CSV/tables."""
+        return [{"trial": i + 1, **flatten_metrics(m)} for i, m in enumerate(self.metrics)]
+
+    def to_csv(self, path: str | Path) -> None:
+        """Write :meth:`rows` as CSV."""
+        rows = self.rows()
+        with open(path, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+
+
+def run_trials(env, agent: Agent, n_trials: int, seed: int | None = 0, record_series: bool = False,
+               progress: bool = False, stop_on_divergence: bool = False, desc: str | None = None) -> TrialLog:
+    """Run ``n_trials`` consecutive trials of ``env`` with ``agent``.
+
+    The first reset uses ``seed`` (so the whole run is reproducible); later resets are unseeded,
+    which continues the env's random stream and, in ``reset_mode="continuous"``, the motion.
+
+    Args:
+        env: a ``dolc_gym/TwoLinkDOB-v0`` environment (wrapped or not), with ``record=True``.
+        agent: any :class:`baselines.agent.Agent`; its memory persists across the trials.
+        n_trials: number of trials (>= 1).
+        seed: seed of the first reset, or ``None`` to continue the env's current stream.
+        record_series: also keep each trial's full time series (``env.unwrapped.trial_series()``).
+        progress: show a progress bar (tqdm) with the latest Cartesian RMS error.
+        stop_on_divergence: stop after the first diverged trial.
+        desc: progress-bar label.
+    """
+    if not (isinstance(n_trials, (int, np.integer)) and n_trials >= 1):
+        raise ValueError(f"n_trials must be a positive integer, got {n_trials!r}")
+    log = TrialLog(seed=seed)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=int(n_trials), desc=desc or agent.name, unit="trial", leave=False)
+    t0 = time.perf_counter()
+    try:
+        for k in range(int(n_trials)):
+            obs, info = env.reset(seed=seed if k == 0 else None)
+            agent.begin_trial(info)
+            while True:
+                obs, _, terminated, truncated, info = env.step(agent.act(obs, info))
+                if terminated or truncated:
+                    break
+            agent.end_trial(obs, info)
+            log.metrics.append(info["trial_metrics"])
+            if record_series:
+                log.series.append(env.unwrapped.trial_series())
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(rms_mm=f"{1e3 * info['trial_metrics']['cartesian_rms_m']:.3f}")
+            if terminated and stop_on_divergence:
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+    log.wall_s = time.perf_counter() - t0
+    return log

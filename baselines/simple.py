@@ -1,0 +1,69 @@
+"""Non-learning feed-forward baselines."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from dolc_gym.control import DOBConfig
+
+from .agent import Agent
+
+__all__ = ["ZeroFeedforward", "NominalFeedforward"]
+
+
+class ZeroFeedforward(Agent):
+    """``tau_ff = 0``: feedback + DOB only, the paper's first trial (or feedback only with ``dob=False``)."""
+
+    name = "zero_ff"
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        """Return zeros (N m)."""
+        self.step_index += 1
+        return np.zeros(2)
+
+
+class NominalFeedforward(Agent):
+    """Nominal-model feed-forward ``tau_ff = Mn ddq_d + Bn dq_d`` (eq. 12 without ``tau_d~``).
+
+    The desired accelerations are given at construction (:meth:`from_env` samples them from the
+    env's exact reference at the agent's steps); ``dq_d`` is read from the observation.
+
+    Args:
+        ddq_d: desired joint accelerations at each agent step, ``(n, 2)`` rad/s^2.
+        nominal_inertia, nominal_damping: ``Mn`` (kg m^2), ``Bn`` (N m s/rad); defaults eq. (48).
+    """
+
+    name = "nominal_ff"
+
+    def __init__(self, ddq_d: Any, nominal_inertia=(1.0, 0.4), nominal_damping=(1.0, 1.0)) -> None:
+        super().__init__()
+        cfg = DOBConfig(nominal_inertia=nominal_inertia, nominal_damping=nominal_damping)
+        self.mn = np.asarray(cfg.nominal_inertia)
+        self.bn = np.asarray(cfg.nominal_damping)
+        self.ddq_d = np.asarray(ddq_d, dtype=np.float64)
+        if self.ddq_d.ndim != 2 or self.ddq_d.shape[1] != 2:
+            raise ValueError(f"ddq_d must have shape (n, 2), got {self.ddq_d.shape}")
+
+    @classmethod
+    def from_env(cls, env, **kwargs) -> "NominalFeedforward":
+        """Build from an env's exact reference, sampled at its agent steps; ``Mn``, ``Bn`` from its DOB."""
+        u = env.unwrapped
+        kwargs.setdefault("nominal_inertia", u.dob_config.nominal_inertia)
+        kwargs.setdefault("nominal_damping", u.dob_config.nominal_damping)
+        return cls(u.reference["ddq_d"][:-1:u.frame_skip], **kwargs)
+
+    def begin_trial(self, info):
+        super().begin_trial(info)
+        if self.timing.steps_per_trial != len(self.ddq_d):
+            raise ValueError(f"ddq_d has {len(self.ddq_d)} steps, the env's trial has {self.timing.steps_per_trial}")
+
+    def act(self, obs, info):
+        """``Mn ddq_d + Bn dq_d`` at the current step (N m)."""
+        i = self.step_index
+        self.step_index += 1
+        return self.mn * self.ddq_d[i] + self.bn * obs[10:12]
+
+    def config(self):
+        return {"ddq_d": self.ddq_d.tolist(), "nominal_inertia": self.mn.tolist(), "nominal_damping": self.bn.tolist()}
