@@ -1,0 +1,392 @@
+"""Classic iterative learning control (ILC) baselines acting through the feed-forward torque.
+
+All three learners are *previous-trial* (off-line) ILC: trial ``k`` applies the memory ``u_k(i)``
+(``i = 0..n-1`` the agent step, ``t = i dt``) unchanged, records the errors it observes, and the
+update to ``u_{k+1}`` happens in :meth:`end_trial`. The memory is empty before the first trial (so
+trial 1 applies zero: feedback + DOB alone, the paper's first trial) and persists across
+episodes and checkpoints.
+
+Sample convention. ``act()`` at step ``i`` receives the observation of sample ``i`` and the
+feed-forward ``u(i)`` it returns is held over ``[t_i, t_{i+1})``; the observation after the last
+step, sample ``n``, is the one given to ``end_trial(obs, info)``. ``u(i)`` can only influence the
+samples ``i+1..n``, so the learners store the errors ``e_k(j) = q_d - q`` (obs[0:2], rad) and
+``de_k(j) = dq_d - dq`` (obs[2:4], rad/s) of samples ``j = 1..n`` and index them with a lead of at
+least one sample (the relative degree of the sampled plant).
+
+Sign. ``e = q_d - q``: more feed-forward torque moves the joint forward and reduces ``e``, so all
+learning gains are non-negative.
+
+Learners:
+
+* :class:`DTypeILC` -- Arimoto's D-type law [1].
+* :class:`PDTypeILC` -- PD-type law with phase lead and a zero-phase Q-filter (robust ILC).
+* :class:`NormOptimalILC` -- norm-optimal ILC [3, 7] in lifted form on the DOB-compensated
+  nominal model.
+
+A trial that diverges (``info["diverged"]``, ended early by the env) leaves the memory unchanged:
+its error record is incomplete and the next trial repeats the same feed-forward.
+
+References (as numbered in the paper):
+    [1] S. Arimoto, S. Kawamura, F. Miyazaki, "Bettering operation of robots by learning",
+        J. Robotic Systems 1(2), 1984.
+    [3], [7] optimal / norm-optimal learning control (quadratic cost on the next trial's error
+        and input change; e.g. N. Amann, D. H. Owens, E. Rogers, "Iterative learning control for
+        discrete-time systems with exponential rate of convergence", IEE Proc. Control Theory
+        Appl. 143(2), 1996).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+from scipy import signal
+
+from dolc_gym.control import DOBConfig, FeedbackGains
+
+from .agent import Agent, TrialTiming
+from .filters import zero_phase_lowpass
+
+__all__ = ["DTypeILC", "PDTypeILC", "NormOptimalILC", "closed_loop_error_tf"]
+
+
+def _pair(value: Any, name: str, positive: bool = False) -> np.ndarray:
+    """A finite, non-negative (or positive) scalar or per-joint pair as a float64 ``(2,)`` array."""
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number or a pair of numbers, got {value!r}") from None
+    if a.shape == ():
+        a = np.array([a, a])
+    if a.shape != (2,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be a finite scalar or pair (one per joint), got {value!r}")
+    if positive and np.any(a <= 0):
+        raise ValueError(f"{name} must be positive, got {a.tolist()}")
+    if not positive and np.any(a < 0):
+        raise ValueError(f"{name} must be non-negative, got {a.tolist()}")
+    return a
+
+
+def closed_loop_error_tf(mn: float, bn: float, kp: float, kv: float) -> tuple[np.ndarray, np.ndarray]:
+    """``H(s) = 1 / (Mn s^2 + (Kv + Mn) s + (Kv + Kp))``, feed-forward -> (minus) joint error.
+
+    With an ideal DOB a joint behaves as its nominal model ``Mn qdd + Bn qd = tau_c`` (the observer
+    lumps everything else into the estimated disturbance), and the feedback law of eq. (14),
+    ``tau_fb = Kv (e + de) + Kp e + (Mn - Bn) de``, plus the feed-forward ``u`` gives::
+
+        Mn e'' + (Kv + Mn) e' + (Kv + Kp) e = Mn qdd_d + Bn qd_d - u
+
+    so ``e = -H(s) u + (a part that repeats every trial)``. Returns ``(num, den)`` in descending
+    powers of ``s``.
+    """
+    return np.array([1.0]), np.array([mn, kv + mn, kv + kp])
+
+
+class _TrialILC(Agent):
+    """Shared machinery: per-trial memory ``(n, 2)``, error records of samples 1..n, checkpoints."""
+
+    name = "ilc"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.memory: np.ndarray | None = None  # u_k over the trial, (n, 2) N m
+        self._e: np.ndarray | None = None  # e of samples 1..n of the current trial (rad)
+        self._de: np.ndarray | None = None  # de of samples 1..n (rad/s)
+
+    # -- trial protocol -------------------------------------------------------------------------
+    def begin_trial(self, info: dict[str, Any]) -> None:
+        """Allocate the (zero) memory on the first trial; check the timing on later ones."""
+        super().begin_trial(info)
+        n = self.timing.steps_per_trial
+        self._check_trial(self.timing)
+        if self.memory is None:
+            self.memory = np.zeros((n, 2))
+        elif self.memory.shape != (n, 2):
+            raise ValueError(f"memory has {self.memory.shape[0]} steps per trial, the env has {n}")
+        self._e = np.zeros((n, 2))
+        self._de = np.zeros((n, 2))
+
+    def _check_trial(self, timing: TrialTiming) -> None:
+        """Subclass hook: validate settings against the trial timing (e.g. lead, filter cutoff)."""
+
+    def _check_timing(self, timing: TrialTiming) -> None:
+        raise ValueError(
+            f"trial timing changed from {self.timing.steps_per_trial} steps of T={self.timing.period_s} s "
+            f"to {timing.steps_per_trial} steps of T={timing.period_s} s; the memory is indexed by time-in-trial"
+        )
+
+    def _record(self, j: int, obs: np.ndarray) -> None:
+        """Store ``e``, ``de`` of sample ``j`` (1..n) at row ``j - 1``."""
+        o = np.asarray(obs, dtype=np.float64)
+        self._e[j - 1] = o[0:2]
+        self._de[j - 1] = o[2:4]
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        """The stored feed-forward ``u_k(i)`` (N m) at the current step; records the observation."""
+        i = self.step_index
+        if self._e is None or i >= self.memory.shape[0]:
+            raise RuntimeError("act() called outside a trial or past its end; call begin_trial() first")
+        if i >= 1:
+            self._record(i, obs)
+        self.step_index = i + 1
+        return self.memory[i].copy()
+
+    def end_trial(self, obs: np.ndarray, info: dict[str, Any]) -> None:
+        """Record sample ``n`` (``obs``) and update the memory; a diverged trial leaves it unchanged."""
+        super().end_trial(obs, info)
+        if self._e is None:
+            raise RuntimeError("end_trial() called without begin_trial()")
+        n = self.memory.shape[0]
+        e, de, self._e, self._de = self._e, self._de, None, None
+        if self.step_index != n:
+            if info.get("diverged", False):
+                return  # incomplete record: keep u_k for the next trial
+            raise RuntimeError(f"trial ended after {self.step_index} of {n} steps; "
+                               "the memory would be indexed inconsistently")
+        self._record_into(e, de, n, obs)
+        new = self._update(self.memory, e, de)
+        if new.shape != (n, 2) or not np.all(np.isfinite(new)):
+            raise FloatingPointError("the ILC update produced a non-finite memory")
+        self.memory = new
+
+    @staticmethod
+    def _record_into(e: np.ndarray, de: np.ndarray, n: int, obs: np.ndarray) -> None:
+        o = np.asarray(obs, dtype=np.float64)
+        e[n - 1] = o[0:2]
+        de[n - 1] = o[2:4]
+
+    def _update(self, u: np.ndarray, e: np.ndarray, de: np.ndarray) -> np.ndarray:
+        """``u_{k+1}`` from ``u_k`` and the errors of samples 1..n (rows 0..n-1)."""
+        raise NotImplementedError
+
+    # -- state ----------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        if self.memory is not None:
+            state["memory"] = self.memory.copy()
+            state["control_dt_s"] = self.timing.control_dt_s
+            state["period_s"] = self.timing.period_s
+            state["reset_mode"] = self.timing.reset_mode
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore the memory; its shape must be ``(n, 2)`` and match ``period_s / control_dt_s``."""
+        super().load_state_dict(state)
+        mem = state.get("memory")
+        self._e = self._de = None
+        self.step_index = 0
+        if mem is None:
+            self.memory, self.timing = None, None
+            return
+        mem = np.asarray(mem, dtype=np.float64)
+        if mem.ndim != 2 or mem.shape[1] != 2 or mem.shape[0] < 1:
+            raise ValueError(f"memory must have shape (n, 2), got {mem.shape}")
+        if not np.all(np.isfinite(mem)):
+            raise ValueError("memory has non-finite values")
+        dt, period = float(state["control_dt_s"]), float(state["period_s"])
+        if not (math.isfinite(dt) and dt > 0 and math.isfinite(period) and period > 0):
+            raise ValueError(f"control_dt_s and period_s must be positive, got {dt!r}, {period!r}")
+        n = round(period / dt)
+        if n != mem.shape[0] or abs(n * dt - period) > 1e-9 * period:
+            raise ValueError(f"memory has {mem.shape[0]} steps but period/control_dt gives {period / dt:g}")
+        self.memory = mem.copy()
+        self.timing = TrialTiming(n, dt, period, state.get("reset_mode", "identical"))
+
+
+class DTypeILC(_TrialILC):
+    """Arimoto's D-type ILC [1]: ``u_{k+1}(i) = u_k(i) + Gamma de_k(i + 1)``.
+
+    ``de_k(i + 1)`` is the velocity error (obs[2:4]) at the sample after step ``i`` (one-step lead
+    for the relative degree). In continuous time, for the DOB-compensated loop of
+    :func:`closed_loop_error_tf`, the trial-to-trial error map at frequency ``w`` is
+    ``1 - Gamma jw H(jw)`` and ``|1 - Gamma jw H(jw)| < 1`` at every ``w > 0`` exactly when
+    ``0 < Gamma < 2 (Kv + Mn)``; the contraction is fastest for ``Gamma = Kv + Mn`` and is weak at
+    low frequencies whatever the gain (the D-type law learns from ``de``, which is small there).
+
+    Default ``Gamma = 20 Mn = (20, 8)`` N m s/rad, with ``Mn = (1.0, 0.4)`` the nominal inertia
+    (eq. 48): the Arimoto condition ``|1 - Gamma CB| < 1`` with ``CB = 1/Mn`` scales the gain with
+    ``Mn``, and the factor 20 ~ Kv keeps both joints inside the monotone range above (joint 1 near
+    its fastest gain ``Kv + Mn = 21``). See ``tests/test_ilc.py`` and the module report for the
+    measured convergence.
+
+    Args:
+        gamma: learning gain ``Gamma`` per joint (N m per rad/s), non-negative scalar or pair.
+    """
+
+    name = "d_ilc"
+
+    def __init__(self, gamma: Any = (20.0, 8.0)) -> None:
+        super().__init__()
+        self.gamma = _pair(gamma, "gamma")
+
+    def _update(self, u, e, de):
+        return u + self.gamma * de
+
+    def config(self) -> dict[str, Any]:
+        return {"gamma": self.gamma.tolist()}
+
+
+class PDTypeILC(_TrialILC):
+    """PD-type robust ILC: ``u_{k+1} = Q[u_k + Lp e_k(i + lead) + Ld de_k(i + lead)]``.
+
+    ``e_k(j)``, ``de_k(j)`` are the errors of sample ``j`` of trial ``k``; samples beyond the trial
+    end (``i + lead > n``) are held at sample ``n``. The time shift ``lead`` (samples, >= 1) is
+    the phase lead that compensates the lag of the closed loop ``H`` at the frequencies being
+    learned (the classic "ILC with phase lead"). ``Q`` is a zero-phase low-pass
+    (:func:`baselines.filters.zero_phase_lowpass`, cutoff ``q_cutoff_hz``, effective ``|H|^2`` of a
+    2nd-order Butterworth; circular when the env's ``reset_mode == "continuous"``) that stops the
+    learning of high frequencies where ``|1 - L H| < 1`` fails; ``q_cutoff_hz=None`` disables it.
+    This is the robust (Q-filtered) ILC of the ILC surveys; the PD learning function goes back to
+    Arimoto's PID-type laws [1].
+
+    Defaults (chosen by experiment on the default env, see the module report): ``Lp = 20``,
+    ``Ld = 20`` per joint -- the paper's learning gain ``Kl`` of eq. (50) applied to
+    ``r = e + de`` of eq. (15), here between trials --, ``lead = 5`` samples and
+    ``q_cutoff_hz = 20``.
+
+    Args:
+        lp: proportional learning gain per joint (N m/rad), non-negative.
+        ld: derivative learning gain per joint (N m s/rad), non-negative.
+        lead: time shift in agent samples (integer >= 1, below the trial length).
+        q_cutoff_hz: Q-filter cutoff (Hz, below the agent's Nyquist frequency) or ``None``.
+    """
+
+    name = "pd_ilc"
+
+    def __init__(self, lp: Any = (20.0, 20.0), ld: Any = (20.0, 20.0), lead: int = 5,
+                 q_cutoff_hz: float | None = 20.0) -> None:
+        super().__init__()
+        self.lp = _pair(lp, "lp")
+        self.ld = _pair(ld, "ld")
+        if isinstance(lead, bool) or not isinstance(lead, (int, np.integer)) or lead < 1:
+            raise ValueError(f"lead must be an integer >= 1 (samples), got {lead!r}")
+        self.lead = int(lead)
+        if q_cutoff_hz is not None:
+            if isinstance(q_cutoff_hz, bool) or not isinstance(q_cutoff_hz, (int, float, np.integer, np.floating)) \
+                    or not (math.isfinite(q_cutoff_hz) and q_cutoff_hz > 0):
+                raise ValueError(f"q_cutoff_hz must be positive or None, got {q_cutoff_hz!r}")
+            q_cutoff_hz = float(q_cutoff_hz)
+        self.q_cutoff_hz = q_cutoff_hz
+
+    def _check_trial(self, timing: TrialTiming) -> None:
+        if self.lead >= timing.steps_per_trial:
+            raise ValueError(f"lead {self.lead} must be below the {timing.steps_per_trial} steps of a trial")
+        if self.q_cutoff_hz is not None and self.q_cutoff_hz >= 0.5 / timing.control_dt_s:
+            raise ValueError(f"q_cutoff_hz {self.q_cutoff_hz} must be below the Nyquist frequency "
+                             f"{0.5 / timing.control_dt_s:g} Hz of the agent's step {timing.control_dt_s} s")
+
+    def _update(self, u, e, de):
+        n = u.shape[0]
+        idx = np.minimum(np.arange(n) + self.lead, n) - 1  # sample i + lead (held at n) -> row
+        new = u + self.lp * e[idx] + self.ld * de[idx]
+        if self.q_cutoff_hz is not None:
+            new = zero_phase_lowpass(new, self.q_cutoff_hz, self.timing.control_dt_s,
+                                     periodic=self.timing.reset_mode == "continuous")
+        return new
+
+    def config(self) -> dict[str, Any]:
+        return {"lp": self.lp.tolist(), "ld": self.ld.tolist(), "lead": self.lead, "q_cutoff_hz": self.q_cutoff_hz}
+
+
+class NormOptimalILC(_TrialILC):
+    """Norm-optimal ILC [3, 7] in lifted form on the DOB-compensated nominal model.
+
+    Model (per joint, :func:`closed_loop_error_tf`): ``e = -H(s) u + (repeating part)``. With ``H``
+    ZOH-discretised at the agent's step, the lifted lower-triangular Toeplitz ``G`` (``n x n``,
+    ``G[i, j] = h_{i-j+1}``, the Markov parameters ``h_m = C A^{m-1} B``) maps ``u(0..n-1)`` to
+    ``e(1..n)``, so between trials ``e_{k+1} = e_k - G (u_{k+1} - u_k)``.
+
+    Update: ``u_{k+1}`` minimises ``J = ||e_{k+1}||^2 + w_du ||u_{k+1} - u_k||^2 + w_u ||u_{k+1}||^2``.
+    With ``D = u_{k+1} - u_k``, ``dJ/dD = -2 G^T (e_k - G D) + 2 w_du D + 2 w_u (u_k + D) = 0``::
+
+        u_{k+1} = u_k + (G^T G + (w_du + w_u) I)^{-1} (G^T e_k - w_u u_k)
+
+    For ``w_u = 0`` and an exact model ``e_{k+1} = w_du (G G^T + w_du I)^{-1} e_k``, a contraction:
+    ``||e_k||`` decreases monotonically to zero (w_u > 0 trades a residual error for a smaller
+    input). Per frequency the error is multiplied by about ``w_du / (|H|^2 + w_du)``, so learning
+    is fast where ``|H|^2 >> w_du`` (low frequencies; ``|H(0)| = 1/(Kv + Kp)``) and switched off
+    at high frequencies, which is what makes it tolerate the model error there. The weights are in
+    (rad / N m)^2: default ``w_du = 1e-6`` against ``|H(0)|^2 = 9.8e-6`` (an error reduction of
+    ~0.09 per trial at low frequency on the model), ``w_u = 0``.
+
+    ``G^T G + (w_du + w_u) I`` is Cholesky-factorised once per joint (``scipy.linalg.cho_factor``)
+    at the first trial (or the first after a load); ``n = 2000`` takes well under a second.
+
+    Args:
+        w_du: weight on the input change (> 0 unless ``w_u > 0``), (rad/N m)^2.
+        w_u: weight on the input itself (>= 0), (rad/N m)^2.
+        nominal_inertia, nominal_damping: ``Mn``, ``Bn`` of the observer (eq. 48).
+        kp, kv: feedback gains (eq. 49).
+    """
+
+    name = "no_ilc"
+
+    def __init__(self, w_du: float = 1e-6, w_u: float = 0.0, nominal_inertia: Any = None,
+                 nominal_damping: Any = None, kp: Any = None, kv: Any = None) -> None:
+        super().__init__()
+        for nm, w in (("w_du", w_du), ("w_u", w_u)):
+            if isinstance(w, bool) or not isinstance(w, (int, float, np.integer, np.floating)) \
+                    or not (math.isfinite(w) and w >= 0):
+                raise ValueError(f"{nm} must be a non-negative number, got {w!r}")
+        if w_du + w_u <= 0:
+            raise ValueError("w_du + w_u must be positive (G^T G alone is ill-conditioned)")
+        self.w_du, self.w_u = float(w_du), float(w_u)
+        dob, fb = DOBConfig(), FeedbackGains()
+        self.mn = _pair(dob.nominal_inertia if nominal_inertia is None else nominal_inertia, "nominal_inertia",
+                        positive=True)
+        self.bn = _pair(dob.nominal_damping if nominal_damping is None else nominal_damping, "nominal_damping")
+        self.kp = _pair(fb.kp if kp is None else kp, "kp")
+        self.kv = _pair(fb.kv if kv is None else kv, "kv")
+        if np.any(self.kp + self.kv <= 0):
+            raise ValueError("kp + kv must be positive per joint (the nominal closed loop must be stable)")
+        self._g: np.ndarray | None = None  # (2, n, n) lifted model
+        self._chol: list | None = None  # per joint cho_factor output
+        self._model_key: tuple[int, float] | None = None
+
+    # -- model ----------------------------------------------------------------------------------
+    def impulse_response(self, n: int, dt: float) -> np.ndarray:
+        """Markov parameters ``h_1..h_n`` of the ZOH-discretised ``H`` per joint, ``(n, 2)`` rad/(N m).
+
+        ``h_m`` is the error response (sign flipped) at sample ``m`` to a unit feed-forward pulse
+        held over the first sample.
+        """
+        h = np.empty((n, 2))
+        for j in range(2):
+            num, den = closed_loop_error_tf(self.mn[j], self.bn[j], self.kp[j], self.kv[j])
+            a, b, c, _ = signal.tf2ss(num, den)
+            ad, bd, cd, _, _ = signal.cont2discrete((a, b, c, np.zeros((1, 1))), dt, method="zoh")
+            x = bd[:, 0].copy()
+            for m in range(n):
+                h[m, j] = cd[0] @ x
+                x = ad @ x
+        return h
+
+    def lifted_model(self, n: int, dt: float) -> np.ndarray:
+        """Lifted ``G`` per joint, ``(2, n, n)``: lower-triangular Toeplitz, first column ``h_1..h_n``."""
+        h = self.impulse_response(n, dt)
+        return np.stack([scipy.linalg.toeplitz(h[:, j], np.zeros(n)) for j in range(2)])
+
+    def _check_trial(self, timing: TrialTiming) -> None:
+        key = (timing.steps_per_trial, timing.control_dt_s)
+        if self._model_key != key:
+            g = self.lifted_model(*key)
+            w = self.w_du + self.w_u
+            chol = []
+            for j in range(2):
+                m = g[j].T @ g[j]
+                m[np.diag_indices_from(m)] += w
+                chol.append(scipy.linalg.cho_factor(m, lower=False, check_finite=False))
+            self._g, self._chol, self._model_key = g, chol, key
+
+    def _update(self, u, e, de):
+        new = np.empty_like(u)
+        for j in range(2):
+            rhs = self._g[j].T @ e[:, j] - self.w_u * u[:, j]
+            new[:, j] = u[:, j] + scipy.linalg.cho_solve(self._chol[j], rhs, check_finite=False)
+        return new
+
+    def config(self) -> dict[str, Any]:
+        return {"w_du": self.w_du, "w_u": self.w_u, "nominal_inertia": self.mn.tolist(),
+                "nominal_damping": self.bn.tolist(), "kp": self.kp.tolist(), "kv": self.kv.tolist()}
