@@ -19,14 +19,17 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .control import _dob_joint, _feedback, _ss_out, _ss_update
 from .physics import _fk, _jac, _rk4
 
 # state row
 S_Q, S_DQ, S_QM, S_DQM, S_XQ, S_XQP, S_XV, S_K = 0, 2, 4, 6, 8, 12, 16, 20
-NS = 21
+# per-trial accumulators (true errors, samples t_1..t_k): sum |ex|^2, sum |ex|, max |ex| (m),
+# sum e^2 per joint (rad^2), sum tau^2 per joint (N^2 m^2), saturated steps, samples
+S_SEX2, S_SEX, S_MEX, S_SEQ2, S_STAU2, S_NSAT, S_N = 21, 22, 23, 24, 26, 28, 29
+NS = 30
 # reference row (per sample k = 0..N)
 REF_Q, REF_DQ, REF_X, REF_DX = 0, 2, 4, 6
 NREF = 8
@@ -52,17 +55,21 @@ REWARD_SCALE_M = 1e-3
 STATUS_OK, STATUS_NONFINITE, STATUS_BOUND = 0, 1, 2
 
 
-@njit(cache=True, nogil=True)
-def run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, rec, record, status):
+def _run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, rec, record, status):
     """Advance every arm of the batch by ``n_sub`` simulation steps with feed-forward ``tau_ff``.
 
     Shapes: ``pv (B, P)`` parameters, ``state (B, NS)``, ``tau_ff (B, 2)`` N m, ``ref (N+1, NREF)``,
-    ``dist (B, N+1, ND)``, ``filt (3, 2, 9)`` packed filters (Q, Q Pn^-1, velocity estimator),
-    ``cfg (NC,)``, ``out (B, NO)``, ``rec (B, N+1, NR)`` (written if ``record``), ``status (B,)``.
-    Arms with a non-zero ``status`` are skipped; an arm whose next state would be non-finite or
-    beyond the bounds is not advanced and gets ``status`` 1 (non-finite) or 2 (bound).
+    ``dist (Bd, Nd, ND)`` with ``Bd`` in {1, B} and ``Nd`` in {1, N+1} (broadcast: a batch without
+    time-varying disturbances passes one zero row), ``filt (3, 2, 9)`` packed filters (Q,
+    Q Pn^-1, velocity estimator), ``cfg (NC,)``, ``out (B, NO)``, ``rec (B, N+1, NR)`` (written only
+    if ``record``), ``status (B,)``. Arms with a non-zero ``status`` are skipped; an arm whose next
+    state would be non-finite or beyond the bounds is not advanced and gets ``status`` 1
+    (non-finite) or 2 (bound). Compiled twice: :func:`run_substeps` (serial) and
+    :func:`run_substeps_parallel` (threads over the batch).
     """
     nb = state.shape[0]
+    d_per_env = dist.shape[0] > 1
+    d_per_step = dist.shape[1] > 1
     dt = cfg[C_DT]
     n_rk = int(cfg[C_RK4])
     h = dt / n_rk
@@ -71,12 +78,13 @@ def run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, rec, recor
     max_err = cfg[C_MAXERR]
     max_vel = cfg[C_MAXVEL]
     w_rew = 1.0 / (REWARD_SCALE_M * REWARD_SCALE_M)
-    for b in range(nb):
+    for b in prange(nb):
         if status[b] != 0:
             continue
         s = state[b]
         o = out[b]
         p = pv[b]
+        db = b if d_per_env else 0
         rew_sum = 0.0
         n_sat = 0
         n_done = 0
@@ -104,8 +112,9 @@ def run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, rec, recor
                 t2 = min(max(tc2, -cfg[C_TMAX + 1]), cfg[C_TMAX + 1])
                 sat1 = t1 != tc1
                 sat2 = t2 != tc2
-            te1 = dist[b, k, D_TEXT]
-            te2 = dist[b, k, D_TEXT + 1]
+            dk = k if d_per_step else 0
+            te1 = dist[db, dk, D_TEXT]
+            te2 = dist[db, dk, D_TEXT + 1]
             # plant (eq. 1-2), RK4 with zero-order-hold torque
             q1, q2, dq1, dq2 = s[S_Q], s[S_Q + 1], s[S_DQ], s[S_DQ + 1]
             a1, a2, acc1, acc2 = 0.0, 0.0, 0.0, 0.0
@@ -126,8 +135,9 @@ def run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, rec, recor
                 status[b] = STATUS_BOUND
                 break
             # measurement at t_k+1
-            qm1 = q1 + dist[b, kn, D_NOISE]
-            qm2 = q2 + dist[b, kn, D_NOISE + 1]
+            dkn = kn if d_per_step else 0
+            qm1 = q1 + dist[db, dkn, D_NOISE]
+            qm2 = q2 + dist[db, dkn, D_NOISE + 1]
             if use_est:
                 dqm1 = _ss_out(filt[2, 0], s[S_XV:S_XV + 2], qm1)
                 dqm2 = _ss_out(filt[2, 1], s[S_XV + 2:S_XV + 4], qm2)
@@ -144,16 +154,30 @@ def run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, rec, recor
             j11, j12, j21, j22 = _jac(p, q1, q2)
             ex1 = x1 - ref[kn, REF_X]
             ex2 = x2 - ref[kn, REF_X + 1]
-            rew_sum -= (ex1 * ex1 + ex2 * ex2) * w_rew
+            ex_sq = ex1 * ex1 + ex2 * ex2
+            rew_sum -= ex_sq * w_rew
+            eq1 = ref[kn, REF_Q] - q1
+            eq2 = ref[kn, REF_Q + 1] - q2
+            s[S_SEX2] += ex_sq
+            ex_norm = math.sqrt(ex_sq)
+            s[S_SEX] += ex_norm
+            if ex_norm > s[S_MEX]:
+                s[S_MEX] = ex_norm
+            s[S_SEQ2] += eq1 * eq1
+            s[S_SEQ2 + 1] += eq2 * eq2
+            s[S_STAU2] += t1 * t1
+            s[S_STAU2 + 1] += t2 * t2
+            s[S_N] += 1.0
             if sat1 or sat2:
                 n_sat += 1
+                s[S_NSAT] += 1.0
             n_done += 1
             if record:
                 r = rec[b, kn]
                 r[R_EX], r[R_EX + 1] = ex1, ex2
                 r[R_DEX] = j11 * dq1 + j12 * dq2 - ref[kn, REF_DX]
                 r[R_DEX + 1] = j21 * dq1 + j22 * dq2 - ref[kn, REF_DX + 1]
-                r[R_EQ], r[R_EQ + 1] = ref[kn, REF_Q] - q1, ref[kn, REF_Q + 1] - q2
+                r[R_EQ], r[R_EQ + 1] = eq1, eq2
                 r[R_TAU], r[R_TAU + 1] = t1, t2
                 r[R_TFF], r[R_TFF + 1] = tau_ff[b, 0], tau_ff[b, 1]
                 r[R_TFB], r[R_TFB + 1] = fb1, fb2
@@ -192,3 +216,7 @@ def run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, rec, recor
         ph = 2.0 * math.pi * k * dt / cfg[C_PERIOD]
         o[O_SIN] = math.sin(ph)
         o[O_COS] = math.cos(ph)
+
+
+run_substeps = njit(cache=True, nogil=True)(_run_substeps)
+run_substeps_parallel = njit(cache=True, nogil=True, parallel=True)(_run_substeps)

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["trial_metrics", "METRIC_NAMES"]
+__all__ = ["trial_metrics", "metrics_from_sums", "METRIC_NAMES"]
 
 #: Scalar metric names, in table order.
 METRIC_NAMES = (
@@ -72,3 +72,41 @@ def trial_metrics(
         "n_samples": int(n),
         "diverged": bool(diverged),
     }
+
+
+def metrics_from_sums(
+    sum_ex2: Any,
+    sum_ex: Any,
+    max_ex: Any,
+    sum_eq2: Any,
+    sum_tau2: Any,
+    n_torque_saturated: Any,
+    n_samples: Any,
+    ff_saturated_steps: Any = 0,
+    diverged: Any = False,
+) -> dict[str, Any]:
+    """The metrics of :func:`trial_metrics` from running sums (as the compiled loop keeps them).
+
+    Scalars per trial, or arrays over a batch of trials (shape ``(B,)``; per-joint sums
+    ``(B, 2)``): ``sum_ex2 = sum |x - x_d|^2`` (m^2), ``sum_ex = sum |x - x_d|`` (m),
+    ``max_ex = max |x - x_d|`` (m), ``sum_eq2`` per joint (rad^2), ``sum_tau2`` per joint
+    (N^2 m^2), saturated-step and sample counts.
+    """
+    n = np.asarray(n_samples, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = np.where(n > 0, 1.0 / np.where(n > 0, n, 1.0), np.nan)
+        out = {
+            "cartesian_rms_m": np.sqrt(np.asarray(sum_ex2) * inv),
+            "cartesian_mean_m": np.asarray(sum_ex) * inv,
+            "cartesian_max_m": np.where(n > 0, np.asarray(max_ex, dtype=np.float64), np.nan),
+            "joint_rms_rad": np.sqrt(np.asarray(sum_eq2) * inv[..., None]),
+            "torque_rms_nm": np.sqrt(np.asarray(sum_tau2) * inv[..., None]),
+        }
+    out["torque_saturated_steps"] = np.asarray(n_torque_saturated).astype(np.int64)
+    out["ff_saturated_steps"] = np.asarray(ff_saturated_steps).astype(np.int64)
+    out["n_samples"] = n.astype(np.int64)
+    out["diverged"] = np.asarray(diverged, dtype=bool)
+    if n.ndim == 0:
+        out = {k: (v if v.ndim else v.item()) for k, v in out.items()}
+        out = {k: (float(v) if isinstance(v, float) else v) for k, v in out.items()}
+    return out

@@ -189,14 +189,18 @@ def _gravity_terms(pv, q1, q2):
 def _friction_terms(pv, dq1, dq2):
     """Joint friction torques (viscous B dq of eq. 2 plus optional Coulomb/Stribeck), N m."""
     vs, ve = pv[15], pv[16]
-    f1 = pv[8] * dq1 + (pv[11] + (pv[13] - pv[11]) * np.exp(-(dq1 / vs) ** 2)) * np.tanh(dq1 / ve)
-    f2 = pv[9] * dq2 + (pv[12] + (pv[14] - pv[12]) * np.exp(-(dq2 / vs) ** 2)) * np.tanh(dq2 / ve)
+    f1 = pv[8] * dq1
+    f2 = pv[9] * dq2
+    if pv[11] != 0.0 or pv[13] != 0.0:
+        f1 = f1 + (pv[11] + (pv[13] - pv[11]) * np.exp(-(dq1 / vs) ** 2)) * np.tanh(dq1 / ve)
+    if pv[12] != 0.0 or pv[14] != 0.0:
+        f2 = f2 + (pv[12] + (pv[14] - pv[12]) * np.exp(-(dq2 / vs) ** 2)) * np.tanh(dq2 / ve)
     return f1, f2
 
 
 @register_jitable
-def _accel(pv, q1, q2, dq1, dq2, t1, t2):
-    """Forward dynamics ddq = M^-1 (tau - v - f - g), rad/s^2 (eq. 1-2), by Cramer's rule."""
+def _accel_friction(pv, q1, q2, dq1, dq2, t1, t2):
+    """Forward dynamics ddq = M^-1 (tau - v - f - g) (rad/s^2, eq. 1-2, Cramer's rule) and f (N m)."""
     m11, m12, m22 = _mass_terms(pv, q2)
     v1, v2 = _coriolis_terms(pv, q2, dq1, dq2)
     g1, g2 = _gravity_terms(pv, q1, q2)
@@ -204,7 +208,14 @@ def _accel(pv, q1, q2, dq1, dq2, t1, t2):
     r1 = t1 - v1 - f1 - g1
     r2 = t2 - v2 - f2 - g2
     det = m11 * m22 - m12 * m12
-    return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+    return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det, f1, f2
+
+
+@register_jitable
+def _accel(pv, q1, q2, dq1, dq2, t1, t2):
+    """Forward dynamics ddq = M^-1 (tau - v - f - g), rad/s^2 (eq. 1-2)."""
+    a1, a2, _, _ = _accel_friction(pv, q1, q2, dq1, dq2, t1, t2)
+    return a1, a2
 
 
 @register_jitable
@@ -214,29 +225,25 @@ def _rk4(pv, q1, q2, dq1, dq2, t1, t2, h):
     Returns the new (q1, q2, dq1, dq2), the acceleration at the step's start (a1, a2) and, by the
     same RK4 quadrature, the energy dissipated by friction and the work done by ``tau`` (J).
     """
-    a1, a2 = _accel(pv, q1, q2, dq1, dq2, t1, t2)
-    f1, f2 = _friction_terms(pv, dq1, dq2)
+    a1, a2, f1, f2 = _accel_friction(pv, q1, q2, dq1, dq2, t1, t2)
     wf = dq1 * f1 + dq2 * f2
     wi = dq1 * t1 + dq2 * t2
     hh = 0.5 * h
     # stage 2
     x1, x2, v1, v2 = q1 + hh * dq1, q2 + hh * dq2, dq1 + hh * a1, dq2 + hh * a2
-    b1, b2 = _accel(pv, x1, x2, v1, v2, t1, t2)
-    f1, f2 = _friction_terms(pv, v1, v2)
+    b1, b2, f1, f2 = _accel_friction(pv, x1, x2, v1, v2, t1, t2)
     wf += 2.0 * (v1 * f1 + v2 * f2)
     wi += 2.0 * (v1 * t1 + v2 * t2)
     kq1, kq2, kv1, kv2 = dq1 + 2.0 * v1, dq2 + 2.0 * v2, a1 + 2.0 * b1, a2 + 2.0 * b2
     # stage 3
     x1, x2, v1, v2 = q1 + hh * v1, q2 + hh * v2, dq1 + hh * b1, dq2 + hh * b2
-    b1, b2 = _accel(pv, x1, x2, v1, v2, t1, t2)
-    f1, f2 = _friction_terms(pv, v1, v2)
+    b1, b2, f1, f2 = _accel_friction(pv, x1, x2, v1, v2, t1, t2)
     wf += 2.0 * (v1 * f1 + v2 * f2)
     wi += 2.0 * (v1 * t1 + v2 * t2)
     kq1, kq2, kv1, kv2 = kq1 + 2.0 * v1, kq2 + 2.0 * v2, kv1 + 2.0 * b1, kv2 + 2.0 * b2
     # stage 4
     x1, x2, v1, v2 = q1 + h * v1, q2 + h * v2, dq1 + h * b1, dq2 + h * b2
-    b1, b2 = _accel(pv, x1, x2, v1, v2, t1, t2)
-    f1, f2 = _friction_terms(pv, v1, v2)
+    b1, b2, f1, f2 = _accel_friction(pv, x1, x2, v1, v2, t1, t2)
     wf += v1 * f1 + v2 * f2
     wi += v1 * t1 + v2 * t2
     kq1, kq2, kv1, kv2 = kq1 + v1, kq2 + v2, kv1 + b1, kv2 + b2

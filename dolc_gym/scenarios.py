@@ -111,6 +111,8 @@ class Disturbance:
     """Base class of scenario components. Subclasses are frozen dataclasses."""
 
     name: ClassVar[str] = ""
+    #: Whether the component produces time-varying torques or noise (needs per-step storage).
+    time_varying: ClassVar[bool] = False
 
     def draw_constants(self, rng: np.random.Generator) -> dict[str, Any]:
         """Values drawn once per seed and kept across trials (default: none)."""
@@ -209,6 +211,7 @@ class ExternalTorque(Disturbance):
     """
 
     name: ClassVar[str] = "external"
+    time_varying: ClassVar[bool] = True
     amplitude_nm: tuple[float, float] = (4.0, 2.0)
     harmonics: int = 3
 
@@ -242,6 +245,7 @@ class NonRepeatingTorque(Disturbance):
     """
 
     name: ClassVar[str] = "nonrepeating"
+    time_varying: ClassVar[bool] = True
     std_nm: tuple[float, float] = (2.0, 1.0)
     bandwidth_hz: float = 5.0
 
@@ -275,6 +279,7 @@ class SensorNoise(Disturbance):
     """
 
     name: ClassVar[str] = "sensor_noise"
+    time_varying: ClassVar[bool] = True
     q_std_rad: float = 1e-4
     velocity_cutoff_hz: float = 200.0
 
@@ -307,6 +312,11 @@ class Scenario:
         """Canonical name, e.g. ``"payload+coulomb"`` (``"nominal"`` when empty)."""
         names = [c.name for c in self.components if c.name != "nominal"]
         return "+".join(names) if names else "nominal"
+
+    @property
+    def time_varying(self) -> bool:
+        """Whether any component adds time-varying torque or measurement noise."""
+        return any(c.time_varying for c in self.components)
 
     def draw_constants(self, rng: np.random.Generator) -> list[dict[str, Any]]:
         """Draw every component's once-per-seed constants, in order."""

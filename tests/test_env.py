@@ -308,3 +308,16 @@ def test_trial_series_and_reference(make_env):
     np.testing.assert_allclose(series["q"][1:], np.array([i["q"] for _, _, i in steps]))
     ref = env.unwrapped.reference
     np.testing.assert_allclose(forward_kinematics(P, ref["q_d"]), ref["x_d"], atol=1e-12)
+
+
+def test_running_sums_agree_with_recorded_series(make_env):
+    """The kernel's running-sum metrics equal the metrics recomputed from the recorded series."""
+    env = make_env(scenario="external+sensor_noise", torque_limit_nm=70.0)
+    env.reset(seed=2)
+    steps, _, _ = run_trial(env, lambda k: np.array([3.0, -150.0]) if k % 7 == 0 else np.zeros(2))
+    from_sums = steps[-1][2]["trial_metrics"]
+    from_series = env.unwrapped.sim.series_metrics(0)
+    assert set(from_sums) == set(from_series)
+    for k, v in from_sums.items():
+        np.testing.assert_allclose(v, from_series[k], rtol=1e-12, err_msg=k)
+    assert from_sums["ff_saturated_steps"] > 0 and from_sums["torque_saturated_steps"] > 0

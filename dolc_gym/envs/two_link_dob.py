@@ -90,56 +90,11 @@ import numpy as np
 from gymnasium import spaces
 
 from .. import loop as L
-from ..control import DOBConfig, FeedbackGains, design_dob, discretise, dirty_derivative_tf
-from ..metrics import trial_metrics
-from ..physics import ArmParams, _fk, gravity, friction, forward_kinematics
+from ..physics import _fk, forward_kinematics
 from ..render import draw_frame
-from ..scenarios import Scenario, TrialContext, make_scenario
-from ..task import CircleTask
+from ..sim import _OBS_IDX, INFO_PAIRS, OBS_DIM, OBS_SLICES, RESET_MODES, BatchSim, SimSettings
 
 __all__ = ["TwoLinkDOBEnv", "OBS_SLICES", "RESET_MODES"]
-
-#: Named slices of the observation vector.
-OBS_SLICES = {
-    "e": slice(0, 2),
-    "de": slice(2, 4),
-    "q": slice(4, 6),
-    "dq": slice(6, 8),
-    "q_d": slice(8, 10),
-    "dq_d": slice(10, 12),
-    "phase": slice(12, 14),
-}
-_OBS_IDX = np.array([L.O_E, L.O_E + 1, L.O_DE, L.O_DE + 1, L.O_QM, L.O_QM + 1, L.O_DQM, L.O_DQM + 1,
-                     L.O_QD, L.O_QD + 1, L.O_DQD, L.O_DQD + 1, L.O_SIN, L.O_COS])
-RESET_MODES = ("identical", "continuous")
-_INFO_PAIRS = (
-    ("q", L.O_Q), ("dq", L.O_DQ), ("q_meas", L.O_QM), ("dq_meas", L.O_DQM), ("q_d", L.O_QD),
-    ("dq_d", L.O_DQD), ("e", L.O_E), ("de", L.O_DE), ("r", L.O_R), ("x", L.O_X), ("x_d", L.O_XD),
-    ("tau_fb", L.O_TFB), ("tau_ff", L.O_TFF), ("tau", L.O_TAU), ("d_hat", L.O_DHAT), ("tau_d", L.O_TD),
-    ("tau_ext", L.O_TEXT),
-)
-
-
-def _coerce(value: Any, cls: type, name: str, true_default: Any = None):
-    if value is None:
-        return cls()
-    if isinstance(value, cls):
-        return value
-    if isinstance(value, dict):
-        try:
-            return cls(**value)
-        except TypeError as exc:
-            raise TypeError(f"bad {name} settings {value!r}: {exc}") from exc
-    raise TypeError(f"{name} must be a {cls.__name__}, a dict or None, got {type(value).__name__}")
-
-
-def _limit_pair(value: Any, name: str) -> np.ndarray:
-    a = np.asarray(value, dtype=np.float64)
-    if a.shape == ():
-        a = np.array([a, a])
-    if a.shape != (2,) or np.any(np.isnan(a)) or np.any(a <= 0):
-        raise ValueError(f"{name} must be a positive scalar or pair (N m), got {value!r}")
-    return a
 
 
 class TwoLinkDOBEnv(gym.Env):
@@ -166,124 +121,41 @@ class TwoLinkDOBEnv(gym.Env):
         max_joint_error_rad: divergence bound on ``|q_d - q|`` (rad), default 1.
         max_joint_velocity_rad_s: divergence bound on ``|dq|`` (rad/s), default 50.
         divergence_penalty: extra negative reward on a diverging step, default 1e4.
-        record: keep the trial's time series (needed for ``trial_metrics``), default True.
+        record: keep the trial's time series (``trial_series()``, rendering), default True.
         render_mode: ``None`` or ``"rgb_array"``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
-    def __init__(
-        self,
-        time_law: str = "smooth",
-        period_s: float = 2.0,
-        radius_m: float = 0.25,
-        centre_m: tuple[float, float] = (0.4, 0.4),
-        direction: int = 1,
-        params: ArmParams | dict | None = None,
-        dob: bool | DOBConfig | dict = True,
-        gains: FeedbackGains | dict | None = None,
-        scenario: Any = "nominal",
-        scenario_params: dict[str, dict[str, Any]] | None = None,
-        sim_dt: float = 1e-3,
-        frame_skip: int = 1,
-        rk4_substeps: int = 1,
-        reset_mode: str = "identical",
-        action_limit_nm: Any = 100.0,
-        torque_limit_nm: Any = None,
-        max_joint_error_rad: float = 1.0,
-        max_joint_velocity_rad_s: float = 50.0,
-        divergence_penalty: float = 1e4,
-        record: bool = True,
-        render_mode: str | None = None,
-    ) -> None:
+    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
         super().__init__()
-        self.task = CircleTask(centre_m=centre_m, radius_m=radius_m, period_s=period_s,
-                               direction=direction, time_law=time_law)
-        self.params = _coerce(params, ArmParams, "params")
-        if isinstance(dob, bool):
-            dob = DOBConfig(enabled=dob)
-        self.dob_config: DOBConfig = _coerce(dob, DOBConfig, "dob")
-        self.gains: FeedbackGains = _coerce(gains, FeedbackGains, "gains")
-        self.scenario: Scenario = make_scenario(scenario, scenario_params)
-        if not (isinstance(sim_dt, (float, int)) and math.isfinite(sim_dt) and sim_dt > 0):
-            raise ValueError(f"sim_dt must be a positive number of seconds, got {sim_dt!r}")
-        n = round(self.task.period_s / sim_dt)
-        if n < 1 or abs(n * sim_dt - self.task.period_s) > 1e-9 * self.task.period_s:
-            raise ValueError(f"period_s {self.task.period_s} must be a whole number of sim_dt {sim_dt}")
-        if not (isinstance(frame_skip, (int, np.integer)) and frame_skip >= 1 and n % frame_skip == 0):
-            raise ValueError(f"frame_skip must be a positive integer dividing T/sim_dt = {n}, got {frame_skip!r}")
-        if not (isinstance(rk4_substeps, (int, np.integer)) and rk4_substeps >= 1):
-            raise ValueError(f"rk4_substeps must be a positive integer, got {rk4_substeps!r}")
-        if reset_mode not in RESET_MODES:
-            raise ValueError(f"unknown reset_mode {reset_mode!r}; valid: {list(RESET_MODES)}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}")
-        for name, v in (("max_joint_error_rad", max_joint_error_rad),
-                        ("max_joint_velocity_rad_s", max_joint_velocity_rad_s)):
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be positive and finite, got {v!r}")
-        if not (math.isfinite(divergence_penalty) and divergence_penalty >= 0):
-            raise ValueError(f"divergence_penalty must be non-negative, got {divergence_penalty!r}")
-        self.task.check_reachable(self.params)
-        self.sim_dt = float(sim_dt)
-        self.n_steps = int(n)
-        self.frame_skip = int(frame_skip)
-        self.rk4_substeps = int(rk4_substeps)
-        self.reset_mode = reset_mode
+        self.settings = st = SimSettings.build(**kwargs)
         self.render_mode = render_mode
-        self.record = bool(record)
-        self.divergence_penalty = float(divergence_penalty)
-        self.action_limit_nm = _limit_pair(action_limit_nm, "action_limit_nm")
-        self.torque_limit_nm = None if torque_limit_nm is None else _limit_pair(torque_limit_nm, "torque_limit_nm")
-        self.max_joint_error_rad = float(max_joint_error_rad)
-        self.max_joint_velocity_rad_s = float(max_joint_velocity_rad_s)
-
-        self.action_space = spaces.Box(-self.action_limit_nm, self.action_limit_nm, (2,), np.float64)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (14,), np.float64)
-
-        # reference table for samples k = 0..N (exact IK / J^-1 / Jdot)
-        t = np.arange(self.n_steps + 1) * self.sim_dt
-        q_d, dq_d, self.ddq_d = self.task.joint(self.params, t)
-        x_d, dx_d, _ = self.task.cartesian(t)
-        self.times_s = t
-        self._ref = np.ascontiguousarray(np.concatenate([q_d, dq_d, x_d, dx_d], axis=1))
-
-        # packed filters: Q, Q Pn^-1 (Tustin, eq. 48), velocity estimator (set per trial)
-        q_f, qpn_f = design_dob(self.dob_config, self.sim_dt)
-        self._q_filters = q_f
-        self._filt = np.zeros((3, 2, 9))
-        self._filt[0] = [f.packed() for f in q_f]
-        self._filt[1] = [f.packed() for f in qpn_f]
-        self._est_cutoff_hz: float | None = None
-
-        tmax = np.full(2, np.inf) if self.torque_limit_nm is None else self.torque_limit_nm
-        self._cfg = np.zeros(L.NC)
-        self._cfg[L.C_KP:L.C_KP + 2] = self.gains.kp
-        self._cfg[L.C_KV:L.C_KV + 2] = self.gains.kv
-        self._cfg[L.C_MN:L.C_MN + 2] = self.dob_config.nominal_inertia
-        self._cfg[L.C_BN:L.C_BN + 2] = self.dob_config.nominal_damping
-        self._cfg[L.C_TMAX:L.C_TMAX + 2] = tmax
-        self._cfg[L.C_DT] = self.sim_dt
-        self._cfg[L.C_RK4] = self.rk4_substeps
-        self._cfg[L.C_DOB] = 1.0 if self.dob_config.enabled else 0.0
-        self._cfg[L.C_MAXERR] = self.max_joint_error_rad
-        self._cfg[L.C_MAXVEL] = self.max_joint_velocity_rad_s
-        self._cfg[L.C_PERIOD] = self.task.period_s
-
-        self._state = np.zeros((1, L.NS))
-        self._out = np.zeros((1, L.NO))
-        self._rec = np.zeros((1, self.n_steps + 1 if self.record else 1, L.NR))
-        self._dist = np.zeros((1, self.n_steps + 1, L.ND))
-        self._pv = np.zeros((1, len(self.params.to_vector())))
-        self._tau_ff = np.zeros((1, 2))
-        self._status = np.zeros(1, dtype=np.int64)
+        self.sim = BatchSim(st, 1)
+        self.action_space = spaces.Box(-st.action_limit_nm, st.action_limit_nm, (2,), np.float64)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float64)
         self._scenario_constants: list[dict[str, Any]] | None = None
-        self.realisation = None
         self.trial_index = -1
         self._needs_reset = True
         self._started = False
-        self._ff_sat_steps = 0
-        self._agent_steps = 0
+
+    # convenient read-only views of the settings
+    task = property(lambda self: self.settings.task, doc="The :class:`CircleTask`.")
+    params = property(lambda self: self.settings.params, doc="Nominal (pre-scenario) :class:`ArmParams`.")
+    dob_config = property(lambda self: self.settings.dob, doc="The :class:`DOBConfig`.")
+    gains = property(lambda self: self.settings.gains, doc="The :class:`FeedbackGains`.")
+    scenario = property(lambda self: self.settings.scenario, doc="The :class:`Scenario`.")
+    sim_dt = property(lambda self: self.settings.sim_dt, doc="Simulation step (s).")
+    n_steps = property(lambda self: self.settings.n_steps, doc="Simulation steps per trial.")
+    frame_skip = property(lambda self: self.settings.frame_skip, doc="Simulation steps per agent step.")
+    reset_mode = property(lambda self: self.settings.reset_mode, doc="``identical`` or ``continuous``.")
+    record = property(lambda self: self.settings.record, doc="Whether trial series are kept.")
+    steps_per_trial = property(lambda self: self.settings.steps_per_trial, doc="Agent steps per trial.")
+    control_dt = property(lambda self: self.settings.control_dt, doc="Agent step (s).")
+    realisation = property(lambda self: self.sim.realisations[0], doc="The current trial's drawn plant.")
+    times_s = property(lambda self: self.sim.times_s, doc="Sample times of a trial, (N+1,) s.")
 
     # ------------------------------------------------------------------ reset
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -297,38 +169,15 @@ class TwoLinkDOBEnv(gym.Env):
             self.trial_index = 0
         else:
             self.trial_index += 1
-        ctx = TrialContext(self.params, self.task.period_s, self.sim_dt, self.n_steps)
-        real = self.scenario.realise(self._scenario_constants, self.np_random, ctx)
-        self.realisation = real
-        self._pv[0] = real.params.to_vector()
-        self._dist[0, :self.n_steps, L.D_TEXT:L.D_TEXT + 2] = real.tau_ext
-        self._dist[0, self.n_steps, L.D_TEXT:L.D_TEXT + 2] = 0.0
-        self._dist[0, :, L.D_NOISE:L.D_NOISE + 2] = real.q_noise
-        if real.velocity_cutoff_hz != self._est_cutoff_hz or fresh:
-            self._set_estimator(real.velocity_cutoff_hz)
-
+        real = self.sim.draw(0, self._scenario_constants, self.np_random)
         continuing = (self.reset_mode == "continuous" and not fresh and self._started
-                      and self._status[0] == L.STATUS_OK)
-        s = self._state[0]
-        if continuing:
-            s[L.S_K] = 0.0
-        else:
-            self._rest_state(s, real)
-        self._status[0] = L.STATUS_OK
+                      and self.sim.status[0] == L.STATUS_OK)
+        self.sim.start_trial(0, at_rest=not continuing)
         self._started = True
         self._needs_reset = False
-        self._ff_sat_steps = 0
-        self._agent_steps = 0
-        if self.record:
-            self._rec[0] = 0.0
-            self._rec[0, 0, L.R_EQ:L.R_EQ + 2] = self._ref[0, L.REF_Q:L.REF_Q + 2] - s[L.S_Q:L.S_Q + 2]
-            self._rec[0, 0, L.R_Q:L.R_Q + 2] = s[L.S_Q:L.S_Q + 2]
-            self._rec[0, 0, L.R_DQ:L.R_DQ + 2] = s[L.S_DQ:L.S_DQ + 2]
-        self._tau_ff[0] = 0.0
-        L.run_substeps(self._pv, self._state, self._tau_ff, self._ref, self._dist, self._filt, self._cfg,
-                       0, self._out, self._rec, False, self._status)
-        obs = self._out[0, _OBS_IDX]
-        info = self._info(self._out[0].copy(), np.zeros(2, dtype=bool), 0.0, False)
+        self.sim.refresh()
+        obs = self.sim.out[0, _OBS_IDX]
+        info = self._info(self.sim.out[0].copy(), np.zeros(2, dtype=bool), 0.0, False)
         info["scenario"] = self.scenario.name
         info["drawn"] = real.drawn
         info["steps_per_trial"] = self.steps_per_trial
@@ -336,32 +185,6 @@ class TwoLinkDOBEnv(gym.Env):
         info["period_s"] = self.task.period_s
         info["reset_mode"] = self.reset_mode
         return obs, info
-
-    def _set_estimator(self, cutoff_hz: float | None) -> None:
-        self._est_cutoff_hz = cutoff_hz
-        if cutoff_hz is None:
-            self._filt[2] = 0.0
-            self._cfg[L.C_EST] = 0.0
-        else:
-            if cutoff_hz >= 0.5 / self.sim_dt:
-                raise ValueError(f"velocity estimator cutoff {cutoff_hz} Hz must be below Nyquist {0.5 / self.sim_dt} Hz")
-            f = discretise(*dirty_derivative_tf(cutoff_hz), self.sim_dt).packed()
-            self._filt[2] = [f, f]
-            self._cfg[L.C_EST] = 1.0
-
-    def _rest_state(self, s: np.ndarray, real) -> None:
-        """Arm at rest at q_d(0); observer and estimator in the steady state that holds it."""
-        s[:] = 0.0
-        q0 = self._ref[0, L.REF_Q:L.REF_Q + 2]
-        s[L.S_Q:L.S_Q + 2] = q0
-        s[L.S_QM:L.S_QM + 2] = q0 + real.q_noise[0]
-        # holding torque at rest: M ddq + v + f + g = tau + tau_ext with dq = ddq = 0
-        tau0 = gravity(real.params, q0) + friction(real.params, np.zeros(2)) - real.tau_ext[0]
-        for j in range(2):
-            s[L.S_XQ + 2 * j:L.S_XQ + 2 * j + 2] = self._q_filters[j].steady_state(tau0[j])
-            if self._cfg[L.C_EST]:
-                A, B = self._filt[2, j, :4].reshape(2, 2), self._filt[2, j, 4:6]
-                s[L.S_XV + 2 * j:L.S_XV + 2 * j + 2] = np.linalg.solve(np.eye(2) - A, B * s[L.S_QM + j])
 
     # ------------------------------------------------------------------- step
     def step(self, action: Any):
@@ -374,54 +197,42 @@ class TwoLinkDOBEnv(gym.Env):
         a0, a1 = float(a[0]), float(a[1])
         if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite, got {[a0, a1]}")
-        lim = self.action_limit_nm
+        sim = self.sim
+        lim = self.settings.action_limit_nm
         sat = np.array([abs(a0) > lim[0], abs(a1) > lim[1]])
         if sat[0] or sat[1]:
-            self._ff_sat_steps += 1
+            sim.ff_sat_steps[0] += 1
             a0 = min(max(a0, -lim[0]), lim[0])
             a1 = min(max(a1, -lim[1]), lim[1])
-        ff = self._tau_ff[0]
+        ff = sim.tau_ff[0]
         ff[0] = a0
         ff[1] = a1
-        L.run_substeps(self._pv, self._state, self._tau_ff, self._ref, self._dist, self._filt, self._cfg,
-                       self.frame_skip, self._out, self._rec, self.record, self._status)
-        self._agent_steps += 1
-        o = self._out[0].copy()
-        status = int(self._status[0])
+        sim.step(self.frame_skip)
+        o = sim.out[0].copy()
+        status = int(sim.status[0])
         diverged = status != L.STATUS_OK
-        reward = float(o[L.O_REW])
-        tracking = reward
-        if diverged:
-            reward -= self.divergence_penalty
-        k = int(self._state[0, L.S_K])
-        truncated = (k >= self.n_steps) and not diverged
+        tracking = float(o[L.O_REW])
+        reward = tracking - self.settings.divergence_penalty if diverged else tracking
+        truncated = (int(sim.state[0, L.S_K]) >= self.n_steps) and not diverged
         obs = o[_OBS_IDX]
         info = self._info(o, sat, tracking, diverged)
         if diverged:
             info["divergence_reason"] = "non-finite state" if status == L.STATUS_NONFINITE else "state beyond bounds"
         if diverged or truncated:
             self._needs_reset = True
-            if self.record:
-                info["trial_metrics"] = self._trial_metrics(k, diverged)
+            info["trial_metrics"] = sim.metrics(0)
         return obs, reward, diverged, truncated, info
 
     def _info(self, o: np.ndarray, ff_sat: np.ndarray, tracking: float, diverged: bool) -> dict[str, Any]:
-        k = int(self._state[0, L.S_K])
+        k = int(self.sim.state[0, L.S_K])
         info: dict[str, Any] = {"time_s": k * self.sim_dt, "step": k, "trial": self.trial_index}
-        for name, i in _INFO_PAIRS:
+        for name, i in INFO_PAIRS:
             info[name] = o[i:i + 2]
         info["ff_saturated"] = ff_sat
         info["torque_saturated_steps"] = int(o[L.O_TSAT])
         info["reward_terms"] = {"tracking": tracking}
         info["diverged"] = diverged
         return info
-
-    def _trial_metrics(self, k: int, diverged: bool) -> dict[str, Any]:
-        r = self._rec[0, 1:k + 1]
-        return trial_metrics(
-            r[:, L.R_EX:L.R_EX + 2], r[:, L.R_EQ:L.R_EQ + 2], r[:, L.R_TAU:L.R_TAU + 2],
-            r[:, L.R_TSAT], ff_saturated_steps=self._ff_sat_steps, diverged=diverged,
-        )
 
     # --------------------------------------------------------------- extras
     def trial_series(self) -> dict[str, np.ndarray]:
@@ -430,35 +241,14 @@ class TwoLinkDOBEnv(gym.Env):
         Row ``i`` is sample ``t_i = i * sim_dt``; torques in row ``i`` are those applied over
         ``[t_{i-1}, t_i]`` (row 0: zeros). Keys: ``time_s``, ``x_err`` (m), ``dx_err`` (m/s),
         ``e_true`` (rad), ``q``, ``dq``, ``x_d``, ``tau``, ``tau_ff``, ``tau_fb``, ``d_hat``, ``tau_d``
-        (N m), ``torque_saturated``.
+        (N m), ``torque_saturated``. Needs ``record=True``.
         """
-        if not self.record:
-            raise RuntimeError("trial_series() needs record=True")
-        k = int(self._state[0, L.S_K])
-        r = self._rec[0, :k + 1]
-        cols = {"x_err": L.R_EX, "dx_err": L.R_DEX, "e_true": L.R_EQ, "tau": L.R_TAU, "tau_ff": L.R_TFF,
-                "tau_fb": L.R_TFB, "d_hat": L.R_DHAT, "tau_d": L.R_TD, "q": L.R_Q, "dq": L.R_DQ}
-        out = {"time_s": self.times_s[:k + 1].copy(), "x_d": self._ref[:k + 1, L.REF_X:L.REF_X + 2].copy()}
-        out.update({name: r[:, c:c + 2].copy() for name, c in cols.items()})
-        out["torque_saturated"] = r[:, L.R_TSAT] != 0
-        return out
+        return self.sim.series(0)
 
     @property
     def reference(self) -> dict[str, np.ndarray]:
         """The trial's reference at samples ``t_k = k sim_dt``, k = 0..N: ``q_d``, ``dq_d``, ``ddq_d``, ``x_d``, ``dx_d``."""
-        r = self._ref
-        return {"time_s": self.times_s.copy(), "q_d": r[:, 0:2].copy(), "dq_d": r[:, 2:4].copy(),
-                "ddq_d": self.ddq_d.copy(), "x_d": r[:, 4:6].copy(), "dx_d": r[:, 6:8].copy()}
-
-    @property
-    def steps_per_trial(self) -> int:
-        """Agent steps per trial (``T / (sim_dt * frame_skip)``)."""
-        return self.n_steps // self.frame_skip
-
-    @property
-    def control_dt(self) -> float:
-        """Agent step (s)."""
-        return self.sim_dt * self.frame_skip
+        return self.sim.reference()
 
     def render(self):
         """Return an RGB frame (``render_mode="rgb_array"``) of arm, desired circle and traced path."""
@@ -466,31 +256,21 @@ class TwoLinkDOBEnv(gym.Env):
             gym.logger.warn("render() called without render_mode; pass render_mode='rgb_array'")
             return None
         p = self.realisation.params if self.realisation is not None else self.params
-        q = self._state[0, L.S_Q:L.S_Q + 2]
+        s = self.sim.state[0]
+        q = s[L.S_Q:L.S_Q + 2]
         elbow = np.array([p.l1 * math.cos(q[0]), p.l1 * math.sin(q[0])])
         tip = np.array(_fk(p.to_vector(), q[0], q[1]))
         joints = np.stack([np.zeros(2), elbow, tip])
-        k = int(self._state[0, L.S_K])
-        if self.record:
-            traced = self._rec[0, :k + 1, L.R_EX:L.R_EX + 2] + self._ref[:k + 1, L.REF_X:L.REF_X + 2]
-            traced[0] = forward_kinematics(p, self._rec[0, 0, L.R_Q:L.R_Q + 2])
+        k = int(s[L.S_K])
+        ref_x = self.sim.ref[:, L.REF_X:L.REF_X + 2]
+        if self.sim.record:
+            rec = self.sim.rec[0]
+            traced = rec[:k + 1, L.R_EX:L.R_EX + 2] + ref_x[:k + 1]
+            traced[0] = forward_kinematics(p, rec[0, L.R_Q:L.R_Q + 2])
         else:
             traced = tip[None, :]
-        return draw_frame(joints, self._ref[:, L.REF_X:L.REF_X + 2], traced)
+        return draw_frame(joints, ref_x, traced)
 
     def config(self) -> dict[str, Any]:
         """The environment's settings as a JSON-serialisable dict."""
-        return {
-            "time_law": self.task.time_law, "period_s": self.task.period_s, "radius_m": self.task.radius_m,
-            "centre_m": list(self.task.centre_m), "direction": self.task.direction,
-            "params": self.params.to_dict(),
-            "dob": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(self.dob_config).items()},
-            "gains": {"kp": list(self.gains.kp), "kv": list(self.gains.kv)},
-            "scenario": self.scenario.name, "scenario_params": self.scenario.to_dict(),
-            "sim_dt": self.sim_dt, "frame_skip": self.frame_skip, "rk4_substeps": self.rk4_substeps,
-            "reset_mode": self.reset_mode, "action_limit_nm": self.action_limit_nm.tolist(),
-            "torque_limit_nm": None if self.torque_limit_nm is None else self.torque_limit_nm.tolist(),
-            "max_joint_error_rad": self.max_joint_error_rad,
-            "max_joint_velocity_rad_s": self.max_joint_velocity_rad_s,
-            "divergence_penalty": self.divergence_penalty, "record": self.record,
-        }
+        return self.settings.to_dict()

@@ -1,0 +1,362 @@
+"""Validated settings and the batched closed-loop simulator shared by the single and vector envs.
+
+:class:`SimSettings` holds every choice of an environment (task, arm, observer, gains, scenario,
+rates, limits) and validates it once. :class:`BatchSim` is the thin state of ``B`` arms around the
+compiled kernel :func:`dolc_gym.loop.run_substeps`: the single environment is a batch of one, the
+vector environment a batch of ``num_envs`` — one physics, one loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from . import loop as L
+from .control import DOBConfig, FeedbackGains, design_dob, dirty_derivative_tf, discretise
+from .metrics import metrics_from_sums, trial_metrics
+from .physics import ArmParams, friction, gravity
+from .scenarios import Realisation, Scenario, TrialContext, make_scenario
+from .task import CircleTask
+
+__all__ = ["SimSettings", "BatchSim", "RESET_MODES", "OBS_SLICES", "OBS_DIM"]
+
+RESET_MODES = ("identical", "continuous")
+
+#: Named slices of the observation vector.
+OBS_SLICES = {
+    "e": slice(0, 2),
+    "de": slice(2, 4),
+    "q": slice(4, 6),
+    "dq": slice(6, 8),
+    "q_d": slice(8, 10),
+    "dq_d": slice(10, 12),
+    "phase": slice(12, 14),
+}
+OBS_DIM = 14
+_OBS_IDX = np.array([L.O_E, L.O_E + 1, L.O_DE, L.O_DE + 1, L.O_QM, L.O_QM + 1, L.O_DQM, L.O_DQM + 1,
+                     L.O_QD, L.O_QD + 1, L.O_DQD, L.O_DQD + 1, L.O_SIN, L.O_COS])
+#: Per-step info entries (name, offset in the kernel's out row), each a per-joint pair.
+INFO_PAIRS = (
+    ("q", L.O_Q), ("dq", L.O_DQ), ("q_meas", L.O_QM), ("dq_meas", L.O_DQM), ("q_d", L.O_QD),
+    ("dq_d", L.O_DQD), ("e", L.O_E), ("de", L.O_DE), ("r", L.O_R), ("x", L.O_X), ("x_d", L.O_XD),
+    ("tau_fb", L.O_TFB), ("tau_ff", L.O_TFF), ("tau", L.O_TAU), ("d_hat", L.O_DHAT), ("tau_d", L.O_TD),
+    ("tau_ext", L.O_TEXT),
+)
+#: Batch size from which the kernel runs threaded.
+PARALLEL_MIN_BATCH = 64
+
+
+def _coerce(value: Any, cls: type, name: str):
+    if value is None:
+        return cls()
+    if isinstance(value, cls):
+        return value
+    if isinstance(value, dict):
+        try:
+            return cls(**value)
+        except TypeError as exc:
+            raise TypeError(f"bad {name} settings {value!r}: {exc}") from exc
+    raise TypeError(f"{name} must be a {cls.__name__}, a dict or None, got {type(value).__name__}")
+
+
+def _limit_pair(value: Any, name: str) -> np.ndarray:
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape == ():
+        a = np.array([a, a])
+    if a.shape != (2,) or np.any(np.isnan(a)) or np.any(a <= 0):
+        raise ValueError(f"{name} must be a positive scalar or pair (N m), got {value!r}")
+    return a
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Every setting of a dolc_gym environment, validated (see :class:`dolc_gym.envs.TwoLinkDOBEnv`)."""
+
+    task: CircleTask
+    params: ArmParams
+    dob: DOBConfig
+    gains: FeedbackGains
+    scenario: Scenario
+    sim_dt: float
+    n_steps: int
+    frame_skip: int
+    rk4_substeps: int
+    reset_mode: str
+    action_limit_nm: np.ndarray = field(repr=False)
+    torque_limit_nm: np.ndarray | None
+    max_joint_error_rad: float
+    max_joint_velocity_rad_s: float
+    divergence_penalty: float
+    record: bool
+
+    @classmethod
+    def build(
+        cls,
+        time_law: str = "smooth",
+        period_s: float = 2.0,
+        radius_m: float = 0.25,
+        centre_m: tuple[float, float] = (0.4, 0.4),
+        direction: int = 1,
+        params: ArmParams | dict | None = None,
+        dob: bool | DOBConfig | dict = True,
+        gains: FeedbackGains | dict | None = None,
+        scenario: Any = "nominal",
+        scenario_params: dict[str, dict[str, Any]] | None = None,
+        sim_dt: float = 1e-3,
+        frame_skip: int = 1,
+        rk4_substeps: int = 1,
+        reset_mode: str = "identical",
+        action_limit_nm: Any = 100.0,
+        torque_limit_nm: Any = None,
+        max_joint_error_rad: float = 1.0,
+        max_joint_velocity_rad_s: float = 50.0,
+        divergence_penalty: float = 1e4,
+        record: bool = True,
+    ) -> "SimSettings":
+        """Validate the keyword arguments of the environments; raises on any bad value."""
+        task = CircleTask(centre_m=centre_m, radius_m=radius_m, period_s=period_s, direction=direction,
+                          time_law=time_law)
+        params = _coerce(params, ArmParams, "params")
+        if isinstance(dob, bool):
+            dob = DOBConfig(enabled=dob)
+        dob = _coerce(dob, DOBConfig, "dob")
+        gains = _coerce(gains, FeedbackGains, "gains")
+        scen = make_scenario(scenario, scenario_params)
+        if isinstance(sim_dt, bool) or not (isinstance(sim_dt, (float, int)) and math.isfinite(sim_dt) and sim_dt > 0):
+            raise ValueError(f"sim_dt must be a positive number of seconds, got {sim_dt!r}")
+        n = round(task.period_s / sim_dt)
+        if n < 1 or abs(n * sim_dt - task.period_s) > 1e-9 * task.period_s:
+            raise ValueError(f"period_s {task.period_s} must be a whole number of sim_dt {sim_dt}")
+        if not (isinstance(frame_skip, (int, np.integer)) and frame_skip >= 1 and n % frame_skip == 0):
+            raise ValueError(f"frame_skip must be a positive integer dividing T/sim_dt = {n}, got {frame_skip!r}")
+        if not (isinstance(rk4_substeps, (int, np.integer)) and rk4_substeps >= 1):
+            raise ValueError(f"rk4_substeps must be a positive integer, got {rk4_substeps!r}")
+        if reset_mode not in RESET_MODES:
+            raise ValueError(f"unknown reset_mode {reset_mode!r}; valid: {list(RESET_MODES)}")
+        for name, v in (("max_joint_error_rad", max_joint_error_rad),
+                        ("max_joint_velocity_rad_s", max_joint_velocity_rad_s)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be positive and finite, got {v!r}")
+        if not (math.isfinite(divergence_penalty) and divergence_penalty >= 0):
+            raise ValueError(f"divergence_penalty must be non-negative, got {divergence_penalty!r}")
+        task.check_reachable(params)
+        return cls(
+            task=task, params=params, dob=dob, gains=gains, scenario=scen, sim_dt=float(sim_dt), n_steps=int(n),
+            frame_skip=int(frame_skip), rk4_substeps=int(rk4_substeps), reset_mode=reset_mode,
+            action_limit_nm=_limit_pair(action_limit_nm, "action_limit_nm"),
+            torque_limit_nm=None if torque_limit_nm is None else _limit_pair(torque_limit_nm, "torque_limit_nm"),
+            max_joint_error_rad=float(max_joint_error_rad), max_joint_velocity_rad_s=float(max_joint_velocity_rad_s),
+            divergence_penalty=float(divergence_penalty), record=bool(record),
+        )
+
+    @property
+    def steps_per_trial(self) -> int:
+        """Agent steps per trial."""
+        return self.n_steps // self.frame_skip
+
+    @property
+    def control_dt(self) -> float:
+        """Agent step (s)."""
+        return self.sim_dt * self.frame_skip
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable form (the keyword arguments that rebuild it)."""
+        return {
+            "time_law": self.task.time_law, "period_s": self.task.period_s, "radius_m": self.task.radius_m,
+            "centre_m": list(self.task.centre_m), "direction": self.task.direction,
+            "params": self.params.to_dict(),
+            "dob": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(self.dob).items()},
+            "gains": {"kp": list(self.gains.kp), "kv": list(self.gains.kv)},
+            "scenario": self.scenario.name, "scenario_params": self.scenario.to_dict(),
+            "sim_dt": self.sim_dt, "frame_skip": self.frame_skip, "rk4_substeps": self.rk4_substeps,
+            "reset_mode": self.reset_mode, "action_limit_nm": self.action_limit_nm.tolist(),
+            "torque_limit_nm": None if self.torque_limit_nm is None else self.torque_limit_nm.tolist(),
+            "max_joint_error_rad": self.max_joint_error_rad,
+            "max_joint_velocity_rad_s": self.max_joint_velocity_rad_s,
+            "divergence_penalty": self.divergence_penalty, "record": self.record,
+        }
+
+
+class BatchSim:
+    """State of ``num`` arms of one :class:`SimSettings`, stepped together by the compiled kernel.
+
+    Args:
+        settings: the validated settings (shared by all arms).
+        num: batch size.
+        params: per-arm nominal parameters (before the scenario), default ``settings.params`` for all.
+        record: keep every arm's trial time series (memory ``num * (N+1) * 21`` floats).
+    """
+
+    def __init__(self, settings: SimSettings, num: int = 1, params: Sequence[ArmParams] | None = None,
+                 record: bool | None = None) -> None:
+        st = settings
+        self.settings = st
+        self.num = int(num)
+        if self.num < 1:
+            raise ValueError(f"batch size must be >= 1, got {num!r}")
+        if params is None:
+            params = [st.params] * self.num
+        params = list(params)
+        if len(params) != self.num or not all(isinstance(p, ArmParams) for p in params):
+            raise ValueError(f"params must be {self.num} ArmParams, got {len(params)} items")
+        for p in params:
+            st.task.check_reachable(p)
+        self.base_params = params
+        self.record = st.record if record is None else bool(record)
+        n = st.n_steps
+        t = np.arange(n + 1) * st.sim_dt
+        self.times_s = t
+        # the reference depends only on the link lengths, shared by the batch
+        if any((p.l1, p.l2) != (params[0].l1, params[0].l2) for p in params):
+            raise ValueError("all arms of a batch must share the link lengths l1, l2 (one reference)")
+        q_d, dq_d, self.ddq_d = st.task.joint(params[0], t)
+        x_d, dx_d, _ = st.task.cartesian(t)
+        self.ref = np.ascontiguousarray(np.concatenate([q_d, dq_d, x_d, dx_d], axis=1))
+        q_f, qpn_f = design_dob(st.dob, st.sim_dt)
+        self.q_filters = q_f
+        self.filt = np.zeros((3, 2, 9))
+        self.filt[0] = [f.packed() for f in q_f]
+        self.filt[1] = [f.packed() for f in qpn_f]
+        self.est_cutoff_hz: float | None = None
+        tmax = np.full(2, np.inf) if st.torque_limit_nm is None else st.torque_limit_nm
+        cfg = np.zeros(L.NC)
+        cfg[L.C_KP:L.C_KP + 2] = st.gains.kp
+        cfg[L.C_KV:L.C_KV + 2] = st.gains.kv
+        cfg[L.C_MN:L.C_MN + 2] = st.dob.nominal_inertia
+        cfg[L.C_BN:L.C_BN + 2] = st.dob.nominal_damping
+        cfg[L.C_TMAX:L.C_TMAX + 2] = tmax
+        cfg[L.C_DT] = st.sim_dt
+        cfg[L.C_RK4] = st.rk4_substeps
+        cfg[L.C_DOB] = 1.0 if st.dob.enabled else 0.0
+        cfg[L.C_MAXERR] = st.max_joint_error_rad
+        cfg[L.C_MAXVEL] = st.max_joint_velocity_rad_s
+        cfg[L.C_PERIOD] = st.task.period_s
+        self.cfg = cfg
+        B = self.num
+        self.state = np.zeros((B, L.NS))
+        self.out = np.zeros((B, L.NO))
+        self.rec = np.zeros((B, n + 1, L.NR)) if self.record else np.zeros((1, 1, L.NR))
+        self.dist = (np.zeros((B, n + 1, L.ND)) if st.scenario.time_varying else np.zeros((1, 1, L.ND)))
+        self.pv = np.stack([p.to_vector() for p in params])
+        self.tau_ff = np.zeros((B, 2))
+        self.status = np.zeros(B, dtype=np.int64)
+        self.ff_sat_steps = np.zeros(B, dtype=np.int64)
+        self.realisations: list[Realisation | None] = [None] * B
+        self._kernel = L.run_substeps_parallel if B >= PARALLEL_MIN_BATCH else L.run_substeps
+
+    # ------------------------------------------------------------------ trials
+    def draw(self, b: int, constants: list[dict[str, Any]], rng: np.random.Generator) -> Realisation:
+        """Draw arm ``b``'s next trial from ``rng`` and load it into the batch arrays."""
+        st = self.settings
+        ctx = TrialContext(self.base_params[b], st.task.period_s, st.sim_dt, st.n_steps)
+        real = st.scenario.realise(constants, rng, ctx)
+        self.realisations[b] = real
+        self.pv[b] = real.params.to_vector()
+        if st.scenario.time_varying:
+            self.dist[b, :st.n_steps, L.D_TEXT:L.D_TEXT + 2] = real.tau_ext
+            self.dist[b, st.n_steps, L.D_TEXT:L.D_TEXT + 2] = 0.0
+            self.dist[b, :, L.D_NOISE:L.D_NOISE + 2] = real.q_noise
+        if real.velocity_cutoff_hz != self.est_cutoff_hz:
+            self._set_estimator(real.velocity_cutoff_hz)
+        return real
+
+    def _set_estimator(self, cutoff_hz: float | None) -> None:
+        self.est_cutoff_hz = cutoff_hz
+        if cutoff_hz is None:
+            self.filt[2] = 0.0
+            self.cfg[L.C_EST] = 0.0
+        else:
+            if cutoff_hz >= 0.5 / self.settings.sim_dt:
+                raise ValueError(f"velocity estimator cutoff {cutoff_hz} Hz must be below Nyquist "
+                                 f"{0.5 / self.settings.sim_dt} Hz")
+            f = discretise(*dirty_derivative_tf(cutoff_hz), self.settings.sim_dt).packed()
+            self.filt[2] = [f, f]
+            self.cfg[L.C_EST] = 1.0
+
+    def start_trial(self, b: int, at_rest: bool) -> None:
+        """Begin arm ``b``'s trial: at rest at ``q_d(0)`` (observer holding it) or continuing."""
+        s = self.state[b]
+        real = self.realisations[b]
+        if at_rest:
+            s[:] = 0.0
+            q0 = self.ref[0, L.REF_Q:L.REF_Q + 2]
+            s[L.S_Q:L.S_Q + 2] = q0
+            s[L.S_QM:L.S_QM + 2] = q0 + real.q_noise[0]
+            # holding torque at rest: M ddq + v + f + g = tau + tau_ext with dq = ddq = 0
+            tau0 = gravity(real.params, q0) + friction(real.params, np.zeros(2)) - real.tau_ext[0]
+            for j in range(2):
+                s[L.S_XQ + 2 * j:L.S_XQ + 2 * j + 2] = self.q_filters[j].steady_state(tau0[j])
+                if self.cfg[L.C_EST]:
+                    A, B = self.filt[2, j, :4].reshape(2, 2), self.filt[2, j, 4:6]
+                    s[L.S_XV + 2 * j:L.S_XV + 2 * j + 2] = np.linalg.solve(np.eye(2) - A, B * s[L.S_QM + j])
+        else:
+            s[L.S_K] = 0.0
+            s[L.S_SEX2:L.S_N + 1] = 0.0
+        self.status[b] = L.STATUS_OK
+        self.ff_sat_steps[b] = 0
+        self.tau_ff[b] = 0.0
+        if self.record:
+            r = self.rec[b]
+            r[:] = 0.0
+            r[0, L.R_EQ:L.R_EQ + 2] = self.ref[0, L.REF_Q:L.REF_Q + 2] - s[L.S_Q:L.S_Q + 2]
+            r[0, L.R_Q:L.R_Q + 2] = s[L.S_Q:L.S_Q + 2]
+            r[0, L.R_DQ:L.R_DQ + 2] = s[L.S_DQ:L.S_DQ + 2]
+
+    def refresh(self) -> None:
+        """Recompute the outputs (observation, info) of the current state without stepping."""
+        self._kernel(self.pv, self.state, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, 0, self.out,
+                     self.rec, False, self.status)
+
+    # -------------------------------------------------------------------- step
+    def step(self, n_sub: int) -> None:
+        """Advance every running arm by ``n_sub`` simulation steps with the current ``tau_ff``."""
+        self._kernel(self.pv, self.state, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, n_sub, self.out,
+                     self.rec, self.record, self.status)
+
+    def observations(self) -> np.ndarray:
+        """Observation of every arm, ``(B, 14)`` (layout :data:`OBS_SLICES`)."""
+        return self.out[:, _OBS_IDX]
+
+    @property
+    def sample_index(self) -> np.ndarray:
+        """Simulation samples done in the current trial, per arm ``(B,)``."""
+        return self.state[:, L.S_K].astype(np.int64)
+
+    def metrics(self, b: int | slice | np.ndarray = slice(None)) -> dict[str, Any]:
+        """Trial metrics from the kernel's running sums, for one arm or a selection of arms."""
+        s = self.state[b]
+        return metrics_from_sums(
+            s[..., L.S_SEX2], s[..., L.S_SEX], s[..., L.S_MEX], s[..., L.S_SEQ2:L.S_SEQ2 + 2],
+            s[..., L.S_STAU2:L.S_STAU2 + 2], s[..., L.S_NSAT], s[..., L.S_N], self.ff_sat_steps[b],
+            self.status[b] != L.STATUS_OK,
+        )
+
+    def series_metrics(self, b: int) -> dict[str, Any]:
+        """Trial metrics of arm ``b`` recomputed from its recorded series (needs ``record``)."""
+        k = int(self.state[b, L.S_K])
+        r = self.rec[b, 1:k + 1]
+        return trial_metrics(r[:, L.R_EX:L.R_EX + 2], r[:, L.R_EQ:L.R_EQ + 2], r[:, L.R_TAU:L.R_TAU + 2],
+                             r[:, L.R_TSAT], ff_saturated_steps=int(self.ff_sat_steps[b]),
+                             diverged=bool(self.status[b] != L.STATUS_OK))
+
+    def series(self, b: int) -> dict[str, np.ndarray]:
+        """Recorded time series of arm ``b``'s current trial (see ``TwoLinkDOBEnv.trial_series``)."""
+        if not self.record:
+            raise RuntimeError("trial series need record=True")
+        k = int(self.state[b, L.S_K])
+        r = self.rec[b, :k + 1]
+        cols = {"x_err": L.R_EX, "dx_err": L.R_DEX, "e_true": L.R_EQ, "tau": L.R_TAU, "tau_ff": L.R_TFF,
+                "tau_fb": L.R_TFB, "d_hat": L.R_DHAT, "tau_d": L.R_TD, "q": L.R_Q, "dq": L.R_DQ}
+        out = {"time_s": self.times_s[:k + 1].copy(), "x_d": self.ref[:k + 1, L.REF_X:L.REF_X + 2].copy()}
+        out.update({name: r[:, c:c + 2].copy() for name, c in cols.items()})
+        out["torque_saturated"] = r[:, L.R_TSAT] != 0
+        return out
+
+    def reference(self) -> dict[str, np.ndarray]:
+        """The reference at samples ``t_k = k sim_dt``, k = 0..N."""
+        r = self.ref
+        return {"time_s": self.times_s.copy(), "q_d": r[:, 0:2].copy(), "dq_d": r[:, 2:4].copy(),
+                "ddq_d": self.ddq_d.copy(), "x_d": r[:, 4:6].copy(), "dx_d": r[:, 6:8].copy()}
