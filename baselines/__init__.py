@@ -1,6 +1,7 @@
 """Non-neural agents acting through the environment's feed-forward torque, and the rollout runner."""
 
 from .agent import Agent, CheckpointError
+from .oracle import OracleFeedforward
 from .rlc import RepetitiveLearningController
 from .runner import TrialLog, run_trials
 from .simple import NominalFeedforward, ZeroFeedforward
@@ -11,6 +12,7 @@ __all__ = [
     "RepetitiveLearningController",
     "ZeroFeedforward",
     "NominalFeedforward",
+    "OracleFeedforward",
     "run_trials",
     "TrialLog",
 ]

@@ -24,18 +24,28 @@ then ``tau = tau_ff + d_hat`` with ``d_hat = Q[tau] - (Q Pn^-1)[dq_d]``; requiri
 with the *same* discrete (Tustin) filters as the env (:func:`dolc_gym.control.design_dob`) and
 the same initial filter states: ``Q`` in the steady state of the holding torque at rest,
 ``tau0 = g(q0) + f(0) - tau_ext(0)``, and ``Q Pn^-1`` at zero (steady for ``dq = 0``), exactly as
-the env's reset, so at rest the oracle adds nothing spurious (``tau_ff(0) = 0`` up to rounding).
+the env's reset, so at rest the oracle adds nothing spurious: at the first sample of the
+rest-to-rest (smooth) law ``tau_id`` equals the holding torque and ``tau_ff(0) = 0`` to rounding
+with ``zoh="start"`` (~0.01 N m with ``"average"``, which already sees the motion starting).
 The DOB's algebraic loop through ``D_Q`` is consistent with this: ``tau = (tau_c + w - y) /
 (1 - D_Q)`` with ``tau_c = tau_ff`` gives back ``tau_id``. Without observer
 (``dob_config.enabled`` False), ``tau_ff = tau_id``.
 
-Measurement noise (``sensor_noise``): the oracle also knows the trial's noise ``q_noise`` and the
-velocity estimator, so it predicts the measurements the loop will see *under exact tracking*
-(``q_meas = q_d + noise``, ``dq_meas`` = the env's band-limited differentiator of ``q_meas``) and
-cancels their effect too: ``tau_ff = tau_id - tau_fb(e, de) - Q[tau_id] + (Q Pn^-1)[dq_meas]``
-with ``e = q_d - q_meas``, ``de = dq_d - dq_meas``. In the noise-free case these terms vanish and
-this is the formula above. The first sample's measurements are taken from the reset ``info``
-(``q_meas``, ``dq_meas``), which is what the loop uses at ``k = 0``.
+Measurement noise (``sensor_noise``), option ``compensate_measurements``: the oracle also knows the
+trial's noise ``q_noise`` and the velocity estimator, so it can predict the measurements the loop
+will see *under exact tracking* (``q_meas = q_d + noise``, ``dq_meas`` = the env's band-limited
+differentiator of ``q_meas``) and cancel the loop's response to them too::
+
+    tau_ff = tau_id - tau_fb(e, de) - Q[tau_id] + (Q Pn^-1)[dq_meas],  e = q_d - q_meas, de = dq_d - dq_meas
+
+(noise-free with exact velocity measurement, the extra terms vanish and this is the formula
+above). It is off by default: the observer differentiates the noise, and cancelling that response
+needs ``|tau_ff|`` up to ~220 N m, beyond the env's default action bound of +-100 N m, so the
+clipped result is worse (2-3 mm) than not compensating (~0.35 mm under the default
+``sensor_noise``); with ``action_limit_nm=1e4`` it tracks to ~1e-5 mm. By default the oracle uses
+the formula above with ``dq_meas = dq_d`` and leaves the noise response to the loop. In both cases
+the first sample's measurements are taken from the reset ``info`` (``q_meas``, ``dq_meas``), which
+is what the loop uses at ``k = 0``.
 
 Zero-order hold
 ---------------
@@ -47,11 +57,22 @@ no constant torque tracks exactly within a step. ``zoh`` chooses the value per s
 * ``"average"`` (default): the mean of ``tau_id`` over the step by Simpson's rule
   (``(tau(t_k) + 4 tau(t_k + dt/2) + tau(t_k+1)) / 6``). The constant torque that gives the same
   velocity change over the step as the continuous one is, to first order, the step average of the
-  required torque, so this leaves the smallest residual. Measured on the default env (smooth law,
-  DOB on, nominal), trial-1 Cartesian RMS error: start 1.9e-3 mm, midpoint 2.7e-5 mm,
-  average 2.4e-5 mm; with ``payload+coulomb+external``: 1.5e-3, 5.3e-4, 3.4e-4 mm (the steep
-  ``tanh`` Coulomb friction at start-up favours averaging). ``tau_ext`` is already held per step
-  by the env and enters unchanged. The small residual is left to the feedback and the observer.
+  required torque, so the velocity error does not build up; the remaining position drift is of
+  order ``dt^2``.
+
+Measured (trial-1 Cartesian RMS error, 2026-12, ``sim_dt`` = 1 ms, frame_skip 1):
+
+===============================================  ==========  ==========  ==========
+configuration                                      start       midpoint    average
+===============================================  ==========  ==========  ==========
+default (smooth law, DOB, nominal)                3.75e-3 mm  4.07e-4 mm  4.04e-4 mm
+``payload+coulomb+external``, DOB                 4.05e-3 mm  3.73e-4 mm  3.68e-4 mm
+===============================================  ==========  ==========  ==========
+
+The residual is the zero-order-hold discretisation error, not a model error: halving ``sim_dt``
+divides it by 2 for ``"start"`` and by 4 for ``"midpoint"``/``"average"``; more RK4 sub-steps do
+not change it. ``tau_ext`` is already held per step by the env and enters unchanged. The residual
+is left to the feedback and the observer.
 
 Being an oracle
 ---------------
@@ -73,9 +94,13 @@ stays close. Exactness holds only for ``frame_skip == 1``.
 ``reset_mode="continuous"``: when a reset continues the motion, the env keeps its observer and
 estimator states; the oracle carries its predicted end-of-trial filter states (driven by
 ``tau_id``, ``dq_meas`` and ``q_meas``) over likewise. Limits the oracle cannot beat: a start that
-does not match the reference (constant time law from rest), the action bounds (``tau_ff`` outside
-``+-action_limit_nm`` is clipped by the env; check ``trial_metrics["ff_saturated_steps"]``) and an
-actuator limit ``torque_limit_nm`` below ``|tau_id|``.
+does not match the reference (constant time law from rest: of order 1 mm in trial 1), the action bounds
+(``tau_ff`` outside ``+-action_limit_nm`` is clipped by the env; check
+``trial_metrics["ff_saturated_steps"]``) and an actuator limit ``torque_limit_nm`` below
+``|tau_id|``. Note that *without* observer ``tau_ff = tau_id`` reaches ~118 N m at joint 1 on the
+smooth law (gravity up to 88 N m plus inertia), beyond the default +-100 N m action bound: the
+clipped oracle then gets ~2.7 mm; use e.g. ``action_limit_nm=200`` for an unclipped bound. With
+the observer, ``(1 - Q)`` removes the slow part and ``|tau_ff|`` stays below ~45 N m.
 
 Checkpoints: the oracle learns nothing; it cannot be rebuilt by :meth:`Agent.load` since it needs
 the env.
@@ -92,7 +117,7 @@ from dolc_gym.physics import ArmParams, coriolis, friction, gravity, mass_matrix
 
 from .agent import Agent
 
-__all__ = ["OracleFeedforward", "ZOH_RULES", "inverse_dynamics"]
+__all__ = ["ZOH_RULES", "OracleFeedforward", "inverse_dynamics"]
 
 ZOH_RULES = ("start", "midpoint", "average")
 
@@ -128,14 +153,15 @@ class OracleFeedforward(Agent):
         zoh: value held over each simulation step: ``"average"`` (default), ``"midpoint"``, ``"start"``.
         params: model arm parameters; ``None`` (default) uses the trial's true ``realisation.params``.
             A wrong model here gives the control experiment of a mis-informed "oracle".
-        compensate_measurements: also cancel the predicted feedback and observer response to
-            measurement noise (default True; no effect without ``sensor_noise``).
+        compensate_measurements: also cancel the predicted feedback and observer response to the
+            trial's measurement noise and velocity estimator (default False; see the module docstring;
+            no effect without ``sensor_noise``).
     """
 
     name = "oracle_ff"
 
     def __init__(self, env, zoh: str = "average", params: ArmParams | dict | None = None,
-                 compensate_measurements: bool = True) -> None:
+                 compensate_measurements: bool = False) -> None:
         super().__init__()
         u = getattr(env, "unwrapped", env)
         if not (hasattr(u, "realisation") and hasattr(u, "reference") and hasattr(u, "dob_config")):
@@ -160,7 +186,7 @@ class OracleFeedforward(Agent):
         self._carry: dict[str, Any] | None = None  # predicted filter states at the last trial's end
 
     @classmethod
-    def from_env(cls, env, **kwargs) -> "OracleFeedforward":
+    def from_env(cls, env, **kwargs) -> OracleFeedforward:
         """Build the oracle of ``env`` (keeps a reference to ``env.unwrapped``)."""
         return cls(env, **kwargs)
 
@@ -195,26 +221,20 @@ class OracleFeedforward(Agent):
                       and int(info.get("trial", 0)) == self._carry["trial"] + 1)
         carry = self._carry if continuing else None
 
-        # measurements at t_0..t_N under exact tracking (t_0: what the loop actually starts from)
-        q_meas = self._q_d.copy()
-        dq_meas = self._dq_d.copy()
+        # measurements at t_0..t_N under exact tracking; t_0: what the loop actually starts from
+        q_meas, dq_meas = self._q_d.copy(), self._dq_d.copy()
+        q_meas[0] = np.asarray(info["q_meas"], dtype=np.float64)
+        dq_meas[0] = np.asarray(info["dq_meas"], dtype=np.float64)
         x_est_end = None
         if self.compensate_measurements:
             q_meas[1:] += real.q_noise[1:]
-            if real.velocity_cutoff_hz is not None:
+            if real.velocity_cutoff_hz is not None:  # the env's band-limited differentiator of q_meas
                 est = discretise(*dirty_derivative_tf(real.velocity_cutoff_hz), u.sim_dt)
-            else:
-                est = None
-        else:
-            est = None
-        q_meas[0] = np.asarray(info["q_meas"], dtype=np.float64)
-        dq_meas[0] = np.asarray(info["dq_meas"], dtype=np.float64)
-        if est is not None:
-            x_est_end = np.zeros((2, 2))
-            for j in range(2):
-                x0 = carry["est"][j] if carry is not None and carry.get("est") is not None \
-                    else est.steady_state(q_meas[0, j])
-                dq_meas[1:, j], x_est_end[j] = _run_filter(est, q_meas[1:, j], x0)
+                x_est_end = np.zeros((2, 2))
+                for j in range(2):
+                    x0 = carry["est"][j] if carry is not None and carry["est"] is not None \
+                        else est.steady_state(q_meas[0, j])
+                    dq_meas[1:, j], x_est_end[j] = _run_filter(est, q_meas[1:, j], x0)
 
         tau_ff = tau_id.copy()
         if self.compensate_measurements:
