@@ -307,6 +307,7 @@ def coriolis(p: ArmParams, q: Any, dq: Any) -> np.ndarray:
 
 def coriolis_matrix(p: ArmParams, q: Any, dq: Any) -> np.ndarray:
     """Christoffel Coriolis matrix C(q, dq), N m s, ``(..., 2, 2)``, with ``C dq = v``."""
+    _params(p)
     q, dq = _pair(q, "q"), _pair(dq, "dq")
     q, dq = np.broadcast_arrays(q, dq)
     h = p.m2 * p.l1 * p.lg2 * np.sin(q[..., 1])
@@ -345,6 +346,7 @@ def kinetic_energy(p: ArmParams, q: Any, dq: Any) -> np.ndarray:
 
 def potential_energy(p: ArmParams, q: Any) -> np.ndarray:
     """Gravitational potential energy in J (zero at y = 0 for both centres of mass)."""
+    _params(p)
     q = _pair(q, "q")
     s1, s12 = np.sin(q[..., 0]), np.sin(q[..., 0] + q[..., 1])
     return p.g * (p.m1 * p.lg1 * s1 + p.m2 * (p.l1 * s1 + p.lg2 * s12))
@@ -370,6 +372,7 @@ def jacobian(p: ArmParams, q: Any) -> np.ndarray:
 
 def jacobian_dot(p: ArmParams, q: Any, dq: Any) -> np.ndarray:
     """Time derivative of the Jacobian along ``dq`` (m/(rad s)), shape ``(..., 2, 2)``."""
+    _params(p)
     q, dq = _pair(q, "q"), _pair(dq, "dq")
     q, dq = np.broadcast_arrays(q, dq)
     q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
@@ -392,6 +395,7 @@ def inverse_kinematics(p: ArmParams, x: Any, elbow: int = -1) -> np.ndarray:
     Raises:
         ValueError: a target is out of the annulus ``|l1 - l2| <= |x| <= l1 + l2``, or bad ``elbow``.
     """
+    _params(p)
     if elbow not in (-1, 1):
         raise ValueError(f"elbow must be -1 (q2 < 0) or +1 (q2 > 0), got {elbow!r}")
     x = _pair(x, "x")
