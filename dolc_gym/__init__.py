@@ -24,7 +24,11 @@ __version__ = "0.1.0"
 ENV_ID = "dolc_gym/TwoLinkDOB-v0"
 
 if ENV_ID not in gym.registry:
-    gym.register(id=ENV_ID, entry_point="dolc_gym.envs.two_link_dob:TwoLinkDOBEnv")
+    gym.register(
+        id=ENV_ID,
+        entry_point="dolc_gym.envs.two_link_dob:TwoLinkDOBEnv",
+        vector_entry_point="dolc_gym.envs.two_link_dob_vector:TwoLinkDOBVectorEnv",
+    )
 
 __all__ = [
     "ArmParams",

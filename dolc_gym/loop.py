@@ -29,7 +29,8 @@ S_Q, S_DQ, S_QM, S_DQM, S_XQ, S_XQP, S_XV, S_K = 0, 2, 4, 6, 8, 12, 16, 20
 # per-trial accumulators (true errors, samples t_1..t_k): sum |ex|^2, sum |ex|, max |ex| (m),
 # sum e^2 per joint (rad^2), sum tau^2 per joint (N^2 m^2), saturated steps, samples
 S_SEX2, S_SEX, S_MEX, S_SEQ2, S_STAU2, S_NSAT, S_N = 21, 22, 23, 24, 26, 28, 29
-NS = 30
+S_FFSAT = 30  # agent steps whose feed-forward was clipped to the action bounds
+NS = 31
 # reference row (per sample k = 0..N)
 REF_Q, REF_DQ, REF_X, REF_DX = 0, 2, 4, 6
 NREF = 8
@@ -38,12 +39,15 @@ D_TEXT, D_NOISE = 0, 2
 ND = 4
 # config vector
 C_KP, C_KV, C_MN, C_BN, C_TMAX, C_DT, C_RK4, C_DOB, C_EST, C_MAXERR, C_MAXVEL, C_PERIOD = 0, 2, 4, 6, 8, 10, 11, 12, 13, 14, 15, 16
-NC = 17
+C_AMAX = 17  # feed-forward (action) bound per joint, N m
+NC = 19
 # out row: state after the last sub-step and the torques of that sub-step
 (O_Q, O_DQ, O_QM, O_DQM, O_QD, O_DQD, O_X, O_XD, O_E, O_DE, O_R,
  O_TFB, O_TFF, O_TAU, O_DHAT, O_TD, O_TEXT) = range(0, 34, 2)
-O_REW, O_NSUB, O_TSAT, O_SIN, O_COS = 34, 35, 36, 37, 38
-NO = 39
+O_REW, O_NSUB, O_TSAT, O_SIN, O_COS, O_FFSAT = 34, 35, 36, 37, 38, 39
+NO = 41
+# observation row (the env's documented layout): e, de, q_meas, dq_meas, q_d, dq_d, sin, cos
+NOBS = 14
 # record row (per sample k = 1..N; row 0 holds the initial errors)
 (R_EX, R_DEX, R_EQ, R_TAU, R_TFF, R_TFB, R_DHAT, R_TD, R_Q, R_DQ) = range(0, 20, 2)
 R_TSAT = 20
@@ -55,8 +59,12 @@ REWARD_SCALE_M = 1e-3
 STATUS_OK, STATUS_NONFINITE, STATUS_BOUND = 0, 1, 2
 
 
-def _run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, rec, record, status):
+def _run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, obs, rec, record, status):
     """Advance every arm of the batch by ``n_sub`` simulation steps with feed-forward ``tau_ff``.
+
+    ``tau_ff (B, 2)`` is clipped in place to ``+-cfg[C_AMAX]`` (N m); clipped joints are flagged in
+    ``out[:, O_FFSAT]`` and counted in ``state[:, S_FFSAT]``. ``obs (B, NOBS)`` receives the
+    observations after the step.
 
     Shapes: ``pv (B, P)`` parameters, ``state (B, NS)``, ``tau_ff (B, 2)`` N m, ``ref (N+1, NREF)``,
     ``dist (Bd, Nd, ND)`` with ``Bd`` in {1, B} and ``Nd`` in {1, N+1} (broadcast: a batch without
@@ -68,8 +76,8 @@ def _run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, rec, reco
     :func:`run_substeps_parallel` (threads over the batch).
     """
     nb = state.shape[0]
-    d_per_env = dist.shape[0] > 1
-    d_per_step = dist.shape[1] > 1
+    d_per_env = 1 if dist.shape[0] > 1 else 0  # index multipliers for the broadcast rows
+    d_per_step = 1 if dist.shape[1] > 1 else 0
     dt = cfg[C_DT]
     n_rk = int(cfg[C_RK4])
     h = dt / n_rk
@@ -84,7 +92,20 @@ def _run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, rec, reco
         s = state[b]
         o = out[b]
         p = pv[b]
-        db = b if d_per_env else 0
+        db = b * d_per_env
+        o[O_FFSAT] = 0.0
+        o[O_FFSAT + 1] = 0.0
+        if n_sub > 0:
+            for j in range(2):
+                lim = cfg[C_AMAX + j]
+                if tau_ff[b, j] > lim:
+                    tau_ff[b, j] = lim
+                    o[O_FFSAT + j] = 1.0
+                elif tau_ff[b, j] < -lim:
+                    tau_ff[b, j] = -lim
+                    o[O_FFSAT + j] = 1.0
+            if o[O_FFSAT] != 0.0 or o[O_FFSAT + 1] != 0.0:
+                s[S_FFSAT] += 1.0
         rew_sum = 0.0
         n_sat = 0
         n_done = 0
@@ -112,7 +133,7 @@ def _run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, rec, reco
                 t2 = min(max(tc2, -cfg[C_TMAX + 1]), cfg[C_TMAX + 1])
                 sat1 = t1 != tc1
                 sat2 = t2 != tc2
-            dk = k if d_per_step else 0
+            dk = k * d_per_step
             te1 = dist[db, dk, D_TEXT]
             te2 = dist[db, dk, D_TEXT + 1]
             # plant (eq. 1-2), RK4 with zero-order-hold torque
@@ -135,7 +156,7 @@ def _run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, rec, reco
                 status[b] = STATUS_BOUND
                 break
             # measurement at t_k+1
-            dkn = kn if d_per_step else 0
+            dkn = kn * d_per_step
             qm1 = q1 + dist[db, dkn, D_NOISE]
             qm2 = q2 + dist[db, dkn, D_NOISE + 1]
             if use_est:
@@ -216,7 +237,18 @@ def _run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, rec, reco
         ph = 2.0 * math.pi * k * dt / cfg[C_PERIOD]
         o[O_SIN] = math.sin(ph)
         o[O_COS] = math.cos(ph)
+        ob = obs[b]
+        for j in range(2):
+            ob[0 + j] = o[O_E + j]
+            ob[2 + j] = o[O_DE + j]
+            ob[4 + j] = o[O_QM + j]
+            ob[6 + j] = o[O_DQM + j]
+            ob[8 + j] = o[O_QD + j]
+            ob[10 + j] = o[O_DQD + j]
+        ob[12] = o[O_SIN]
+        ob[13] = o[O_COS]
 
 
-run_substeps = njit(cache=True, nogil=True)(_run_substeps)
-run_substeps_parallel = njit(cache=True, nogil=True, parallel=True)(_run_substeps)
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+run_substeps = njit(**_JIT)(_run_substeps)
+run_substeps_parallel = njit(parallel=True, **_JIT)(_run_substeps)

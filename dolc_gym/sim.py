@@ -17,7 +17,7 @@ import numpy as np
 from . import loop as L
 from .control import DOBConfig, FeedbackGains, design_dob, dirty_derivative_tf, discretise
 from .metrics import metrics_from_sums, trial_metrics
-from .physics import ArmParams, friction, gravity
+from .physics import ArmParams, _gravity_terms
 from .scenarios import Realisation, Scenario, TrialContext, make_scenario
 from .task import CircleTask
 
@@ -35,9 +35,7 @@ OBS_SLICES = {
     "dq_d": slice(10, 12),
     "phase": slice(12, 14),
 }
-OBS_DIM = 14
-_OBS_IDX = np.array([L.O_E, L.O_E + 1, L.O_DE, L.O_DE + 1, L.O_QM, L.O_QM + 1, L.O_DQM, L.O_DQM + 1,
-                     L.O_QD, L.O_QD + 1, L.O_DQD, L.O_DQD + 1, L.O_SIN, L.O_COS])
+OBS_DIM = L.NOBS
 #: Per-step info entries (name, offset in the kernel's out row), each a per-joint pair.
 INFO_PAIRS = (
     ("q", L.O_Q), ("dq", L.O_DQ), ("q_meas", L.O_QM), ("dq_meas", L.O_DQM), ("q_d", L.O_QD),
@@ -234,6 +232,7 @@ class BatchSim:
         cfg[L.C_MAXERR] = st.max_joint_error_rad
         cfg[L.C_MAXVEL] = st.max_joint_velocity_rad_s
         cfg[L.C_PERIOD] = st.task.period_s
+        cfg[L.C_AMAX:L.C_AMAX + 2] = st.action_limit_nm
         self.cfg = cfg
         B = self.num
         self.state = np.zeros((B, L.NS))
@@ -243,16 +242,23 @@ class BatchSim:
         self.pv = np.stack([p.to_vector() for p in params])
         self.tau_ff = np.zeros((B, 2))
         self.status = np.zeros(B, dtype=np.int64)
-        self.ff_sat_steps = np.zeros(B, dtype=np.int64)
+        self.obs = np.zeros((B, OBS_DIM))
         self.realisations: list[Realisation | None] = [None] * B
+        self._nominal_cache: Realisation | None = None
         self._kernel = L.run_substeps_parallel if B >= PARALLEL_MIN_BATCH else L.run_substeps
 
     # ------------------------------------------------------------------ trials
     def draw(self, b: int, constants: list[dict[str, Any]], rng: np.random.Generator) -> Realisation:
         """Draw arm ``b``'s next trial from ``rng`` and load it into the batch arrays."""
         st = self.settings
-        ctx = TrialContext(self.base_params[b], st.task.period_s, st.sim_dt, st.n_steps)
-        real = st.scenario.realise(constants, rng, ctx)
+        base = self.base_params[b]
+        if not st.scenario.components and self._nominal_cache is not None and self._nominal_cache.params is base:
+            real = self._nominal_cache  # nothing to draw: share one immutable realisation
+        else:
+            ctx = TrialContext(base, st.task.period_s, st.sim_dt, st.n_steps)
+            real = st.scenario.realise(constants, rng, ctx)
+            if not st.scenario.components:
+                self._nominal_cache = real
         self.realisations[b] = real
         self.pv[b] = real.params.to_vector()
         if st.scenario.time_varying:
@@ -276,49 +282,63 @@ class BatchSim:
             self.filt[2] = [f, f]
             self.cfg[L.C_EST] = 1.0
 
-    def start_trial(self, b: int, at_rest: bool) -> None:
-        """Begin arm ``b``'s trial: at rest at ``q_d(0)`` (observer holding it) or continuing."""
-        s = self.state[b]
-        real = self.realisations[b]
+    def start_trial(self, b: Any, at_rest: bool) -> None:
+        """Begin the trial of arm(s) ``b`` (an index or index array).
+
+        ``at_rest``: at rest at ``q_d(0)`` with the observer (and velocity estimator) in the steady
+        state that holds the arm there; otherwise continue from the current state (continuous mode).
+        """
+        idx = np.atleast_1d(np.asarray(b, dtype=np.int64))
+        s = self.state
         if at_rest:
-            s[:] = 0.0
             q0 = self.ref[0, L.REF_Q:L.REF_Q + 2]
-            s[L.S_Q:L.S_Q + 2] = q0
-            s[L.S_QM:L.S_QM + 2] = q0 + real.q_noise[0]
-            # holding torque at rest: M ddq + v + f + g = tau + tau_ext with dq = ddq = 0
-            tau0 = gravity(real.params, q0) + friction(real.params, np.zeros(2)) - real.tau_ext[0]
+            noise0 = np.stack([self.realisations[i].q_noise[0] for i in idx])
+            text0 = np.stack([self.realisations[i].tau_ext[0] for i in idx])
+            s[idx] = 0.0
+            s[idx, L.S_Q:L.S_Q + 2] = q0
+            s[idx, L.S_QM:L.S_QM + 2] = q0 + noise0
+            # holding torque at rest: M ddq + v + f + g = tau + tau_ext with dq = ddq = 0, where the
+            # (smoothed) friction f(0) = 0
+            g1, g2 = _gravity_terms(self.pv[idx].T, q0[0], q0[1])
+            tau0 = np.stack([g1, g2], axis=-1) - text0
             for j in range(2):
-                s[L.S_XQ + 2 * j:L.S_XQ + 2 * j + 2] = self.q_filters[j].steady_state(tau0[j])
+                unit = self.q_filters[j].steady_state(1.0)
+                s[idx, L.S_XQ + 2 * j:L.S_XQ + 2 * j + 2] = tau0[:, j:j + 1] * unit
                 if self.cfg[L.C_EST]:
                     A, B = self.filt[2, j, :4].reshape(2, 2), self.filt[2, j, 4:6]
-                    s[L.S_XV + 2 * j:L.S_XV + 2 * j + 2] = np.linalg.solve(np.eye(2) - A, B * s[L.S_QM + j])
+                    unit = np.linalg.solve(np.eye(2) - A, B)
+                    s[idx, L.S_XV + 2 * j:L.S_XV + 2 * j + 2] = s[idx, L.S_QM + j:L.S_QM + j + 1] * unit
         else:
-            s[L.S_K] = 0.0
-            s[L.S_SEX2:L.S_N + 1] = 0.0
-        self.status[b] = L.STATUS_OK
-        self.ff_sat_steps[b] = 0
-        self.tau_ff[b] = 0.0
+            s[idx, L.S_K] = 0.0
+            s[idx, L.S_SEX2:L.S_FFSAT + 1] = 0.0
+        self.status[idx] = L.STATUS_OK
+        self.tau_ff[idx] = 0.0
         if self.record:
-            r = self.rec[b]
-            r[:] = 0.0
-            r[0, L.R_EQ:L.R_EQ + 2] = self.ref[0, L.REF_Q:L.REF_Q + 2] - s[L.S_Q:L.S_Q + 2]
-            r[0, L.R_Q:L.R_Q + 2] = s[L.S_Q:L.S_Q + 2]
-            r[0, L.R_DQ:L.R_DQ + 2] = s[L.S_DQ:L.S_DQ + 2]
+            r = self.rec
+            r[idx] = 0.0
+            r[idx, 0, L.R_EQ:L.R_EQ + 2] = self.ref[0, L.REF_Q:L.REF_Q + 2] - s[idx, L.S_Q:L.S_Q + 2]
+            r[idx, 0, L.R_Q:L.R_Q + 2] = s[idx, L.S_Q:L.S_Q + 2]
+            r[idx, 0, L.R_DQ:L.R_DQ + 2] = s[idx, L.S_DQ:L.S_DQ + 2]
 
-    def refresh(self) -> None:
+    def refresh(self) -> np.ndarray:
         """Recompute the outputs (observation, info) of the current state without stepping."""
-        self._kernel(self.pv, self.state, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, 0, self.out,
-                     self.rec, False, self.status)
+        return self.step(0)
 
     # -------------------------------------------------------------------- step
-    def step(self, n_sub: int) -> None:
-        """Advance every running arm by ``n_sub`` simulation steps with the current ``tau_ff``."""
+    def step(self, n_sub: int) -> np.ndarray:
+        """Advance every running arm by ``n_sub`` simulation steps with ``tau_ff`` (clipped in place).
+
+        Returns the new observations ``(B, 14)`` (a fresh array; also kept as ``self.obs``).
+        """
+        obs = self.obs.copy()
         self._kernel(self.pv, self.state, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, n_sub, self.out,
-                     self.rec, self.record, self.status)
+                     obs, self.rec, self.record and n_sub > 0, self.status)
+        self.obs = obs
+        return obs
 
     def observations(self) -> np.ndarray:
-        """Observation of every arm, ``(B, 14)`` (layout :data:`OBS_SLICES`)."""
-        return self.out[:, _OBS_IDX]
+        """Observation of every arm after the last step, ``(B, 14)`` (layout :data:`OBS_SLICES`)."""
+        return self.obs.copy()
 
     @property
     def sample_index(self) -> np.ndarray:
@@ -330,7 +350,7 @@ class BatchSim:
         s = self.state[b]
         return metrics_from_sums(
             s[..., L.S_SEX2], s[..., L.S_SEX], s[..., L.S_MEX], s[..., L.S_SEQ2:L.S_SEQ2 + 2],
-            s[..., L.S_STAU2:L.S_STAU2 + 2], s[..., L.S_NSAT], s[..., L.S_N], self.ff_sat_steps[b],
+            s[..., L.S_STAU2:L.S_STAU2 + 2], s[..., L.S_NSAT], s[..., L.S_N], s[..., L.S_FFSAT],
             self.status[b] != L.STATUS_OK,
         )
 
@@ -339,7 +359,7 @@ class BatchSim:
         k = int(self.state[b, L.S_K])
         r = self.rec[b, 1:k + 1]
         return trial_metrics(r[:, L.R_EX:L.R_EX + 2], r[:, L.R_EQ:L.R_EQ + 2], r[:, L.R_TAU:L.R_TAU + 2],
-                             r[:, L.R_TSAT], ff_saturated_steps=int(self.ff_sat_steps[b]),
+                             r[:, L.R_TSAT], ff_saturated_steps=int(self.state[b, L.S_FFSAT]),
                              diverged=bool(self.status[b] != L.STATUS_OK))
 
     def series(self, b: int) -> dict[str, np.ndarray]:

@@ -82,6 +82,7 @@ See :class:`TwoLinkDOBEnv`.
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any
 
@@ -92,7 +93,7 @@ from gymnasium import spaces
 from .. import loop as L
 from ..physics import _fk, forward_kinematics
 from ..render import draw_frame
-from ..sim import _OBS_IDX, INFO_PAIRS, OBS_DIM, OBS_SLICES, RESET_MODES, BatchSim, SimSettings
+from ..sim import INFO_PAIRS, OBS_DIM, OBS_SLICES, RESET_MODES, BatchSim, SimSettings
 
 __all__ = ["TwoLinkDOBEnv", "OBS_SLICES", "RESET_MODES"]
 
@@ -175,11 +176,10 @@ class TwoLinkDOBEnv(gym.Env):
         self.sim.start_trial(0, at_rest=not continuing)
         self._started = True
         self._needs_reset = False
-        self.sim.refresh()
-        obs = self.sim.out[0, _OBS_IDX]
-        info = self._info(self.sim.out[0].copy(), np.zeros(2, dtype=bool), 0.0, False)
+        obs = self.sim.refresh()[0]
+        info = self._info(self.sim.out[0].copy(), 0.0, False)
         info["scenario"] = self.scenario.name
-        info["drawn"] = real.drawn
+        info["drawn"] = copy.deepcopy(real.drawn)
         info["steps_per_trial"] = self.steps_per_trial
         info["control_dt_s"] = self.control_dt
         info["period_s"] = self.task.period_s
@@ -198,24 +198,17 @@ class TwoLinkDOBEnv(gym.Env):
         if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite, got {[a0, a1]}")
         sim = self.sim
-        lim = self.settings.action_limit_nm
-        sat = np.array([abs(a0) > lim[0], abs(a1) > lim[1]])
-        if sat[0] or sat[1]:
-            sim.ff_sat_steps[0] += 1
-            a0 = min(max(a0, -lim[0]), lim[0])
-            a1 = min(max(a1, -lim[1]), lim[1])
         ff = sim.tau_ff[0]
         ff[0] = a0
         ff[1] = a1
-        sim.step(self.frame_skip)
+        obs = sim.step(self.frame_skip)[0]  # clips tau_ff to the action bounds and flags it
         o = sim.out[0].copy()
         status = int(sim.status[0])
         diverged = status != L.STATUS_OK
         tracking = float(o[L.O_REW])
         reward = tracking - self.settings.divergence_penalty if diverged else tracking
         truncated = (int(sim.state[0, L.S_K]) >= self.n_steps) and not diverged
-        obs = o[_OBS_IDX]
-        info = self._info(o, sat, tracking, diverged)
+        info = self._info(o, tracking, diverged)
         if diverged:
             info["divergence_reason"] = "non-finite state" if status == L.STATUS_NONFINITE else "state beyond bounds"
         if diverged or truncated:
@@ -223,12 +216,12 @@ class TwoLinkDOBEnv(gym.Env):
             info["trial_metrics"] = sim.metrics(0)
         return obs, reward, diverged, truncated, info
 
-    def _info(self, o: np.ndarray, ff_sat: np.ndarray, tracking: float, diverged: bool) -> dict[str, Any]:
+    def _info(self, o: np.ndarray, tracking: float, diverged: bool) -> dict[str, Any]:
         k = int(self.sim.state[0, L.S_K])
         info: dict[str, Any] = {"time_s": k * self.sim_dt, "step": k, "trial": self.trial_index}
         for name, i in INFO_PAIRS:
             info[name] = o[i:i + 2]
-        info["ff_saturated"] = ff_sat
+        info["ff_saturated"] = o[L.O_FFSAT:L.O_FFSAT + 2] != 0.0
         info["torque_saturated_steps"] = int(o[L.O_TSAT])
         info["reward_terms"] = {"tracking": tracking}
         info["diverged"] = diverged

@@ -1,0 +1,219 @@
+"""Native vector version of ``dolc_gym/TwoLinkDOB-v0``: N arms stepped in one compiled pass.
+
+``gymnasium.make_vec("dolc_gym/TwoLinkDOB-v0", num_envs=N, vectorization_mode="vector_entry_point")``
+builds :class:`TwoLinkDOBVectorEnv`. It runs the same kernel as the single environment
+(:class:`dolc_gym.sim.BatchSim`; threaded over the batch from 64 arms) and, for the same seeds,
+reproduces N single environments exactly: sub-environment ``i`` reset with seed ``s_i`` draws its
+scenario from its own generator ``np.random.default_rng``-compatible stream seeded like
+``gymnasium.Env.reset(seed=s_i)``.
+
+* ``reset(seed=s)`` seeds sub-env ``i`` with ``s + i``; ``seed=[s_0, ..., s_{N-1}]`` sets each;
+  ``reset()`` starts every sub-env's next trial (unseeded, as the single env).
+  ``options={"reset_mask": mask}`` resets only the selected sub-envs.
+* Per-environment parameters: ``params=[ArmParams, ...]`` (one per sub-env; link lengths shared).
+* Actions ``(N, 2)`` N m; observations ``(N, 14)``; rewards, terminations, truncations ``(N,)``.
+* ``metadata["autoreset_mode"]``: ``NEXT_STEP`` by default (a sub-env that ended is reset by the
+  next ``step``, which ignores its action and returns its first observation with reward 0), or
+  ``DISABLED`` with ``autoreset_mode="disabled"``: an ended sub-env stays frozen (reward 0,
+  terminated/truncated repeated) until ``reset``; this is what the trial runners use.
+* ``info``: ``step`` and ``trial`` per sub-env every step; ``trial_metrics`` (a dict of arrays) with
+  the mask ``_trial_metrics`` on steps where sub-envs end; ``diverged``. With ``full_info=True``
+  also every per-joint quantity of the single env's info as ``(N, 2)`` arrays (costs a copy).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .. import loop as L
+from ..physics import ArmParams
+from ..sim import INFO_PAIRS, OBS_DIM, BatchSim, SimSettings
+
+__all__ = ["TwoLinkDOBVectorEnv"]
+
+_AUTORESET = {"next_step": AutoresetMode.NEXT_STEP, "disabled": AutoresetMode.DISABLED}
+
+
+class TwoLinkDOBVectorEnv(VectorEnv):
+    """N two-link arms with DOB and feedback in one batch (see the module docstring).
+
+    Args:
+        num_envs: number of sub-environments.
+        params: one :class:`ArmParams` (or dict) for all, or a sequence of ``num_envs`` of them.
+        autoreset_mode: ``"next_step"`` (default) or ``"disabled"``.
+        full_info: include every per-joint info quantity in each step's info.
+        record: keep every sub-env's trial series (memory ``N (T/sim_dt) 21`` floats); default False.
+        **kwargs: every other keyword argument of :class:`dolc_gym.envs.TwoLinkDOBEnv`.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 1, params: Any = None, autoreset_mode: str = "next_step",
+                 full_info: bool = False, record: bool = False, render_mode: str | None = None,
+                 **kwargs: Any) -> None:
+        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if autoreset_mode not in _AUTORESET:
+            raise ValueError(f"unknown autoreset_mode {autoreset_mode!r}; valid: {list(_AUTORESET)}")
+        if render_mode is not None:
+            raise ValueError("the vector env does not render; use the single env with render_mode='rgb_array'")
+        per_env = isinstance(params, Sequence) and not isinstance(params, (str, dict))
+        self.settings = st = SimSettings.build(params=None if per_env else params, record=record, **kwargs)
+        if per_env:
+            plist = [p if isinstance(p, ArmParams) else ArmParams(**p) for p in params]
+            if len(plist) != num_envs:
+                raise ValueError(f"params has {len(plist)} entries for {num_envs} envs")
+        else:
+            plist = None
+        self.num_envs = int(num_envs)
+        self.sim = BatchSim(st, self.num_envs, params=plist, record=record)
+        self.full_info = bool(full_info)
+        self.metadata = dict(self.metadata, autoreset_mode=_AUTORESET[autoreset_mode])
+        self.render_mode = None
+        self.single_action_space = spaces.Box(-st.action_limit_nm, st.action_limit_nm, (2,), np.float64)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.single_observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float64)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
+        self._constants: list[list[dict[str, Any]] | None] = [None] * self.num_envs
+        self._started = np.zeros(self.num_envs, dtype=bool)
+        self.trial_index = np.full(self.num_envs, -1, dtype=np.int64)
+        self._done = np.ones(self.num_envs, dtype=bool)
+        self._reset_called = False
+
+    # --------------------------------------------------------------------- reset
+    def _seeds(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
+        if seed is None:
+            return [None] * self.num_envs
+        if isinstance(seed, (int, np.integer)):
+            return [int(seed) + i for i in range(self.num_envs)]
+        seeds = list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"seed list has {len(seeds)} entries for {self.num_envs} envs")
+        return seeds
+
+    def _reset_envs(self, idx: np.ndarray, seeds: list[int | None]) -> None:
+        st = self.settings
+        sim = self.sim
+        at_rest, cont = [], []
+        for i in idx:
+            seed = seeds[i]
+            fresh = seed is not None or self._rngs[i] is None
+            if fresh:
+                self._rngs[i], _ = seeding.np_random(seed)
+                self._constants[i] = st.scenario.draw_constants(self._rngs[i])
+                self.trial_index[i] = 0
+            else:
+                self.trial_index[i] += 1
+            sim.draw(int(i), self._constants[i], self._rngs[i])
+            continuing = (st.reset_mode == "continuous" and not fresh and self._started[i]
+                          and sim.status[i] == L.STATUS_OK)
+            (cont if continuing else at_rest).append(int(i))
+        if at_rest:
+            sim.start_trial(np.array(at_rest), at_rest=True)
+        if cont:
+            sim.start_trial(np.array(cont), at_rest=False)
+        self._started[idx] = True
+        self._done[idx] = False
+
+    def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None):
+        """Start a trial in every sub-env (or those in ``options["reset_mask"]``)."""
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if options:
+            raise ValueError(f"unsupported reset options {sorted(options)}; valid: ['reset_mask']")
+        seeds = self._seeds(seed)
+        if mask is None:
+            idx = np.arange(self.num_envs)
+        else:
+            mask = np.asarray(mask, dtype=bool)
+            if mask.shape != (self.num_envs,):
+                raise ValueError(f"reset_mask must have shape ({self.num_envs},), got {mask.shape}")
+            idx = np.flatnonzero(mask)
+        self._reset_envs(idx, seeds)
+        self._reset_called = True
+        self.sim.refresh()
+        info = self._info(self.sim.out.copy())
+        st = self.settings
+        info.update({"num_envs": self.num_envs, "steps_per_trial": st.steps_per_trial,
+                     "control_dt_s": st.control_dt, "period_s": st.task.period_s,
+                     "reset_mode": st.reset_mode, "scenario": st.scenario.name})
+        return self.sim.observations(), info
+
+    # ---------------------------------------------------------------------- step
+    def step(self, actions: Any):
+        """Apply feed-forward torques ``actions (N, 2)`` (N m) for ``frame_skip`` simulation steps."""
+        if not self._reset_called:
+            raise RuntimeError("step() called before reset()")
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (self.num_envs, 2):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 2) (N m), got {a.shape}")
+        if not np.isfinite(a).all():
+            bad = np.flatnonzero(~np.isfinite(a).all(axis=1))
+            raise ValueError(f"actions must be finite; non-finite in envs {bad[:10].tolist()}")
+        sim, st = self.sim, self.settings
+        autoreset = self.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+        skip = self._done.copy()  # reset by this call (next-step) or frozen (disabled): not stepped
+        any_skip = skip.any()
+        if autoreset and any_skip:
+            self._reset_envs(np.flatnonzero(skip), [None] * self.num_envs)
+            sim.refresh()
+        sim.tau_ff[:] = a
+        if any_skip:
+            saved = sim.status[skip].copy()
+            sim.status[skip] = 99
+        obs = sim.step(st.frame_skip)  # clips tau_ff to the action bounds and flags it
+        o = sim.out
+        if any_skip:
+            sim.status[skip] = L.STATUS_OK if autoreset else saved
+        status = sim.status
+        terminated = status != L.STATUS_OK
+        truncated = (sim.state[:, L.S_K] >= st.n_steps) & ~terminated
+        reward = o[:, L.O_REW].copy()
+        if terminated.any():
+            reward[terminated & ~skip] -= st.divergence_penalty
+        if any_skip:
+            reward[skip] = 0.0
+            if autoreset:
+                terminated[skip] = False
+                truncated[skip] = False
+        ended = (terminated | truncated) & ~skip
+        self._done |= terminated | truncated
+        info = self._info(o.copy() if self.full_info else o)
+        info["ff_saturated"] = o[:, L.O_FFSAT:L.O_FFSAT + 2] != 0.0
+        info["diverged"] = terminated & ~skip
+        if ended.any():
+            info["trial_metrics"] = sim.metrics()
+            info["_trial_metrics"] = ended
+        return obs, reward, terminated, truncated, info
+
+    def _info(self, o: np.ndarray) -> dict[str, Any]:
+        info: dict[str, Any] = {"step": self.sim.sample_index, "trial": self.trial_index.copy()}
+        if self.full_info:
+            for name, i in INFO_PAIRS:
+                info[name] = o[:, i:i + 2]
+        return info
+
+    # --------------------------------------------------------------------- extras
+    def trial_metrics(self) -> dict[str, Any]:
+        """Metrics of every sub-env's current (or last) trial, as arrays over the batch."""
+        return self.sim.metrics()
+
+    @property
+    def steps_per_trial(self) -> int:
+        """Agent steps per trial."""
+        return self.settings.steps_per_trial
+
+    @property
+    def reference(self) -> dict[str, np.ndarray]:
+        """The (shared) reference at samples k = 0..N."""
+        return self.sim.reference()
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Nothing to release."""
