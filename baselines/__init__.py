@@ -3,7 +3,7 @@
 from .agent import Agent, CheckpointError
 from .oracle import OracleFeedforward
 from .rlc import RepetitiveLearningController
-from .runner import TrialLog, run_trials
+from .runner import TrialLog, run_trials, run_trials_vector
 from .simple import NominalFeedforward, ZeroFeedforward
 
 __all__ = [
@@ -14,5 +14,6 @@ __all__ = [
     "NominalFeedforward",
     "OracleFeedforward",
     "run_trials",
+    "run_trials_vector",
     "TrialLog",
 ]

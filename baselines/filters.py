@@ -10,8 +10,12 @@ from scipy import signal
 __all__ = ["zero_phase_lowpass"]
 
 
-def zero_phase_lowpass(x: np.ndarray, cutoff_hz: float, dt_s: float, periodic: bool, order: int = 2) -> np.ndarray:
-    """Zero-phase Butterworth low-pass of a trial-long memory ``x (n, ...)`` sampled every ``dt_s`` s.
+def zero_phase_lowpass(x: np.ndarray, cutoff_hz: float, dt_s: float, periodic: bool, order: int = 2,
+                       axis: int = 0) -> np.ndarray:
+    """Zero-phase Butterworth low-pass of a trial-long memory ``x`` along its time ``axis``.
+
+    ``x`` is sampled every ``dt_s`` s along ``axis`` (e.g. ``(n, 2)`` with ``axis=0`` or a batch
+    ``(B, n, 2)`` with ``axis=-2``).
 
     ``periodic=False`` uses forward-backward filtering (:func:`scipy.signal.filtfilt`, odd
     padding) for trials that each start afresh; ``periodic=True`` applies the magnitude squared
@@ -19,7 +23,7 @@ def zero_phase_lowpass(x: np.ndarray, cutoff_hz: float, dt_s: float, periodic: b
     operation where sample ``n`` wraps to sample 0. Either way the effective magnitude response is
     ``|H|^2`` (-6 dB at ``cutoff_hz``) with zero phase.
     """
-    x = np.asarray(x, dtype=np.float64)
+    x = np.moveaxis(np.asarray(x, dtype=np.float64), axis, 0)
     fs = 1.0 / dt_s
     if not (math.isfinite(cutoff_hz) and 0 < cutoff_hz < 0.5 * fs):
         raise ValueError(f"memory filter cutoff must be in (0, {0.5 * fs}) Hz, got {cutoff_hz!r}")
@@ -29,6 +33,8 @@ def zero_phase_lowpass(x: np.ndarray, cutoff_hz: float, dt_s: float, periodic: b
         f = np.fft.rfftfreq(n, dt_s)
         _, h = signal.freqz(b, a, worN=f, fs=fs)
         gain = (np.abs(h) ** 2).reshape((-1,) + (1,) * (x.ndim - 1))
-        return np.fft.irfft(np.fft.rfft(x, axis=0) * gain, n=n, axis=0)
-    padlen = min(n - 1, 3 * max(len(a), len(b)) * 10)
-    return signal.filtfilt(b, a, x, axis=0, padtype="odd", padlen=padlen)
+        y = np.fft.irfft(np.fft.rfft(x, axis=0) * gain, n=n, axis=0)
+    else:
+        padlen = min(n - 1, 3 * max(len(a), len(b)) * 10)
+        y = signal.filtfilt(b, a, x, axis=0, padtype="odd", padlen=padlen)
+    return np.moveaxis(y, 0, axis)

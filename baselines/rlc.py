@@ -80,14 +80,19 @@ class RepetitiveLearningController(Agent):
         return s + "]"
 
     def begin_trial(self, info: dict[str, Any]) -> None:
-        """Allocate the (empty) memory on the first trial; check the timing on later ones."""
+        """Allocate the (empty) memory on the first trial; check the timing on later ones.
+
+        With a vector env (``info["num_envs"] = B``) the memory is ``(B, n, 2)``, one per arm.
+        """
         super().begin_trial(info)
         n = self.timing.steps_per_trial
+        shape = (n, 2) if info.get("num_envs") is None else (int(info["num_envs"]), n, 2)
         if self.memory is None:
-            self.memory = np.zeros((n, 2))
-        elif self.memory.shape != (n, 2):
-            raise ValueError(f"memory has {self.memory.shape[0]} steps per trial, the env has {n}")
-        self._r = np.zeros((n, 2))
+            self.memory = np.zeros(shape)
+        elif self.memory.shape != shape:
+            raise ValueError(f"memory has shape {self.memory.shape} (steps per trial x joints, or batch x ...), "
+                             f"the env needs {shape}")
+        self._r = np.zeros(shape)
 
     def _check_timing(self, timing: TrialTiming) -> None:
         raise ValueError(
@@ -98,22 +103,22 @@ class RepetitiveLearningController(Agent):
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         """``tau_l(t) = tau_l(t - T) + Kl r(t)`` (eq. 16) or the stored memory (ilc mode), N m."""
         i = self.step_index
-        if self.memory is None or i >= self.memory.shape[0]:
+        if self.memory is None or i >= self.memory.shape[-2]:
             raise RuntimeError("act() called outside a trial or past its end; call begin_trial() first")
-        r = obs[0:2] + obs[2:4]
-        self._r[i] = r
+        r = obs[..., 0:2] + obs[..., 2:4]
+        self._r[..., i, :] = r
         self.step_index = i + 1
         if self.mode == "repetitive":
-            tau = self.memory[i] + self.kl * r
-            self.memory[i] = tau
+            tau = self.memory[..., i, :] + self.kl * r
+            self.memory[..., i, :] = tau
             return tau.copy()
-        return self.memory[i].copy()
+        return self.memory[..., i, :].copy()
 
     def end_trial(self, obs: np.ndarray, info: dict[str, Any]) -> None:
         """Close the trial: ILC update, then forgetting and memory filter (if enabled)."""
         super().end_trial(obs, info)
-        if self.step_index != self.memory.shape[0]:
-            raise RuntimeError(f"trial ended after {self.step_index} of {self.memory.shape[0]} steps; "
+        if self.step_index != self.memory.shape[-2]:
+            raise RuntimeError(f"trial ended after {self.step_index} of {self.memory.shape[-2]} steps; "
                                "the memory would be indexed inconsistently")
         if self.mode == "ilc":
             self.memory = self.memory + self.kl * self._r
@@ -121,7 +126,7 @@ class RepetitiveLearningController(Agent):
             self.memory = (1.0 - self.forgetting) * self.memory
         if self.memory_filter_hz is not None:
             self.memory = zero_phase_lowpass(self.memory, self.memory_filter_hz, self.timing.control_dt_s,
-                                             periodic=self.timing.reset_mode == "continuous")
+                                             periodic=self.timing.reset_mode == "continuous", axis=-2)
 
     def config(self) -> dict[str, Any]:
         return {"kl": self.kl.tolist(), "mode": self.mode, "memory_filter_hz": self.memory_filter_hz,
@@ -136,17 +141,17 @@ class RepetitiveLearningController(Agent):
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore the memory; its shape must be ``(n, 2)`` and match ``period_s / control_dt_s``."""
+        """Restore the memory: shape ``(n, 2)`` (or ``(B, n, 2)``) with ``n = period_s / control_dt_s``."""
         super().load_state_dict(state)
         mem = state.get("memory")
         if mem is None:
             self.memory, self.timing = None, None
             return
         mem = np.asarray(mem, dtype=np.float64)
-        if mem.ndim != 2 or mem.shape[1] != 2:
-            raise ValueError(f"memory must have shape (n, 2), got {mem.shape}")
+        if mem.ndim not in (2, 3) or mem.shape[-1] != 2:
+            raise ValueError(f"memory must have shape (n, 2) or (B, n, 2), got {mem.shape}")
         n = round(state["period_s"] / state["control_dt_s"])
-        if n != mem.shape[0]:
-            raise ValueError(f"memory has {mem.shape[0]} steps but period/control_dt gives {n}")
+        if n != mem.shape[-2]:
+            raise ValueError(f"memory has {mem.shape[-2]} steps but period/control_dt gives {n}")
         self.memory = mem.copy()
         self.timing = TrialTiming(n, state["control_dt_s"], state["period_s"])

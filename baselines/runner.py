@@ -12,7 +12,7 @@ import numpy as np
 
 from .agent import Agent
 
-__all__ = ["run_trials", "TrialLog", "flatten_metrics"]
+__all__ = ["run_trials", "run_trials_vector", "TrialLog", "flatten_metrics"]
 
 
 def flatten_metrics(m: dict[str, Any]) -> dict[str, Any]:
@@ -113,3 +113,59 @@ def run_trials(env, agent: Agent, n_trials: int, seed: int | None = 0, record_se
             bar.close()
     log.wall_s = time.perf_counter() - t0
     return log
+
+
+def run_trials_vector(venv, agent: Agent, n_trials: int, seed: int | None = 0, progress: bool = False,
+                      desc: str | None = None) -> list[TrialLog]:
+    """Run ``n_trials`` trials of every sub-env of a native vector env with one batched agent.
+
+    Sub-env ``i`` is seeded with ``seed + i`` at the first reset (Gymnasium's convention), so its
+    log equals :func:`run_trials` on a single env seeded with ``seed + i``. The agent receives
+    ``(B, 14)`` observations and returns ``(B, 2)`` torques (e.g. a
+    :class:`~baselines.rlc.RepetitiveLearningController`, which then keeps one memory per arm).
+    The vector env must be built with ``autoreset_mode="disabled"`` (ended arms stay frozen until
+    the next trial). Returns one :class:`TrialLog` per sub-env.
+    """
+    from gymnasium.vector import AutoresetMode
+
+    if not (isinstance(n_trials, (int, np.integer)) and n_trials >= 1):
+        raise ValueError(f"n_trials must be a positive integer, got {n_trials!r}")
+    base = venv.unwrapped
+    if venv.metadata.get("autoreset_mode") != AutoresetMode.DISABLED:
+        raise ValueError("run_trials_vector needs the vector env built with autoreset_mode='disabled'")
+    B = base.num_envs
+    logs = [TrialLog(seed=None if seed is None else seed + i) for i in range(B)]
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=int(n_trials), desc=desc or agent.name, unit="trial", leave=False)
+    t0 = time.perf_counter()
+    try:
+        for k in range(int(n_trials)):
+            obs, info = venv.reset(seed=seed if k == 0 else None)
+            agent.begin_trial(info)
+            for _ in range(base.steps_per_trial):
+                obs, _, _, _, info = venv.step(agent.act(obs, info))
+            m = base.trial_metrics()
+            info["trial_metrics"] = m
+            agent.end_trial(obs, info)
+            for i, log in enumerate(logs):
+                log.metrics.append({key: (v[i] if np.ndim(v) == 1 else v[i].copy()) if np.ndim(v) else v
+                                    for key, v in m.items()})
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(rms_mm=f"{1e3 * float(np.mean(m['cartesian_rms_m'])):.3f}")
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+    for log in logs:
+        log.wall_s = wall
+        for m in log.metrics:
+            for key in ("cartesian_rms_m", "cartesian_mean_m", "cartesian_max_m"):
+                m[key] = float(m[key])
+            for key in ("torque_saturated_steps", "ff_saturated_steps", "n_samples"):
+                m[key] = int(m[key])
+            m["diverged"] = bool(m["diverged"])
+    return logs

@@ -19,9 +19,9 @@ class ZeroFeedforward(Agent):
     name = "zero_ff"
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        """Return zeros (N m)."""
+        """Return zeros (N m), shape ``obs.shape[:-1] + (2,)``."""
         self.step_index += 1
-        return np.zeros(2)
+        return np.zeros(np.shape(obs)[:-1] + (2,))
 
 
 class NominalFeedforward(Agent):
@@ -63,7 +63,7 @@ class NominalFeedforward(Agent):
         """``Mn ddq_d + Bn dq_d`` at the current step (N m)."""
         i = self.step_index
         self.step_index += 1
-        return self.mn * self.ddq_d[i] + self.bn * obs[10:12]
+        return self.mn * self.ddq_d[i] + self.bn * obs[..., 10:12]
 
     def config(self):
         return {"ddq_d": self.ddq_d.tolist(), "nominal_inertia": self.mn.tolist(), "nominal_damping": self.bn.tolist()}

@@ -146,3 +146,19 @@ def test_full_info_and_saturation_flags():
     np.testing.assert_array_equal(info["tau_ff"], [[10.0, 0.0], [0.0, 0.0]])
     np.testing.assert_array_equal(info["ff_saturated"], [[True, False], [False, False]])
     np.testing.assert_allclose(info["tau"], info["tau_fb"] + info["tau_ff"] + info["d_hat"], atol=1e-9)
+
+
+def test_batched_runner_and_learning_controller_match_single_runs():
+    """run_trials_vector with one batched RLC equals run_trials per seed, bit for bit."""
+    from baselines import RepetitiveLearningController, ZeroFeedforward, run_trials, run_trials_vector
+
+    kw = {"scenario": "payload+nonrepeating", "frame_skip": 10}
+    venv = make_vec(3, autoreset_mode="disabled", **kw)
+    logs = run_trials_vector(venv, RepetitiveLearningController(memory_filter_hz=20.0), 3, seed=7)
+    for i in (0, 2):
+        single = run_trials(gym.make(dolc_gym.ENV_ID, **kw), RepetitiveLearningController(memory_filter_hz=20.0),
+                            3, seed=7 + i)
+        assert logs[i].column("cartesian_rms_m").tobytes() == single.column("cartesian_rms_m").tobytes()
+        np.testing.assert_array_equal(logs[i].column("torque_rms_nm"), single.column("torque_rms_nm"))
+    with pytest.raises(ValueError, match="disabled"):
+        run_trials_vector(make_vec(2), ZeroFeedforward(), 1)
