@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from .control import DOBConfig, DisturbanceObserver, FeedbackGains
+from .control import DisturbanceObserver, DOBConfig, FeedbackGains
 from .metrics import trial_metrics
 from .physics import ArmParams
 from .scenarios import SCENARIOS, make_scenario

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit, prange
 
 from .control import _dob_joint, _feedback, _ss_out, _ss_update
@@ -32,8 +31,8 @@ S_SEX2, S_SEX, S_MEX, S_SEQ2, S_STAU2, S_NSAT, S_N = 21, 22, 23, 24, 26, 28, 29
 S_FFSAT = 30  # agent steps whose feed-forward was clipped to the action bounds
 NS = 31
 # reference row (per sample k = 0..N)
-REF_Q, REF_DQ, REF_X, REF_DX = 0, 2, 4, 6
-NREF = 8
+REF_Q, REF_DQ, REF_X, REF_DX, REF_SIN, REF_COS = 0, 2, 4, 6, 8, 9  # sin/cos of 2 pi t / T
+NREF = 10
 # disturbance row (per sample): external torque (used on [t_k, t_k+1]) and measurement noise at t_k
 D_TEXT, D_NOISE = 0, 2
 ND = 4
@@ -234,9 +233,8 @@ def _run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, obs, rec,
         o[O_REW] = rew_sum / n_done if n_done > 0 else 0.0
         o[O_NSUB] = n_done
         o[O_TSAT] = n_sat
-        ph = 2.0 * math.pi * k * dt / cfg[C_PERIOD]
-        o[O_SIN] = math.sin(ph)
-        o[O_COS] = math.cos(ph)
+        o[O_SIN] = ref[k, REF_SIN]
+        o[O_COS] = ref[k, REF_COS]
         ob = obs[b]
         for j in range(2):
             ob[0 + j] = o[O_E + j]

@@ -179,10 +179,16 @@ def _coriolis_terms(pv, q2, dq1, dq2):
 
 @register_jitable
 def _gravity_terms(pv, q1, q2):
-    """Gravity vector g(q) of eq. (2), N m (gravity along -y)."""
+    """Gravity vector g(q) of eq. (2), N m (gravity along -y).
+
+    ``cos(q1 + q2)`` is formed by the addition rule so that one stage of the dynamics needs only
+    the sines and cosines of ``q1`` and ``q2`` (two ``sincos`` calls once compiled).
+    """
     m1, m2, l1, lg1, lg2, g = pv[0], pv[1], pv[4], pv[6], pv[7], pv[10]
-    g2 = g * m2 * lg2 * np.cos(q1 + q2)
-    return g * (m1 * lg1 + m2 * l1) * np.cos(q1) + g2, g2
+    c1 = np.cos(q1)
+    c12 = c1 * np.cos(q2) - np.sin(q1) * np.sin(q2)
+    g2 = g * m2 * lg2 * c12
+    return g * (m1 * lg1 + m2 * l1) * c1 + g2, g2
 
 
 @register_jitable
@@ -255,17 +261,20 @@ def _rk4(pv, q1, q2, dq1, dq2, t1, t2, h):
 def _fk(pv, q1, q2):
     """End-effector position (x, y) in m."""
     l1, l2 = pv[4], pv[5]
-    q12 = q1 + q2
-    return l1 * np.cos(q1) + l2 * np.cos(q12), l1 * np.sin(q1) + l2 * np.sin(q12)
+    c1, s1, c2, s2 = np.cos(q1), np.sin(q1), np.cos(q2), np.sin(q2)
+    c12 = c1 * c2 - s1 * s2
+    s12 = s1 * c2 + c1 * s2
+    return l1 * c1 + l2 * c12, l1 * s1 + l2 * s12
 
 
 @register_jitable
 def _jac(pv, q1, q2):
     """End-effector Jacobian entries (J11, J12, J21, J22) of d(x, y)/d(q1, q2), m/rad."""
     l1, l2 = pv[4], pv[5]
-    q12 = q1 + q2
-    s12, c12 = l2 * np.sin(q12), l2 * np.cos(q12)
-    return -l1 * np.sin(q1) - s12, -s12, l1 * np.cos(q1) + c12, c12
+    c1, s1, c2, s2 = np.cos(q1), np.sin(q1), np.cos(q2), np.sin(q2)
+    s12 = l2 * (s1 * c2 + c1 * s2)
+    c12 = l2 * (c1 * c2 - s1 * s2)
+    return -l1 * s1 - s12, -s12, l1 * c1 + c12, c12
 
 
 # ---------------------------------------------------------------------------------------------

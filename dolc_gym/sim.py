@@ -212,7 +212,9 @@ class BatchSim:
             raise ValueError("all arms of a batch must share the link lengths l1, l2 (one reference)")
         q_d, dq_d, self.ddq_d = st.task.joint(params[0], t)
         x_d, dx_d, _ = st.task.cartesian(t)
-        self.ref = np.ascontiguousarray(np.concatenate([q_d, dq_d, x_d, dx_d], axis=1))
+        phase = 2.0 * np.pi * t / st.task.period_s
+        self.ref = np.ascontiguousarray(np.concatenate(
+            [q_d, dq_d, x_d, dx_d, np.sin(phase)[:, None], np.cos(phase)[:, None]], axis=1))
         q_f, qpn_f = design_dob(st.dob, st.sim_dt)
         self.q_filters = q_f
         self.filt = np.zeros((3, 2, 9))

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 
 from dolc_gym.control import (
-    DOBConfig,
     DisturbanceObserver,
+    DOBConfig,
     FeedbackGains,
     design_dob,
     discretise,

@@ -6,12 +6,11 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import run_trial
 
 import dolc_gym
 from dolc_gym.envs import OBS_SLICES, TwoLinkDOBEnv
 from dolc_gym.physics import ArmParams, forward_kinematics, inverse_kinematics, jacobian
-
-from conftest import run_trial
 
 P = ArmParams()
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import run_trial
 
 from dolc_gym.physics import ArmParams
 from dolc_gym.scenarios import (
@@ -12,8 +13,6 @@ from dolc_gym.scenarios import (
     TrialContext,
     make_scenario,
 )
-
-from conftest import run_trial
 
 CTX = TrialContext(ArmParams(), 2.0, 1e-3, 2000)
 

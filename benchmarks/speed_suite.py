@@ -1,0 +1,161 @@
+"""Speed of dolc_gym against Gymnasium's own environments, measured side by side in one run.
+
+Usage: ``python benchmarks/speed_suite.py [--quick] [--profile]``. Prints:
+
+1. one env through ``gymnasium.make`` vs ``Acrobot-v1`` and MuJoCo's ``Reacher-v5`` (skipped with a
+   note if ``mujoco`` is not installed: ``pip install mujoco imageio``);
+2. the native vector env vs Gymnasium's native ``CartPole-v1`` vector env at N = 1, 64, 1024,
+   16384 (env-steps/s; zero actions; both through ``gymnasium.make_vec``);
+3. the 20-trial paper reproduction (``baselines.reproduce.run_all``, both time laws, 3 methods);
+4. a sweep of 1000 seeds x 20 trials of the learning controller (40 million env-steps at 1 kHz)
+   through :func:`baselines.run_trials_vector`;
+
+each with its rate and the ratio against the baseline run in the same process. ``--profile``
+adds a breakdown of the sweep's time (compiled kernel vs Python). No timing assertions: this is a
+measurement script.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import os
+import platform
+import pstats
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import dolc_gym
+from baselines import RepetitiveLearningController, run_trials_vector
+from baselines.reproduce import run_all
+
+
+def best_rate(fn, rounds: int) -> float:
+    """Best of ``rounds`` calls of ``fn() -> steps/s``."""
+    return max(fn() for _ in range(rounds))
+
+
+def single_rate(env: gym.Env, action, n: int) -> float:
+    """Steps/s of one env over ``n`` steps (resets at episode ends included)."""
+    env.reset(seed=0)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        _, _, te, tr, _ = env.step(action)
+        if te or tr:
+            env.reset()
+    return n / (time.perf_counter() - t0)
+
+
+def vector_rate(venv, action, n_steps: int) -> float:
+    """Env-steps/s of a vector env over ``n_steps`` batched steps."""
+    venv.reset(seed=0)
+    venv.step(action)
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        venv.step(action)
+    return venv.num_envs * n_steps / (time.perf_counter() - t0)
+
+
+def section_single(quick: bool) -> None:
+    """One env through gymnasium.make vs Acrobot-v1 and Reacher-v5."""
+    n, rounds = (5000, 2) if quick else (20000, 5)
+    ours = gym.make(dolc_gym.ENV_ID)
+    single_rate(ours, np.zeros(2), 100)
+    acro = gym.make("Acrobot-v1")
+    r_acro = best_rate(lambda: single_rate(acro, 1, n), rounds)
+    r_ours = best_rate(lambda: single_rate(ours, np.zeros(2), n), rounds)
+    print("\n## 1. One environment through gymnasium.make (steps/s)")
+    print(f"{'Acrobot-v1':28s} {r_acro:12,.0f}")
+    try:
+        reacher = gym.make("Reacher-v5")
+        zero = np.zeros(reacher.action_space.shape)
+        r_reach = best_rate(lambda: single_rate(reacher, zero, n), rounds)
+        print(f"{'Reacher-v5 (MuJoCo)':28s} {r_reach:12,.0f}")
+    except Exception as exc:  # mujoco missing or broken
+        r_reach = None
+        print(f"{'Reacher-v5 (MuJoCo)':28s}      skipped ({type(exc).__name__}: {exc})")
+    print(f"{'dolc_gym/TwoLinkDOB-v0':28s} {r_ours:12,.0f}   {r_ours / r_acro:.2f}x Acrobot"
+          + (f", {r_ours / r_reach:.2f}x Reacher" if r_reach else ""))
+
+
+def section_vector(quick: bool) -> None:
+    """Native vector env vs CartPole-v1's native vector env."""
+    print("\n## 2. Native vector environments (env-steps/s)")
+    print(f"{'N':>6s} {'CartPole-v1 vector':>20s} {'TwoLinkDOB-v0 vector':>22s} {'ratio':>7s}")
+    for n in (1, 64, 1024, 16384):
+        steps = max(10, (20_000 if quick else 200_000) // n)
+        cp = gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")
+        ours = gym.make_vec(dolc_gym.ENV_ID, num_envs=n, vectorization_mode="vector_entry_point")
+        a_cp = np.zeros(n, dtype=np.int64)
+        a_ours = np.zeros((n, 2))
+        rounds = 2 if quick else 3
+        r_cp = best_rate(lambda: vector_rate(cp, a_cp, steps), rounds)
+        r_ours = best_rate(lambda: vector_rate(ours, a_ours, steps), rounds)
+        print(f"{n:6d} {r_cp:20,.0f} {r_ours:22,.0f} {r_ours / r_cp:7.2f}")
+        cp.close()
+        ours.close()
+
+
+def section_reproduce() -> None:
+    """The paper's 20-trial reproduction (6 configurations x 20 trials)."""
+    t0 = time.perf_counter()
+    run_all(20, 0, progress=False)
+    wall = time.perf_counter() - t0
+    print("\n## 3. Paper reproduction (2 laws x 3 methods x 20 trials = 240 trials, 480k env-steps)")
+    print(f"wall {wall:.2f} s  ->  {480_000 / wall:,.0f} env-steps/s (target: under 60 s)")
+
+
+def sweep(n_seeds: int, n_trials: int) -> float:
+    """``n_seeds`` x ``n_trials`` of the learning controller in one batch; returns wall seconds."""
+    venv = gym.make_vec(dolc_gym.ENV_ID, num_envs=n_seeds, vectorization_mode="vector_entry_point",
+                        autoreset_mode="disabled")
+    run_trials_vector(venv, RepetitiveLearningController(), 1, seed=0)  # warm-up (compile)
+    t0 = time.perf_counter()
+    logs = run_trials_vector(venv, RepetitiveLearningController(), n_trials, seed=0)
+    wall = time.perf_counter() - t0
+    rms = np.array([log.column("cartesian_rms_m") for log in logs])
+    print(f"trial 1 / {n_trials} Cartesian RMS over seeds: {1e3 * rms[:, 0].mean():.3f} / "
+          f"{1e3 * rms[:, -1].mean():.3f} mm")
+    return wall
+
+
+def section_sweep(quick: bool, profile: bool) -> None:
+    """1000 seeds x 20 trials of the learning controller."""
+    n_seeds = 200 if quick else 1000
+    steps = n_seeds * 20 * 2000
+    print(f"\n## 4. Sweep: {n_seeds} seeds x 20 trials of the learning controller ({steps / 1e6:.0f}M env-steps)")
+    wall = sweep(n_seeds, 20)
+    print(f"wall {wall:.1f} s  ->  {steps / wall:,.0f} env-steps/s (target for 1000 seeds: <= 30 s)")
+    if profile:
+        prof = cProfile.Profile()
+        prof.enable()
+        sweep(n_seeds, 5)
+        prof.disable()
+        stats = pstats.Stats(prof)
+        total = stats.total_tt
+        rows = sorted(stats.stats.items(), key=lambda kv: -kv[1][2])[:8]
+        print("profile of a 5-trial sweep (self time):")
+        for (file, line, fn), (_, _, tt, _, _) in rows:
+            print(f"  {100 * tt / total:5.1f} %  {fn} ({os.path.basename(file)}:{line})")
+
+
+def main() -> None:
+    """Run every section and print the tables."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer steps (a smoke run)")
+    ap.add_argument("--profile", action="store_true", help="profile the sweep")
+    args = ap.parse_args()
+    import numba
+
+    print(f"# dolc_gym speed suite -- {time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}, numba {numba.__version__} ({numba.get_num_threads()} threads)")
+    section_single(args.quick)
+    section_vector(args.quick)
+    section_reproduce()
+    section_sweep(args.quick, args.profile)
+
+
+if __name__ == "__main__":
+    main()
