@@ -1,6 +1,7 @@
 """Non-neural agents acting through the environment's feed-forward torque, and the rollout runner."""
 
 from .agent import Agent, CheckpointError
+from .ilc import DTypeILC, NormOptimalILC, PDTypeILC
 from .oracle import OracleFeedforward
 from .rlc import RepetitiveLearningController
 from .runner import TrialLog, run_trials, run_trials_vector
@@ -13,6 +14,9 @@ __all__ = [
     "ZeroFeedforward",
     "NominalFeedforward",
     "OracleFeedforward",
+    "DTypeILC",
+    "PDTypeILC",
+    "NormOptimalILC",
     "run_trials",
     "run_trials_vector",
     "TrialLog",

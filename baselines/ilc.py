@@ -26,13 +26,19 @@ Learners:
 A trial that diverges (``info["diverged"]``, ended early by the env) leaves the memory unchanged:
 its error record is incomplete and the next trial repeats the same feed-forward.
 
-References (as numbered in the paper):
-    [1] S. Arimoto, S. Kawamura, F. Miyazaki, "Bettering operation of robots by learning",
-        J. Robotic Systems 1(2), 1984.
-    [3], [7] optimal / norm-optimal learning control (quadratic cost on the next trial's error
-        and input change; e.g. N. Amann, D. H. Owens, E. Rogers, "Iterative learning control for
+Batches: with the native vector env (reset ``info["num_envs"] = B``, observations ``(B, 14)``,
+:func:`baselines.runner.run_trials_vector`) the memory is ``(B, n, 2)``, one per arm, updated by
+the same law; an arm whose trial diverged (``trial_metrics["diverged"][b]``) keeps its memory.
+
+References (numbers as the paper cites them; its reference list is not part of the available
+text, so the entries below are the standard works those citations point to):
+    [1] Arimoto's group, "a learning control scheme based on a simple iteration rule" -- S. Arimoto,
+        S. Kawamura, F. Miyazaki, "Bettering operation of robots by learning", J. Robotic
+        Systems 1(2), 1984.
+    [3, 7] "optimal learning control" -- quadratic cost on the next trial's error and input
+        change, e.g. N. Amann, D. H. Owens, E. Rogers, "Iterative learning control for
         discrete-time systems with exponential rate of convergence", IEE Proc. Control Theory
-        Appl. 143(2), 1996).
+        Appl. 143(2), 1996.
 """
 
 from __future__ import annotations
@@ -78,38 +84,48 @@ def closed_loop_error_tf(mn: float, bn: float, kp: float, kv: float) -> tuple[np
 
         Mn e'' + (Kv + Mn) e' + (Kv + Kp) e = Mn qdd_d + Bn qd_d - u
 
-    so ``e = -H(s) u + (a part that repeats every trial)``. Returns ``(num, den)`` in descending
-    powers of ``s``.
+    so ``e = -H(s) u + (a part that repeats every trial)``; ``Bn`` cancels (eq. 14 feeds back
+    ``(Mn - Bn) de``), it is an argument only for completeness. Returns ``(num, den)`` in
+    descending powers of ``s``.
     """
     return np.array([1.0]), np.array([mn, kv + mn, kv + kp])
 
 
 class _TrialILC(Agent):
-    """Shared machinery: per-trial memory ``(n, 2)``, error records of samples 1..n, checkpoints."""
+    """Shared machinery: per-trial memory ``(n, 2)`` (or ``(B, n, 2)``), error records, checkpoints."""
 
     name = "ilc"
 
     def __init__(self) -> None:
         super().__init__()
-        self.memory: np.ndarray | None = None  # u_k over the trial, (n, 2) N m
+        self.memory: np.ndarray | None = None  # u_k over the trial, (n, 2) or (B, n, 2) N m
         self._e: np.ndarray | None = None  # e of samples 1..n of the current trial (rad)
         self._de: np.ndarray | None = None  # de of samples 1..n (rad/s)
 
     # -- trial protocol -------------------------------------------------------------------------
     def begin_trial(self, info: dict[str, Any]) -> None:
-        """Allocate the (zero) memory on the first trial; check the timing on later ones."""
+        """Allocate the (zero) memory on the first trial; check the timing on later ones.
+
+        With a vector env (``info["num_envs"] = B``) the memory is ``(B, n, 2)``, one per arm.
+        """
+        self._check_trial(TrialTiming.from_info(info))
         super().begin_trial(info)
         n = self.timing.steps_per_trial
-        self._check_trial(self.timing)
+        shape = (n, 2) if info.get("num_envs") is None else (int(info["num_envs"]), n, 2)
         if self.memory is None:
-            self.memory = np.zeros((n, 2))
-        elif self.memory.shape != (n, 2):
-            raise ValueError(f"memory has {self.memory.shape[0]} steps per trial, the env has {n}")
-        self._e = np.zeros((n, 2))
-        self._de = np.zeros((n, 2))
+            self.memory = np.zeros(shape)
+        elif self.memory.shape != shape:
+            raise ValueError(f"memory has shape {self.memory.shape} (steps per trial x joints, or batch x ...), "
+                             f"the env needs {shape}")
+        self._prepare_trial()
+        self._e = np.zeros(shape)
+        self._de = np.zeros(shape)
 
     def _check_trial(self, timing: TrialTiming) -> None:
-        """Subclass hook: validate settings against the trial timing (e.g. lead, filter cutoff)."""
+        """Subclass hook: validate settings against the new trial's timing (e.g. lead, filter cutoff)."""
+
+    def _prepare_trial(self) -> None:
+        """Subclass hook: per-timing precomputation, once the trial's timing is accepted."""
 
     def _check_timing(self, timing: TrialTiming) -> None:
         raise ValueError(
@@ -120,45 +136,47 @@ class _TrialILC(Agent):
     def _record(self, j: int, obs: np.ndarray) -> None:
         """Store ``e``, ``de`` of sample ``j`` (1..n) at row ``j - 1``."""
         o = np.asarray(obs, dtype=np.float64)
-        self._e[j - 1] = o[0:2]
-        self._de[j - 1] = o[2:4]
+        self._e[..., j - 1, :] = o[..., 0:2]
+        self._de[..., j - 1, :] = o[..., 2:4]
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         """The stored feed-forward ``u_k(i)`` (N m) at the current step; records the observation."""
         i = self.step_index
-        if self._e is None or i >= self.memory.shape[0]:
+        if self._e is None or i >= self.memory.shape[-2]:
             raise RuntimeError("act() called outside a trial or past its end; call begin_trial() first")
         if i >= 1:
             self._record(i, obs)
         self.step_index = i + 1
-        return self.memory[i].copy()
+        return self.memory[..., i, :].copy()
 
     def end_trial(self, obs: np.ndarray, info: dict[str, Any]) -> None:
         """Record sample ``n`` (``obs``) and update the memory; a diverged trial leaves it unchanged."""
         super().end_trial(obs, info)
         if self._e is None:
             raise RuntimeError("end_trial() called without begin_trial()")
-        n = self.memory.shape[0]
-        e, de, self._e, self._de = self._e, self._de, None, None
+        n = self.memory.shape[-2]
         if self.step_index != n:
-            if info.get("diverged", False):
+            if self.memory.ndim == 2 and np.all(info.get("diverged", False)):
+                self._e = self._de = None
                 return  # incomplete record: keep u_k for the next trial
             raise RuntimeError(f"trial ended after {self.step_index} of {n} steps; "
                                "the memory would be indexed inconsistently")
-        self._record_into(e, de, n, obs)
+        self._record(n, obs)  # sample n
+        e, de, self._e, self._de = self._e, self._de, None, None
         new = self._update(self.memory, e, de)
-        if new.shape != (n, 2) or not np.all(np.isfinite(new)):
+        if new.shape != self.memory.shape:
+            raise AssertionError(f"update returned shape {new.shape}, expected {self.memory.shape}")
+        if self.memory.ndim == 3:  # arms whose trial diverged keep their memory
+            metrics = info.get("trial_metrics") or {}
+            diverged = np.broadcast_to(np.asarray(metrics.get("diverged", info.get("diverged", False)), dtype=bool),
+                                       (self.memory.shape[0],))
+            new = np.where(diverged[:, None, None], self.memory, new)
+        if not np.all(np.isfinite(new)):
             raise FloatingPointError("the ILC update produced a non-finite memory")
         self.memory = new
 
-    @staticmethod
-    def _record_into(e: np.ndarray, de: np.ndarray, n: int, obs: np.ndarray) -> None:
-        o = np.asarray(obs, dtype=np.float64)
-        e[n - 1] = o[0:2]
-        de[n - 1] = o[2:4]
-
     def _update(self, u: np.ndarray, e: np.ndarray, de: np.ndarray) -> np.ndarray:
-        """``u_{k+1}`` from ``u_k`` and the errors of samples 1..n (rows 0..n-1)."""
+        """``u_{k+1}`` from ``u_k`` and the errors of samples 1..n (rows 0..n-1 of axis -2)."""
         raise NotImplementedError
 
     # -- state ----------------------------------------------------------------------------------
@@ -172,7 +190,7 @@ class _TrialILC(Agent):
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore the memory; its shape must be ``(n, 2)`` and match ``period_s / control_dt_s``."""
+        """Restore the memory: shape ``(n, 2)`` (or ``(B, n, 2)``) with ``n = period_s / control_dt_s``."""
         super().load_state_dict(state)
         mem = state.get("memory")
         self._e = self._de = None
@@ -181,16 +199,16 @@ class _TrialILC(Agent):
             self.memory, self.timing = None, None
             return
         mem = np.asarray(mem, dtype=np.float64)
-        if mem.ndim != 2 or mem.shape[1] != 2 or mem.shape[0] < 1:
-            raise ValueError(f"memory must have shape (n, 2), got {mem.shape}")
+        if mem.ndim not in (2, 3) or mem.shape[-1] != 2 or 0 in mem.shape:
+            raise ValueError(f"memory must have shape (n, 2) or (B, n, 2), got {mem.shape}")
         if not np.all(np.isfinite(mem)):
             raise ValueError("memory has non-finite values")
         dt, period = float(state["control_dt_s"]), float(state["period_s"])
         if not (math.isfinite(dt) and dt > 0 and math.isfinite(period) and period > 0):
             raise ValueError(f"control_dt_s and period_s must be positive, got {dt!r}, {period!r}")
         n = round(period / dt)
-        if n != mem.shape[0] or abs(n * dt - period) > 1e-9 * period:
-            raise ValueError(f"memory has {mem.shape[0]} steps but period/control_dt gives {period / dt:g}")
+        if n != mem.shape[-2] or abs(n * dt - period) > 1e-9 * period:
+            raise ValueError(f"memory has {mem.shape[-2]} steps but period/control_dt gives {period / dt:g}")
         self.memory = mem.copy()
         self.timing = TrialTiming(n, dt, period, state.get("reset_mode", "identical"))
 
@@ -199,17 +217,26 @@ class DTypeILC(_TrialILC):
     """Arimoto's D-type ILC [1]: ``u_{k+1}(i) = u_k(i) + Gamma de_k(i + 1)``.
 
     ``de_k(i + 1)`` is the velocity error (obs[2:4]) at the sample after step ``i`` (one-step lead
-    for the relative degree). In continuous time, for the DOB-compensated loop of
-    :func:`closed_loop_error_tf`, the trial-to-trial error map at frequency ``w`` is
-    ``1 - Gamma jw H(jw)`` and ``|1 - Gamma jw H(jw)| < 1`` at every ``w > 0`` exactly when
-    ``0 < Gamma < 2 (Kv + Mn)``; the contraction is fastest for ``Gamma = Kv + Mn`` and is weak at
-    low frequencies whatever the gain (the D-type law learns from ``de``, which is small there).
+    for the relative degree). For the DOB-compensated loop of :func:`closed_loop_error_tf` the
+    trial-to-trial error map at frequency ``w`` is ``1 - Gamma jw H(jw)``, and with
+    ``H = 1 / (Mn s^2 + b s + a)``, ``b = Kv + Mn``, ``a = Kv + Kp``::
 
-    Default ``Gamma = 20 Mn = (20, 8)`` N m s/rad, with ``Mn = (1.0, 0.4)`` the nominal inertia
-    (eq. 48): the Arimoto condition ``|1 - Gamma CB| < 1`` with ``CB = 1/Mn`` scales the gain with
-    ``Mn``, and the factor 20 ~ Kv keeps both joints inside the monotone range above (joint 1 near
-    its fastest gain ``Kv + Mn = 21``). See ``tests/test_ilc.py`` and the module report for the
-    measured convergence.
+        |1 - Gamma jw H(jw)|^2 = 1 - (2 b Gamma - Gamma^2) w^2 |H(jw)|^2
+
+    so the D-type law contracts every frequency exactly when ``0 < Gamma < 2 (Kv + Mn)``, fastest
+    for ``Gamma = Kv + Mn``; whatever the gain it learns low frequencies slowly (``de`` is small
+    there, contraction ~``1 - (b w / a)^2``).
+
+    Default ``Gamma = Kv + Mn = (21.0, 20.4)`` N m s/rad (eq. 48-49: ``Mn = (1.0, 0.4)``,
+    ``Kv = 20``): the fastest gain above, and the fastest of the gains tried on the default env
+    (``Gamma = c Mn`` with c = 1, 10, 20, 40, and 15): trial 20 is at 0.11x the first trial's
+    Cartesian RMS with the smooth law (``20 Mn = (20, 8)``: 0.25x, joint 2 learns slower;
+    ``40 Mn``: the error first grows). Known behaviour of the unfiltered law: the real loop has
+    some 20 deg more lag than the nominal model at 30-200 Hz on joint 1 (the DOB cannot fully hide
+    the true inertia), where ``|1 - Gamma P| > 1`` by ~1 %, so after about 50-100 trials a 15 Hz
+    (Cartesian) component slowly grows back; with the constant-speed law the unremovable start
+    mismatch drives the memory near ``t = 0`` into the action limit from trial ~20 on. Use
+    :class:`PDTypeILC` (Q-filter) for long runs.
 
     Args:
         gamma: learning gain ``Gamma`` per joint (N m per rad/s), non-negative scalar or pair.
@@ -217,7 +244,7 @@ class DTypeILC(_TrialILC):
 
     name = "d_ilc"
 
-    def __init__(self, gamma: Any = (20.0, 8.0)) -> None:
+    def __init__(self, gamma: Any = (21.0, 20.4)) -> None:
         super().__init__()
         self.gamma = _pair(gamma, "gamma")
 
@@ -241,10 +268,16 @@ class PDTypeILC(_TrialILC):
     This is the robust (Q-filtered) ILC of the ILC surveys; the PD learning function goes back to
     Arimoto's PID-type laws [1].
 
-    Defaults (chosen by experiment on the default env, see the module report): ``Lp = 20``,
-    ``Ld = 20`` per joint -- the paper's learning gain ``Kl`` of eq. (50) applied to
-    ``r = e + de`` of eq. (15), here between trials --, ``lead = 5`` samples and
-    ``q_cutoff_hz = 20``.
+    Defaults ``Lp = 100`` N m/rad, ``Ld = 20`` N m s/rad, ``lead = 10`` samples, ``q_cutoff_hz = 30``,
+    chosen by a grid over Lp in {20, 50, 100}, lead in {1, 5, 10, 15, 20}, cutoff in {10, 20, 30}
+    Hz on the default env at 1 kHz, both time laws, 200 trials. On the nominal model the error at
+    DC shrinks by ``1 - Lp/(Kv + Kp) = 0.69`` per trial; ``Ld = Kv`` is the paper's weight of ``de``
+    in ``r = e + de``. A lead of 5 samples or less makes the constant-speed law (start mismatch)
+    slowly diverge after ~15 trials; 10 samples keeps both laws monotone over 200 trials; longer
+    leads converge to a larger residual. A 30 Hz Q lets the smooth law reach ~1 um (20 Hz: ~5 um);
+    10 Hz is too low for the constant law. ``lead`` counts *agent* samples: the default is 10 ms at
+    the default 1 kHz; with ``frame_skip=10`` (10 ms steps) use ``lead=1`` -- 10 samples = 100 ms
+    there makes the learning diverge within 10 trials.
 
     Args:
         lp: proportional learning gain per joint (N m/rad), non-negative.
@@ -255,8 +288,8 @@ class PDTypeILC(_TrialILC):
 
     name = "pd_ilc"
 
-    def __init__(self, lp: Any = (20.0, 20.0), ld: Any = (20.0, 20.0), lead: int = 5,
-                 q_cutoff_hz: float | None = 20.0) -> None:
+    def __init__(self, lp: Any = (100.0, 100.0), ld: Any = (20.0, 20.0), lead: int = 10,
+                 q_cutoff_hz: float | None = 30.0) -> None:
         super().__init__()
         self.lp = _pair(lp, "lp")
         self.ld = _pair(ld, "ld")
@@ -278,12 +311,12 @@ class PDTypeILC(_TrialILC):
                              f"{0.5 / timing.control_dt_s:g} Hz of the agent's step {timing.control_dt_s} s")
 
     def _update(self, u, e, de):
-        n = u.shape[0]
+        n = u.shape[-2]
         idx = np.minimum(np.arange(n) + self.lead, n) - 1  # sample i + lead (held at n) -> row
-        new = u + self.lp * e[idx] + self.ld * de[idx]
+        new = u + self.lp * e[..., idx, :] + self.ld * de[..., idx, :]
         if self.q_cutoff_hz is not None:
             new = zero_phase_lowpass(new, self.q_cutoff_hz, self.timing.control_dt_s,
-                                     periodic=self.timing.reset_mode == "continuous")
+                                     periodic=self.timing.reset_mode == "continuous", axis=-2)
         return new
 
     def config(self) -> dict[str, Any]:
@@ -368,8 +401,8 @@ class NormOptimalILC(_TrialILC):
         h = self.impulse_response(n, dt)
         return np.stack([scipy.linalg.toeplitz(h[:, j], np.zeros(n)) for j in range(2)])
 
-    def _check_trial(self, timing: TrialTiming) -> None:
-        key = (timing.steps_per_trial, timing.control_dt_s)
+    def _prepare_trial(self) -> None:
+        key = (self.timing.steps_per_trial, self.timing.control_dt_s)
         if self._model_key != key:
             g = self.lifted_model(*key)
             w = self.w_du + self.w_u
@@ -382,9 +415,12 @@ class NormOptimalILC(_TrialILC):
 
     def _update(self, u, e, de):
         new = np.empty_like(u)
+        n = u.shape[-2]
         for j in range(2):
-            rhs = self._g[j].T @ e[:, j] - self.w_u * u[:, j]
-            new[:, j] = u[:, j] + scipy.linalg.cho_solve(self._chol[j], rhs, check_finite=False)
+            ej, uj = e[..., j].reshape(-1, n).T, u[..., j].reshape(-1, n).T  # (n, B) columns
+            rhs = self._g[j].T @ ej - self.w_u * uj
+            dj = scipy.linalg.cho_solve(self._chol[j], rhs, check_finite=False)
+            new[..., j] = (uj + dj).T.reshape(u.shape[:-1])
         return new
 
     def config(self) -> dict[str, Any]:

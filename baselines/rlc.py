@@ -93,6 +93,7 @@ class RepetitiveLearningController(Agent):
             raise ValueError(f"memory has shape {self.memory.shape} (steps per trial x joints, or batch x ...), "
                              f"the env needs {shape}")
         self._r = np.zeros(shape)
+        self._memory_at_start = self.memory.copy()
 
     def _check_timing(self, timing: TrialTiming) -> None:
         raise ValueError(
@@ -115,18 +116,31 @@ class RepetitiveLearningController(Agent):
         return self.memory[..., i, :].copy()
 
     def end_trial(self, obs: np.ndarray, info: dict[str, Any]) -> None:
-        """Close the trial: ILC update, then forgetting and memory filter (if enabled)."""
+        """Close the trial: ILC update, then forgetting and memory filter (if enabled).
+
+        An arm whose trial diverged gets back the memory it had at the trial's start: a partial
+        trial would leave the time-indexed memory inconsistent.
+        """
         super().end_trial(obs, info)
-        if self.step_index != self.memory.shape[-2]:
+        metrics = info.get("trial_metrics") or {}
+        diverged = np.asarray(metrics.get("diverged", info.get("diverged", False)), dtype=bool)
+        batch = self.memory.shape[:-2]
+        diverged = np.broadcast_to(diverged, batch) if batch else bool(np.all(diverged))
+        if self.step_index != self.memory.shape[-2] and not np.all(diverged):
             raise RuntimeError(f"trial ended after {self.step_index} of {self.memory.shape[-2]} steps; "
                                "the memory would be indexed inconsistently")
+        new = self.memory
         if self.mode == "ilc":
-            self.memory = self.memory + self.kl * self._r
+            new = new + self.kl * self._r
         if self.forgetting:
-            self.memory = (1.0 - self.forgetting) * self.memory
+            new = (1.0 - self.forgetting) * new
         if self.memory_filter_hz is not None:
-            self.memory = zero_phase_lowpass(self.memory, self.memory_filter_hz, self.timing.control_dt_s,
-                                             periodic=self.timing.reset_mode == "continuous", axis=-2)
+            new = zero_phase_lowpass(new, self.memory_filter_hz, self.timing.control_dt_s,
+                                     periodic=self.timing.reset_mode == "continuous", axis=-2)
+        if np.any(diverged):
+            keep = np.asarray(diverged)[..., None, None] if batch else True
+            new = np.where(keep, self._memory_at_start, new)
+        self.memory = new
 
     def config(self) -> dict[str, Any]:
         return {"kl": self.kl.tolist(), "mode": self.mode, "memory_filter_hz": self.memory_filter_hz,

@@ -185,3 +185,16 @@ def test_runner_log_is_reproducible_and_complete():
     assert set(a.rows()[0]) >= {"trial", "cartesian_rms_m", "joint_rms_rad_1", "torque_rms_nm_2", "diverged"}
     with pytest.raises(ValueError, match="n_trials"):
         run_trials(gym.make(dolc_gym.ENV_ID), ZeroFeedforward(), 0)
+
+
+def test_diverged_trial_restores_memory_and_runner_continues():
+    """A diverged trial leaves the memory as it was at the trial's start; the runner goes on."""
+    env = gym.make(dolc_gym.ENV_ID, frame_skip=10, dob=False, gains={"kp": 0.0, "kv": 0.0})
+    agent = RepetitiveLearningController(kl=(50.0, 50.0))
+    first = run_trials(env, agent, 1, seed=0)
+    assert not first.diverged  # a poor but bounded trial...
+    before = agent.memory.copy()
+    log = run_trials(env, agent, 2, seed=0)  # ...whose memory makes the next one run away
+    assert all(m["diverged"] for m in log.metrics)
+    assert log.metrics[0]["n_samples"] == log.metrics[1]["n_samples"] < 2000
+    np.testing.assert_array_equal(agent.memory, before)
