@@ -78,7 +78,8 @@ def run_long(n_trials: int, seed: int, progress: bool = True) -> dict[tuple[str,
 
 def markdown_table(logs: dict[tuple[str, str], TrialLog], trials=TABLE_TRIALS) -> str:
     """Cartesian RMS and mean error (mm) at the given trials, one row per law and method."""
-    trials = [t for t in trials if t <= len(next(iter(logs.values())).metrics)]
+    n = len(next(iter(logs.values())).metrics)
+    trials = list(dict.fromkeys(t for t in trials if t <= n))
     head = "| law | method | " + " | ".join(f"RMS@{t}" for t in trials) + " | " + \
         " | ".join(f"mean@{t}" for t in trials) + " |"
     lines = [head, "|" + "---|" * (2 + 2 * len(trials))]
