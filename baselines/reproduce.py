@@ -64,12 +64,21 @@ def run_all(n_trials: int, seed: int, progress: bool = True) -> dict[tuple[str, 
     return logs
 
 
+#: Long-run variants: (name, controller settings, env settings, legend label).
+LONG_VARIANTS = (
+    ("rlc", {}, {}, "no filter"),
+    ("rlc_filtered", {"memory_filter_hz": LONG_FILTER_HZ}, {}, f"memory filter {LONG_FILTER_HZ:g} Hz"),
+    ("rlc_filtered_continuous", {"memory_filter_hz": LONG_FILTER_HZ}, {"reset_mode": "continuous"},
+     f"memory filter {LONG_FILTER_HZ:g} Hz, continuous operation"),
+)
+
+
 def run_long(n_trials: int, seed: int, progress: bool = True) -> dict[tuple[str, str], TrialLog]:
-    """The learning controller without and with the memory filter, ``n_trials`` trials, both laws."""
+    """The learning controller without and with the memory filter (and in continuous operation)."""
     logs = {}
     for law in LAWS:
-        for name, kw in (("rlc", {}), ("rlc_filtered", {"memory_filter_hz": LONG_FILTER_HZ})):
-            env = gym.make(dolc_gym.ENV_ID, time_law=law)
+        for name, kw, env_kw, _ in LONG_VARIANTS:
+            env = gym.make(dolc_gym.ENV_ID, time_law=law, **env_kw)
             logs[law, name] = run_trials(env, RepetitiveLearningController(**kw), n_trials, seed=seed,
                                          progress=progress, desc=f"long {law}/{name}")
             env.close()
@@ -158,9 +167,11 @@ def plot_long(long_logs, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
+    labels = {name: label for name, _, _, label in LONG_VARIANTS}
+    styles = {"smooth": "-", "constant": "--"}
     for (law, name), log in long_logs.items():
-        label = f"{law}, {'memory filter ' + format(LONG_FILTER_HZ, 'g') + ' Hz' if name == 'rlc_filtered' else 'no filter'}"
-        ax.semilogy(np.arange(1, len(log.metrics) + 1), 1e3 * log.column("cartesian_rms_m"), label=label)
+        label = f"{law}, {labels[name]}"
+        ax.semilogy(np.arange(1, len(log.metrics) + 1), 1e3 * log.column("cartesian_rms_m"), styles[law], label=label)
     ax.set_xlabel("trial")
     ax.set_ylabel("Cartesian RMS error (mm)")
     ax.grid(True, which="both", alpha=0.3)

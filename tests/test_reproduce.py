@@ -15,7 +15,8 @@ def test_reproduce_writes_tables_and_figures(tmp_path, capsys):
     assert len(rows) == 2 * 3 * 3
     assert {r["method"] for r in rows} == {"rlc", "fb_dob", "fb_only"}
     long_rows = list(csv.DictReader(open(tmp_path / "long.csv")))
-    assert {r["method"] for r in long_rows} == {"rlc", "rlc_filtered"} and len(long_rows) == 2 * 2 * 3
+    assert {r["method"] for r in long_rows} == {"rlc", "rlc_filtered", "rlc_filtered_continuous"}
+    assert len(long_rows) == 2 * 3 * 3
     table = (tmp_path / "table.md").read_text()
     assert table.count("\n| smooth |") == 3 and "RMS@2" in table
     assert "wrote" in capsys.readouterr().out
