@@ -1,4 +1,4 @@
-# Quick start: `make bench` runs the main job, `make test` the whole test suite.
+# Quick start: `make bench` runs the main job (dolc-bench), `make test` the whole test suite.
 # Both create .venv with pip (CPU torch pinned below for this machine) on first use.
 PYTHON ?= python3
 VENV   ?= .venv
@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 # CPU build available from local disk here; override elsewhere, e.g. TORCH_SPEC="torch>=2.3".
 TORCH_SPEC ?= torch==2.13.0
 
-.PHONY: install test test-all bench demo speed clean
+.PHONY: install test test-all bench reproduce demo speed clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,13 +23,19 @@ test: $(BIN)/.installed
 test-all: $(BIN)/.installed
 	$(BIN)/python -m pytest -q -m "slow or not slow"
 
-bench: demo
+bench: $(BIN)/.installed
+	$(BIN)/dolc-bench --overwrite
+
+reproduce: $(BIN)/.installed
+	$(BIN)/python -m baselines.reproduce
 
 demo: $(BIN)/.installed
 	$(BIN)/python -m dolc_gym.demo
 
 speed: $(BIN)/.installed
+	$(BIN)/pip install -q -e ".[bench]"
 	$(BIN)/python benchmarks/env_speed.py
+	$(BIN)/python benchmarks/speed_suite.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
