@@ -90,6 +90,8 @@ def _mm(x_m: float) -> str:
 
 
 def _pm(mean: float, std: float) -> str:
+    if std <= 1e-9 * abs(mean):  # identical seeds: the rest is rounding in the mean
+        std = 0.0
     return f"{_mm(mean)} ± {_mm(std)}"
 
 

@@ -1,0 +1,199 @@
+"""Evaluate a trained residual policy, frozen and deterministic, on held-out evaluation trials.
+
+Usage::
+
+    python -m train.evaluate RUN_DIR [--trials K] [--seed S] [--base-learning {frozen,continue}] [--compare]
+
+The policy is rebuilt from the run directory as a :class:`train.agents.ResidualPolicyAgent` and
+run by :func:`baselines.runner.run_trials` on the bare env of the run's config, seeded with the
+evaluation seed (default ``seed + 10_000``, :data:`train.residual.EVAL_SEED_OFFSET`: trials no
+learner saw in training). Writes ``eval_metrics.csv`` (the metrics of ``run_trials``) and
+``eval_summary.json`` into ``RUN_DIR``.
+
+With ``base="rlc"`` the learning controller's memory is restored to its post-training state at the
+start of every evaluation trial (``--base-learning frozen``, default) or keeps learning across
+the evaluation trials (``continue``).
+
+``--compare`` adds the two "same trials" comparisons with the paper's learning controller
+(:class:`baselines.rlc.RepetitiveLearningController`, settings of the config's ``rlc`` entry) and
+feedback + DOB alone (:class:`baselines.simple.ZeroFeedforward`), on the identical env settings:
+
+1. learning curve: the learning controller on the run's training trials 1..M (same seed)
+   -> ``compare_rlc_train_metrics.csv`` (beside the run's ``train_metrics.csv``);
+2. trained evaluation: the learning controller after those M trials, frozen as above, and
+   zero feed-forward, on the same evaluation trials -> ``compare_rlc_eval_metrics.csv``,
+   ``compare_zero_ff_eval_metrics.csv``; a summary table in ``comparison.md``, wall times in
+   ``compare_summary.json``.
+
+If the configured learning controller has no memory filter (the paper's law, which drifts after
+a few tens of trials at 100 Hz), the same is done for it with the 20 Hz zero-phase memory filter
+(``compare_rlc_filtered_*``), the robust variant of ``baselines.reproduce --long``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import yaml
+
+import dolc_gym
+from baselines.rlc import RepetitiveLearningController
+from baselines.runner import TrialLog, run_trials
+from baselines.simple import ZeroFeedforward
+
+from .agents import FrozenLearner, ResidualPolicyAgent
+from .runinfo import write_json
+
+__all__ = ["evaluate", "compare_baselines", "load_run_config", "make_eval_env", "main", "FILTER_HZ"]
+
+#: Memory-filter cutoff (Hz) of the filtered learning controller in the comparison.
+FILTER_HZ = 20.0
+
+
+def load_run_config(run_dir: str | Path) -> dict[str, Any]:
+    """The resolved ``config.yaml`` of a run directory."""
+    path = Path(run_dir) / "config.yaml"
+    if not path.exists():
+        raise FileNotFoundError(f"{run_dir}: no config.yaml; not a run directory of train.residual")
+    return yaml.safe_load(path.read_text())
+
+
+def make_eval_env(run_cfg: dict[str, Any]) -> gym.Env:
+    """The bare ``TwoLinkDOB-v0`` env with the run's settings (scenario, frame_skip, ...)."""
+    return gym.make(dolc_gym.ENV_ID, **run_cfg["env_kwargs"])
+
+
+def _summary(log: TrialLog, **extra: Any) -> dict[str, Any]:
+    rms = 1e3 * log.column("cartesian_rms_m")
+    return {**extra, "trials": len(log.metrics), "wall_s": round(log.wall_s, 3),
+            "cartesian_rms_mm": [round(float(x), 4) for x in rms],
+            "cartesian_rms_mm_mean": round(float(np.mean(rms)), 4), "diverged": log.diverged}
+
+
+def evaluate(run_dir: str | Path, n_trials: int = 10, seed: int | None = None, freeze_base: bool = True,
+             compare: bool = False, progress: bool = False, record_series: bool = False,
+             write: bool = True) -> TrialLog:
+    """Run the frozen policy of ``run_dir`` deterministically on ``n_trials`` evaluation trials.
+
+    Args:
+        run_dir: a run directory of :mod:`train.residual`.
+        n_trials: evaluation trials K.
+        seed: seed of the first evaluation reset; default the run's ``eval_seed`` (seed + 10 000).
+        freeze_base: ``base="rlc"``: restore the learning controller at every trial start.
+        compare: also run the learning controller and zero feed-forward (module docstring).
+        progress: progress bar.
+        record_series: keep each trial's time series in the returned log (``tau_ff`` etc.).
+        write: write ``eval_metrics.csv`` / ``eval_summary.json`` (and the comparison files).
+
+    Returns:
+        The :class:`baselines.runner.TrialLog` of the policy.
+    """
+    run_dir = Path(run_dir)
+    cfg = load_run_config(run_dir)
+    seed = cfg["eval_seed"] if seed is None else int(seed)
+    agent = ResidualPolicyAgent.load(run_dir, freeze_base=freeze_base)
+    env = make_eval_env(cfg)
+    log = run_trials(env, agent, n_trials, seed=seed, record_series=record_series, progress=progress,
+                     desc=f"eval {agent.name}")
+    env.close()
+    if write:
+        log.to_csv(run_dir / "eval_metrics.csv")
+        write_json(run_dir / "eval_summary.json", _summary(log, seed=seed, freeze_base=freeze_base,
+                                                         policy_clipped_steps=agent.clipped_steps))
+    if compare:
+        compare_baselines(run_dir, n_trials, seed, freeze_base=freeze_base, policy_log=log, progress=progress,
+                          write=write)
+    return log
+
+
+def compare_baselines(run_dir: str | Path, n_trials: int, seed: int, freeze_base: bool = True,
+                      policy_log: TrialLog | None = None, progress: bool = False,
+                      write: bool = True) -> dict[str, TrialLog]:
+    """The learning controller and zero feed-forward on the run's training and evaluation trials.
+
+    Returns:
+        ``{"rlc_train": ..., "rlc_eval": ..., "zero_ff_eval": ...}`` logs.
+    """
+    run_dir = Path(run_dir)
+    cfg = load_run_config(run_dir)
+    rlc_kwargs = dict(cfg["hyperparams"].get("rlc", {}) or {})
+    variants = {"rlc": rlc_kwargs}
+    if rlc_kwargs.get("memory_filter_hz") is None:
+        variants["rlc_filtered"] = {**rlc_kwargs, "memory_filter_hz": FILTER_HZ}
+    logs: dict[str, TrialLog] = {}
+    env = make_eval_env(cfg)
+    for name, kw in variants.items():
+        rlc = RepetitiveLearningController(**kw)
+        logs[f"{name}_train"] = run_trials(env, rlc, cfg["trials"], seed=cfg["seed"], progress=progress,
+                                           desc=f"{name} train")
+        logs[f"{name}_eval"] = run_trials(env, FrozenLearner(rlc) if freeze_base else rlc, n_trials, seed=seed,
+                                          progress=progress, desc=f"{name} eval")
+    logs["zero_ff_eval"] = run_trials(env, ZeroFeedforward(), n_trials, seed=seed, progress=progress, desc="zero eval")
+    env.close()
+    if write:
+        for name, log in logs.items():
+            log.to_csv(run_dir / f"compare_{name}_metrics.csv")
+        write_json(run_dir / "compare_summary.json",
+                   {name: _summary(log, settings=variants.get(name.rsplit("_", 1)[0])) for name, log in logs.items()})
+        (run_dir / "comparison.md").write_text(comparison_table(run_dir, cfg, logs, policy_log))
+    return logs
+
+
+def comparison_table(run_dir: Path, cfg: dict[str, Any], logs: dict[str, TrialLog],
+                     policy_log: TrialLog | None) -> str:
+    """Markdown: Cartesian RMS (mm) of the policy and the baselines, training curve and evaluation."""
+    import csv
+
+    with open(run_dir / "train_metrics.csv") as fh:
+        train_rms = [1e3 * float(r["cartesian_rms_m"]) for r in csv.DictReader(fh)]
+    m = cfg["trials"]
+    marks = sorted({k for k in (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000) if k <= m} | {m})
+    own = cfg["hyperparams"].get("rlc", {}) or {}
+    names = {"rlc": "learning controller (eq. 16)" + (f", {own['memory_filter_hz']:g} Hz memory filter"
+                                                      if own.get("memory_filter_hz") is not None else ""),
+             "rlc_filtered": f"learning controller, {FILTER_HZ:g} Hz memory filter"}
+    lines = [f"# {cfg['algo']} residual over {cfg['base']}, scenario {cfg['scenario']}, seed {cfg['seed']}", "",
+             "Learning curve, Cartesian RMS (mm) on the identical training trials:", "",
+             "| method | " + " | ".join(f"trial {k}" for k in marks) + " |",
+             "|---|" + "---:|" * len(marks),
+             f"| {cfg['algo']} residual ({cfg['base']}) | " + " | ".join(f"{train_rms[k - 1]:.3f}" for k in marks) + " |"]
+    for key, label in names.items():
+        if f"{key}_train" in logs:
+            x = 1e3 * logs[f"{key}_train"].column("cartesian_rms_m")
+            lines.append(f"| {label} | " + " | ".join(f"{x[k - 1]:.3f}" for k in marks) + " |")
+    lines += ["", f"Frozen after {m} trials, Cartesian RMS (mm) over {len(logs['zero_ff_eval'].metrics)} "
+              "evaluation trials:", "", "| method | mean RMS | min | max |", "|---|---:|---:|---:|"]
+    rows = [(label, logs[f"{key}_eval"]) for key, label in names.items() if f"{key}_eval" in logs]
+    rows.append(("feedback + DOB (zero ff)", logs["zero_ff_eval"]))
+    if policy_log is not None:
+        rows.insert(0, (f"{cfg['algo']} residual ({cfg['base']})", policy_log))
+    for name, log in rows:
+        x = 1e3 * log.column("cartesian_rms_m")
+        lines.append(f"| {name} | {x.mean():.3f} | {x.min():.3f} | {x.max():.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """CLI entry point."""
+    p = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__.split("\n\n")[0])
+    p.add_argument("run_dir")
+    p.add_argument("--trials", type=int, default=10, help="evaluation trials K")
+    p.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the run's seed + 10000)")
+    p.add_argument("--base-learning", choices=("frozen", "continue"), default="frozen")
+    p.add_argument("--compare", action="store_true", help="also run the learning controller and zero feed-forward")
+    p.add_argument("--no-progress", dest="progress", action="store_false")
+    a = p.parse_args(argv)
+    log = evaluate(a.run_dir, a.trials, a.seed, freeze_base=a.base_learning == "frozen", compare=a.compare,
+                   progress=a.progress)
+    rms = 1e3 * log.column("cartesian_rms_m")
+    print(f"evaluation Cartesian RMS (mm): mean {rms.mean():.3f}; per trial " + ", ".join(f"{x:.3f}" for x in rms))
+    if a.compare:
+        print((Path(a.run_dir) / "comparison.md").read_text())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,351 @@
+"""Gymnasium wrappers that turn ``dolc_gym/TwoLinkDOB-v0`` into a residual-RL task.
+
+Stack used by training (innermost first)::
+
+    TwoLinkDOBEnv          feedback (eq. 14) + DOB at 1 kHz; action = feed-forward torque (N m)
+    TrialSequenceWrapper   env ``rank`` of ``n_envs`` plays its share of ONE seeded trial sequence
+    ResidualWrapper        normalised action in [-1, 1] -> residual torque on top of a base controller
+    Monitor                (added by SB3's ``make_vec_env``)
+
+**Residual action.** With ``a`` the policy's action in ``[-1, 1]^2`` (clipped, and reported, if
+outside) and ``s = residual_scale_nm``::
+
+    tau_ff = tau_base + s * a                                                  (N m, shape (2,))
+
+``base="feedback"``: ``tau_base = 0``, the residual is the only feed-forward (pure residual over
+feedback + DOB). ``base="rlc"``: ``tau_base`` is the paper's repetitive learning controller
+(:class:`baselines.rlc.RepetitiveLearningController`), driven through its ``begin_trial`` /
+``act`` / ``end_trial`` inside ``reset`` / ``step`` so it keeps learning across episodes.
+
+**Default scale (50, 15) N m.** The feed-forward that removes most of the feedback + DOB error on
+the default circle is the nominal inverse dynamics ``Mn ddq_d + Bn dq_d``, peak (45.4, 12.2) N m
+(RMS 12.6, 4.2); the learning controller's memory converges to the same peaks (45.7, 12.0) N m
+after 20 trials. A residual over feedback + DOB must be able to represent it, so the scale covers
+it with ~10-20 % margin; a much larger scale only inflates the exploration noise (in N m).
+
+**Observation.** The env's 14 values (see :data:`dolc_gym.envs.OBS_SLICES`), optionally without the
+reference ``q_d``, ``dq_d`` (``include_reference=False`` -> 10 values), divided by the fixed scales
+of :data:`OBS_SCALE` (``normalize_obs=True``) and cast to float32. Fixed scales (not running
+statistics) keep the policy input a pure function of the env observation, so a saved policy
+needs nothing but its weights and these documented constants.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from baselines.rlc import RepetitiveLearningController
+from dolc_gym.envs import OBS_SLICES, TwoLinkDOBEnv
+
+__all__ = [
+    "BASES",
+    "OBS_SCALE",
+    "DEFAULT_RESIDUAL_SCALE_NM",
+    "ResidualWrapper",
+    "TrialSequenceWrapper",
+    "make_residual_env",
+    "policy_observation",
+    "residual_torque",
+]
+
+#: Base controllers a residual can sit on.
+BASES = ("feedback", "rlc")
+#: Residual torque per unit of normalised action (N m), per joint. See the module docstring.
+DEFAULT_RESIDUAL_SCALE_NM = (50.0, 15.0)
+#: Fixed divisor of each observation slice when ``normalize_obs=True`` (units of the slice).
+#: Chosen from a feedback + DOB trial on the default circle: |e| <= 0.13 rad, |de| <= 1.6 rad/s,
+#: |q| <= 2.5 rad, |dq| <= 5.6 rad/s, so every normalised entry is O(1).
+OBS_SCALE = {
+    "e": 0.05,       # rad
+    "de": 0.5,       # rad/s
+    "q": math.pi,    # rad
+    "dq": 5.0,       # rad/s
+    "q_d": math.pi,  # rad
+    "dq_d": 5.0,     # rad/s
+    "phase": 1.0,    # --
+}
+_REFERENCE = ("q_d", "dq_d")
+
+
+def _obs_layout(include_reference: bool, normalize_obs: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Indices into the env observation and the divisor of each kept entry."""
+    idx, scale = [], []
+    for name, sl in OBS_SLICES.items():
+        if not include_reference and name in _REFERENCE:
+            continue
+        idx.extend(range(sl.start, sl.stop))
+        scale.extend([OBS_SCALE[name] if normalize_obs else 1.0] * (sl.stop - sl.start))
+    return np.array(idx), np.array(scale)
+
+
+def policy_observation(obs: np.ndarray, include_reference: bool = True, normalize_obs: bool = True) -> np.ndarray:
+    """The policy's input from an env observation.
+
+    Args:
+        obs: env observation, ``(14,)`` (see :data:`dolc_gym.envs.OBS_SLICES`).
+        include_reference: keep ``q_d``, ``dq_d`` (indices 8:12).
+        normalize_obs: divide by :data:`OBS_SCALE`.
+
+    Returns:
+        float32 array, ``(14,)`` or ``(10,)`` without the reference.
+    """
+    idx, scale = _obs_layout(include_reference, normalize_obs)
+    return (np.asarray(obs, dtype=np.float64)[idx] / scale).astype(np.float32)
+
+
+def _check_action(action: Any) -> np.ndarray:
+    """A finite normalised action of shape (2,) as float64, or ``ValueError``."""
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape != (2,):
+        raise ValueError(f"residual action must have shape (2,) (normalised, in [-1, 1]), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"residual action must be finite, got {a.tolist()}")
+    return a
+
+
+def residual_torque(action: Any, residual_scale_nm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Map a normalised action to a residual torque.
+
+    Args:
+        action: normalised action, ``(2,)``; must be finite.
+        residual_scale_nm: N m per unit action, ``(2,)``.
+
+    Returns:
+        ``(tau_residual (2,) N m, clipped action (2,), clipped flags (2,) bool)``.
+
+    Raises:
+        ValueError: wrong shape or non-finite action.
+    """
+    a = _check_action(action)
+    clipped = np.abs(a) > 1.0
+    a = np.clip(a, -1.0, 1.0)
+    return residual_scale_nm * a, a, clipped
+
+
+def _scale_pair(value: Any, name: str) -> np.ndarray:
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive scalar or pair (N m), got {value!r}") from None
+    if a.shape == ():
+        a = np.array([a, a])
+    if a.shape != (2,) or not np.all(np.isfinite(a)) or np.any(a <= 0):
+        raise ValueError(f"{name} must be a positive, finite scalar or pair (N m), got {value!r}")
+    return a
+
+
+def _dob_env(env: gym.Env) -> TwoLinkDOBEnv:
+    u = getattr(env, "unwrapped", None)
+    if not isinstance(u, TwoLinkDOBEnv):
+        raise ValueError(f"expected a dolc_gym/TwoLinkDOB-v0 env (wrapped or not), got {type(u).__name__}")
+    if not getattr(u, "record", True):
+        raise ValueError("the env must have record=True: trial metrics come from the recorded trial")
+    return u
+
+
+class ResidualWrapper(gym.Wrapper):
+    """Residual policy on top of a base controller that is always in the loop.
+
+    ``action_space = Box(-1, 1, (2,), float32)``; ``observation_space = Box(-inf, inf, (d,), float32)``
+    with ``d = 14`` (``10`` without the reference). The applied feed-forward is
+    ``tau_applied = tau_base + residual_scale_nm * clip(a, -1, 1)`` (N m); the env then clips it to
+    its own action limit and reports that (``info["ff_saturated"]``).
+
+    ``info`` gains, every step: ``tau_base``, ``tau_residual``, ``tau_applied`` (N m, ``(2,)``),
+    ``residual_action`` (the clipped normalised action) and ``residual_clipped`` (per joint, bool;
+    out-of-range actions are never clipped silently). At the end of a trial: ``residual_metrics`` =
+    ``{"residual_clipped_steps": int, "residual_rms_nm": (2,)}``. The reward is
+    ``reward_scale * env reward`` (the env's reward is ``-(|x - x_d| / 1 mm)^2``).
+
+    Args:
+        env: a ``dolc_gym/TwoLinkDOB-v0`` env (``record=True``), possibly wrapped.
+        base: ``"feedback"`` (no base feed-forward) or ``"rlc"`` (repetitive learning controller).
+        residual_scale_nm: N m per unit action, scalar or per joint; default (50, 15), see the module
+            docstring. Must be positive and at most the env's ``action_limit_nm``.
+        include_reference: keep ``q_d``, ``dq_d`` in the observation.
+        normalize_obs: divide the observation by :data:`OBS_SCALE`.
+        reward_scale: positive factor on the env reward.
+        rlc_kwargs: settings of the base :class:`RepetitiveLearningController` (``base="rlc"`` only).
+        base_agent: a ready base controller for ``base="rlc"`` (e.g. a loaded checkpoint) instead of
+            ``rlc_kwargs``.
+
+    Raises:
+        ValueError: unknown base, bad scale or reward scale, base settings given for
+            ``base="feedback"``, or an env that is not a recording ``TwoLinkDOBEnv``.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        base: str = "feedback",
+        residual_scale_nm: Any = DEFAULT_RESIDUAL_SCALE_NM,
+        include_reference: bool = True,
+        normalize_obs: bool = True,
+        reward_scale: float = 1.0,
+        rlc_kwargs: dict[str, Any] | None = None,
+        base_agent: RepetitiveLearningController | None = None,
+    ) -> None:
+        super().__init__(env)
+        u = _dob_env(env)
+        if base not in BASES:
+            raise ValueError(f"unknown base {base!r}; valid: {list(BASES)}")
+        scale = _scale_pair(residual_scale_nm, "residual_scale_nm")
+        limit = np.asarray(u.action_space.high, dtype=np.float64)  # the env's action_limit_nm
+        if np.any(scale > limit):
+            raise ValueError(f"residual_scale_nm {scale.tolist()} exceeds the env's action_limit_nm "
+                             f"{limit.tolist()}: the residual could never be applied in full")
+        if not isinstance(include_reference, (bool, np.bool_)):
+            raise ValueError(f"include_reference must be a bool, got {include_reference!r}")
+        if not isinstance(normalize_obs, (bool, np.bool_)):
+            raise ValueError(f"normalize_obs must be a bool, got {normalize_obs!r}")
+        if not (isinstance(reward_scale, (int, float)) and math.isfinite(reward_scale) and reward_scale > 0):
+            raise ValueError(f"reward_scale must be a positive finite number, got {reward_scale!r}")
+        if base == "feedback" and (rlc_kwargs or base_agent is not None):
+            raise ValueError("rlc_kwargs/base_agent are only used with base='rlc'")
+        if base_agent is not None and rlc_kwargs:
+            raise ValueError("give either base_agent or rlc_kwargs, not both")
+        if base_agent is not None and not isinstance(base_agent, RepetitiveLearningController):
+            raise ValueError(f"base_agent must be a RepetitiveLearningController, got {type(base_agent).__name__}")
+        self.base = base
+        self.residual_scale_nm = scale
+        self.include_reference = bool(include_reference)
+        self.normalize_obs = bool(normalize_obs)
+        self.reward_scale = float(reward_scale)
+        self.base_agent: RepetitiveLearningController | None = None
+        if base == "rlc":
+            self.base_agent = (base_agent if base_agent is not None
+                               else RepetitiveLearningController(**(rlc_kwargs or {})))
+        self._idx, self._scale = _obs_layout(self.include_reference, self.normalize_obs)
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (len(self._idx),), np.float32)
+        self._obs: np.ndarray | None = None  # last raw env observation (14,)
+        self._info: dict[str, Any] = {}
+        self._clipped_steps = 0
+        self._residual_sq = np.zeros(2)
+        self._steps = 0
+
+    def observation(self, obs: np.ndarray) -> np.ndarray:
+        """Policy input from a raw env observation (see :func:`policy_observation`)."""
+        return (obs[self._idx] / self._scale).astype(np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Reset the env and start the base controller's trial."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        if self.base_agent is not None:
+            self.base_agent.begin_trial(info)
+        self._obs, self._info = obs, info
+        self._clipped_steps, self._steps = 0, 0
+        self._residual_sq = np.zeros(2)
+        return self.observation(obs), info
+
+    def step(self, action: Any):
+        """Apply ``tau_base + residual_scale_nm * clip(action)`` for one agent step."""
+        if self._obs is None:
+            raise RuntimeError("step() called before reset()")
+        tau_res, a, clipped = residual_torque(action, self.residual_scale_nm)
+        tau_base = self.base_agent.act(self._obs, self._info) if self.base_agent is not None else np.zeros(2)
+        tau = tau_base + tau_res
+        obs, reward, terminated, truncated, info = self.env.step(tau)
+        self._steps += 1
+        self._clipped_steps += int(clipped.any())
+        self._residual_sq += tau_res**2
+        info["tau_base"] = tau_base
+        info["tau_residual"] = tau_res
+        info["tau_applied"] = tau
+        info["residual_action"] = a
+        info["residual_clipped"] = clipped
+        if terminated or truncated:
+            if self.base_agent is not None:
+                self.base_agent.end_trial(obs, info)
+            info["residual_metrics"] = {"residual_clipped_steps": self._clipped_steps,
+                                        "residual_rms_nm": np.sqrt(self._residual_sq / self._steps)}
+        self._obs, self._info = obs, info
+        return self.observation(obs), self.reward_scale * float(reward), terminated, truncated, info
+
+
+class TrialSequenceWrapper(gym.Wrapper):
+    """Env ``rank`` of ``n_envs`` plays trials ``rank, rank + n_envs, ...`` of one seeded sequence.
+
+    With one env this is a pass-through: ``reset(seed=s)`` then unseeded resets, the convention of
+    :func:`baselines.runner.run_trials`, so trial ``k`` of a learner is trial ``k`` of every other
+    learner run with the same seed. With ``n_envs > 1`` each env replays the *same* sequence and
+    skips the trials of the other envs with extra unseeded resets (scenario randomness is drawn only
+    at reset, never during steps, so skipping reproduces the sequence exactly); the env's
+    ``info["trial"]`` is then the global trial index.
+
+    Seeding follows SB3's ``VecEnv.seed(s)``, which passes ``s + rank`` to env ``rank``: a seeded
+    ``reset(seed=s)`` restarts the sequence with seed ``s - rank``.
+
+    Args:
+        env: a ``dolc_gym/TwoLinkDOB-v0`` env.
+        rank: this env's index in ``[0, n_envs)``.
+        n_envs: number of envs sharing the sequence. ``n_envs > 1`` needs ``reset_mode="identical"``
+            (in ``"continuous"`` mode a trial continues the previous one's motion).
+    """
+
+    def __init__(self, env: gym.Env, rank: int = 0, n_envs: int = 1) -> None:
+        super().__init__(env)
+        self._u = _dob_env(env)
+        self.rank, self.n_envs = 0, 1
+        self.set_sequence_rank(rank, n_envs)
+        self._seeded = False
+
+    def set_sequence_rank(self, rank: int, n_envs: int) -> None:
+        """Set this env's share of the sequence (before the first reset)."""
+        if not (isinstance(n_envs, (int, np.integer)) and n_envs >= 1):
+            raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}")
+        if not (isinstance(rank, (int, np.integer)) and 0 <= rank < n_envs):
+            raise ValueError(f"rank must be an integer in [0, n_envs={n_envs}), got {rank!r}")
+        if n_envs > 1 and self._u.reset_mode != "identical":
+            raise ValueError(f"n_envs > 1 needs reset_mode='identical', the env has {self._u.reset_mode!r}: "
+                             "continuous trials cannot be split across parallel envs")
+        self.rank, self.n_envs = int(rank), int(n_envs)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Next trial of this env's share (seeded: restart the sequence, see the class docstring)."""
+        if seed is not None:
+            out = self.env.reset(seed=seed - self.rank, options=options)  # global trial 0
+            self._seeded = True
+            for _ in range(self.rank):  # ... then on to global trial `rank`
+                out = self.env.reset(options=options)
+            return out
+        if self.n_envs > 1 and not self._seeded:
+            raise RuntimeError("with n_envs > 1 the first reset must be seeded, or the envs would not share one "
+                               "trial sequence")
+        for _ in range(self.n_envs - 1):  # skip the trials the other envs play
+            self.env.reset(options=options)
+        return self.env.reset(options=options)
+
+
+def make_residual_env(
+    env_kwargs: dict[str, Any] | None = None,
+    base: str = "feedback",
+    rank: int = 0,
+    n_envs: int = 1,
+    **wrapper_kwargs: Any,
+) -> ResidualWrapper:
+    """Build ``ResidualWrapper(TrialSequenceWrapper(TwoLinkDOBEnv(**env_kwargs)))``.
+
+    Args:
+        env_kwargs: :class:`dolc_gym.envs.TwoLinkDOBEnv` settings (``frame_skip`` sets the RL
+            control rate; the DOB and feedback always run at ``1 / sim_dt``).
+        base: ``"feedback"`` or ``"rlc"``.
+        rank, n_envs: see :class:`TrialSequenceWrapper`.
+        **wrapper_kwargs: :class:`ResidualWrapper` settings.
+
+    Raises:
+        ValueError: bad env or wrapper settings (e.g. a ``frame_skip`` that does not divide the trial).
+    """
+    env_kwargs = dict(env_kwargs or {})
+    fs = env_kwargs.get("frame_skip", 1)
+    if not (isinstance(fs, (int, np.integer)) and not isinstance(fs, bool) and fs >= 1):
+        raise ValueError(f"frame_skip must be a positive integer (simulation steps per RL step), got {fs!r}")
+    if env_kwargs.get("record", True) is not True:
+        raise ValueError("env_kwargs['record'] must be True: trial metrics come from the recorded trial")
+    env = gym.make("dolc_gym/TwoLinkDOB-v0", disable_env_checker=True, **env_kwargs)
+    return ResidualWrapper(TrialSequenceWrapper(env, rank, n_envs), base=base, **wrapper_kwargs)
