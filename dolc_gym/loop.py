@@ -17,6 +17,7 @@ All arrays are batch-first. The kernel keeps every per-arm quantity in one float
 from __future__ import annotations
 
 import math
+import types
 
 from numba import njit, prange
 
@@ -247,6 +248,15 @@ def _run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, obs, rec,
         ob[13] = o[O_COS]
 
 
+def _renamed(fn, name: str):
+    """A copy of ``fn`` under another name: numba's on-disk cache is keyed by the function's name,
+    so the serial and the threaded compilations of one source need distinct names."""
+    copy = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
+    copy.__qualname__ = name
+    copy.__doc__ = fn.__doc__
+    return copy
+
+
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
-run_substeps = njit(**_JIT)(_run_substeps)
-run_substeps_parallel = njit(parallel=True, **_JIT)(_run_substeps)
+run_substeps = njit(**_JIT)(_renamed(_run_substeps, "run_substeps_serial"))
+run_substeps_parallel = njit(parallel=True, **_JIT)(_renamed(_run_substeps, "run_substeps_threaded"))
