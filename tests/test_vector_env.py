@@ -162,3 +162,21 @@ def test_batched_runner_and_learning_controller_match_single_runs():
         np.testing.assert_array_equal(logs[i].column("torque_rms_nm"), single.column("torque_rms_nm"))
     with pytest.raises(ValueError, match="disabled"):
         run_trials_vector(make_vec(2), ZeroFeedforward(), 1)
+
+
+def test_large_batches_run_the_threaded_kernel():
+    """From 64 arms the threaded kernel runs (numba's threading layer starts) and agrees with the serial one."""
+    import numba
+
+    from dolc_gym import loop
+
+    venv = make_vec(64, frame_skip=100, scenario="payload")
+    venv.reset(seed=3)
+    obs, *_ = venv.step(np.ones((64, 2)))
+    assert venv.unwrapped.sim._kernel is loop.run_substeps_parallel
+    assert numba.threading_layer() in ("tbb", "omp", "workqueue")
+    serial = make_vec(63, frame_skip=100, scenario="payload")
+    assert serial.unwrapped.sim._kernel is loop.run_substeps
+    serial.reset(seed=3)
+    obs_s, *_ = serial.step(np.ones((63, 2)))
+    np.testing.assert_array_equal(obs[:63], obs_s)

@@ -97,6 +97,11 @@ from ..sim import INFO_PAIRS, OBS_DIM, OBS_SLICES, RESET_MODES, BatchSim, SimSet
 
 __all__ = ["TwoLinkDOBEnv", "OBS_SLICES", "RESET_MODES"]
 
+# the per-joint info entries are consecutive pairs at the start of the kernel's out row
+_INFO_NAMES = tuple(name for name, _ in sorted(INFO_PAIRS, key=lambda p: p[1]))
+_INFO_END = 2 * len(INFO_PAIRS)
+assert sorted(i for _, i in INFO_PAIRS) == list(range(0, _INFO_END, 2))
+
 
 class TwoLinkDOBEnv(gym.Env):
     """Two-link arm + disturbance observer + feedback; the action is a feed-forward torque.
@@ -219,8 +224,7 @@ class TwoLinkDOBEnv(gym.Env):
     def _info(self, o: np.ndarray, tracking: float, diverged: bool) -> dict[str, Any]:
         k = int(self.sim.state[0, L.S_K])
         info: dict[str, Any] = {"time_s": k * self.sim_dt, "step": k, "trial": self.trial_index}
-        for name, i in INFO_PAIRS:
-            info[name] = o[i:i + 2]
+        info.update(zip(_INFO_NAMES, o[:_INFO_END].reshape(-1, 2)))  # per-joint pairs, views of o
         info["ff_saturated"] = o[L.O_FFSAT:L.O_FFSAT + 2] != 0.0
         info["torque_saturated_steps"] = int(o[L.O_TSAT])
         info["reward_terms"] = {"tracking": tracking}
