@@ -135,6 +135,7 @@ def plot_all(records: list[dict[str, Any]], out: Path) -> list[str]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     files = []
     scenarios = list(dict.fromkeys(r["scenario"] for r in records))
@@ -146,6 +147,7 @@ def plot_all(records: list[dict[str, Any]], out: Path) -> list[str]:
             t = np.arange(1, len(mean) + 1)
             line, = ax.semilogy(t, mean, label=r["method"])
             ax.fill_between(t, np.maximum(mean - std, 1e-6), mean + std, color=line.get_color(), alpha=0.2)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_xlabel("trial")
         ax.set_ylabel("Cartesian RMS error (mm)")
         ax.set_title(f"Learning curves, scenario {scenario} (mean ± std over seeds)")
