@@ -18,6 +18,7 @@ metadata entry (class, format version, constructor settings, scalars), read with
 from __future__ import annotations
 
 import json
+import math
 import os
 import zipfile
 from abc import ABC, abstractmethod
@@ -26,7 +27,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-__all__ = ["Agent", "CheckpointError", "TrialTiming"]
+__all__ = ["Agent", "CheckpointError", "TrialTiming", "memory_state", "restore_memory"]
 
 FORMAT_VERSION = 1
 _META_KEY = "__meta_json__"
@@ -155,3 +156,35 @@ class Agent(ABC):
         except (TypeError, ValueError, KeyError) as exc:
             raise CheckpointError(f"{path}: does not fit {cls.__name__}: {exc}") from exc
         return agent
+
+
+def memory_state(memory: np.ndarray | None, timing: TrialTiming | None) -> dict[str, Any]:
+    """The checkpoint entries of a time-indexed learning memory ``(n, 2)`` or ``(B, n, 2)``."""
+    if memory is None:
+        return {}
+    return {"memory": memory.copy(), "control_dt_s": timing.control_dt_s, "period_s": timing.period_s,
+            "reset_mode": timing.reset_mode}
+
+
+def restore_memory(state: dict[str, Any]) -> tuple[np.ndarray | None, TrialTiming | None]:
+    """Validate and return ``(memory, timing)`` from :func:`memory_state` entries.
+
+    Raises:
+        ValueError: a memory that is not ``(n, 2)``/``(B, n, 2)``, non-finite, or whose length does
+            not match ``period_s / control_dt_s``.
+    """
+    mem = state.get("memory")
+    if mem is None:
+        return None, None
+    mem = np.asarray(mem, dtype=np.float64)
+    if mem.ndim not in (2, 3) or mem.shape[-1] != 2 or 0 in mem.shape:
+        raise ValueError(f"memory must have shape (n, 2) or (B, n, 2), got {mem.shape}")
+    if not np.all(np.isfinite(mem)):
+        raise ValueError("memory has non-finite values")
+    dt, period = float(state["control_dt_s"]), float(state["period_s"])
+    if not (math.isfinite(dt) and dt > 0 and math.isfinite(period) and period > 0):
+        raise ValueError(f"control_dt_s and period_s must be positive, got {dt!r}, {period!r}")
+    n = round(period / dt)
+    if n != mem.shape[-2] or abs(n * dt - period) > 1e-9 * period:
+        raise ValueError(f"memory has {mem.shape[-2]} steps but period/control_dt gives {period / dt:g}")
+    return mem.copy(), TrialTiming(n, dt, period, state.get("reset_mode", "identical"))

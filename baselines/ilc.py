@@ -52,7 +52,7 @@ from scipy import signal
 
 from dolc_gym.control import DOBConfig, FeedbackGains
 
-from .agent import Agent, TrialTiming
+from .agent import Agent, TrialTiming, memory_state, restore_memory
 from .filters import zero_phase_lowpass
 
 __all__ = ["DTypeILC", "PDTypeILC", "NormOptimalILC", "closed_loop_error_tf"]
@@ -181,36 +181,14 @@ class _TrialILC(Agent):
 
     # -- state ----------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        state = super().state_dict()
-        if self.memory is not None:
-            state["memory"] = self.memory.copy()
-            state["control_dt_s"] = self.timing.control_dt_s
-            state["period_s"] = self.timing.period_s
-            state["reset_mode"] = self.timing.reset_mode
-        return state
+        return {**super().state_dict(), **memory_state(self.memory, self.timing)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore the memory: shape ``(n, 2)`` (or ``(B, n, 2)``) with ``n = period_s / control_dt_s``."""
         super().load_state_dict(state)
-        mem = state.get("memory")
         self._e = self._de = None
         self.step_index = 0
-        if mem is None:
-            self.memory, self.timing = None, None
-            return
-        mem = np.asarray(mem, dtype=np.float64)
-        if mem.ndim not in (2, 3) or mem.shape[-1] != 2 or 0 in mem.shape:
-            raise ValueError(f"memory must have shape (n, 2) or (B, n, 2), got {mem.shape}")
-        if not np.all(np.isfinite(mem)):
-            raise ValueError("memory has non-finite values")
-        dt, period = float(state["control_dt_s"]), float(state["period_s"])
-        if not (math.isfinite(dt) and dt > 0 and math.isfinite(period) and period > 0):
-            raise ValueError(f"control_dt_s and period_s must be positive, got {dt!r}, {period!r}")
-        n = round(period / dt)
-        if n != mem.shape[-2] or abs(n * dt - period) > 1e-9 * period:
-            raise ValueError(f"memory has {mem.shape[-2]} steps but period/control_dt gives {period / dt:g}")
-        self.memory = mem.copy()
-        self.timing = TrialTiming(n, dt, period, state.get("reset_mode", "identical"))
+        self.memory, self.timing = restore_memory(state)
 
 
 class DTypeILC(_TrialILC):

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from .agent import Agent, TrialTiming
+from .agent import Agent, TrialTiming, memory_state, restore_memory
 from .filters import zero_phase_lowpass
 
 __all__ = ["RepetitiveLearningController", "MODES"]
@@ -147,25 +147,9 @@ class RepetitiveLearningController(Agent):
                 "forgetting": self.forgetting}
 
     def state_dict(self) -> dict[str, Any]:
-        state = super().state_dict()
-        if self.memory is not None:
-            state["memory"] = self.memory.copy()
-            state["control_dt_s"] = self.timing.control_dt_s
-            state["period_s"] = self.timing.period_s
-        return state
+        return {**super().state_dict(), **memory_state(self.memory, self.timing)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore the memory: shape ``(n, 2)`` (or ``(B, n, 2)``) with ``n = period_s / control_dt_s``."""
         super().load_state_dict(state)
-        mem = state.get("memory")
-        if mem is None:
-            self.memory, self.timing = None, None
-            return
-        mem = np.asarray(mem, dtype=np.float64)
-        if mem.ndim not in (2, 3) or mem.shape[-1] != 2:
-            raise ValueError(f"memory must have shape (n, 2) or (B, n, 2), got {mem.shape}")
-        n = round(state["period_s"] / state["control_dt_s"])
-        if n != mem.shape[-2]:
-            raise ValueError(f"memory has {mem.shape[-2]} steps but period/control_dt gives {n}")
-        self.memory = mem.copy()
-        self.timing = TrialTiming(n, state["control_dt_s"], state["period_s"])
+        self.memory, self.timing = restore_memory(state)

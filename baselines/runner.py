@@ -65,6 +65,12 @@ class TrialLog:
             w.writerows(rows)
 
 
+def _progress_bar(n_trials: int, desc: str):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=int(n_trials), desc=desc, unit="trial", leave=False)
+
+
 def run_trials(env, agent: Agent, n_trials: int, seed: int | None = 0, record_series: bool = False,
                progress: bool = False, stop_on_divergence: bool = False, desc: str | None = None) -> TrialLog:
     """Run ``n_trials`` consecutive trials of ``env`` with ``agent``.
@@ -85,11 +91,7 @@ def run_trials(env, agent: Agent, n_trials: int, seed: int | None = 0, record_se
     if not (isinstance(n_trials, (int, np.integer)) and n_trials >= 1):
         raise ValueError(f"n_trials must be a positive integer, got {n_trials!r}")
     log = TrialLog(seed=seed)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=int(n_trials), desc=desc or agent.name, unit="trial", leave=False)
+    bar = _progress_bar(n_trials, desc or agent.name) if progress else None
     t0 = time.perf_counter()
     try:
         for k in range(int(n_trials)):
@@ -135,11 +137,7 @@ def run_trials_vector(venv, agent: Agent, n_trials: int, seed: int | None = 0, p
         raise ValueError("run_trials_vector needs the vector env built with autoreset_mode='disabled'")
     B = base.num_envs
     logs = [TrialLog(seed=None if seed is None else seed + i) for i in range(B)]
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=int(n_trials), desc=desc or agent.name, unit="trial", leave=False)
+    bar = _progress_bar(n_trials, desc or agent.name) if progress else None
     t0 = time.perf_counter()
     try:
         for k in range(int(n_trials)):

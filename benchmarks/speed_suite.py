@@ -26,6 +26,7 @@ import time
 
 import gymnasium as gym
 import numpy as np
+from env_speed import rate  # the single-env rate, shared with env_speed.py (same folder)
 
 import dolc_gym
 from baselines import RepetitiveLearningController, run_trials_vector
@@ -35,17 +36,6 @@ from baselines.reproduce import run_all
 def best_rate(fn, rounds: int) -> float:
     """Best of ``rounds`` calls of ``fn() -> steps/s``."""
     return max(fn() for _ in range(rounds))
-
-
-def single_rate(env: gym.Env, action, n: int) -> float:
-    """Steps/s of one env over ``n`` steps (resets at episode ends included)."""
-    env.reset(seed=0)
-    t0 = time.perf_counter()
-    for _ in range(n):
-        _, _, te, tr, _ = env.step(action)
-        if te or tr:
-            env.reset()
-    return n / (time.perf_counter() - t0)
 
 
 def vector_rate(venv, action, n_steps: int) -> float:
@@ -62,16 +52,16 @@ def section_single(quick: bool) -> None:
     """One env through gymnasium.make vs Acrobot-v1 and Reacher-v5."""
     n, rounds = (5000, 2) if quick else (20000, 5)
     ours = gym.make(dolc_gym.ENV_ID)
-    single_rate(ours, np.zeros(2), 100)
+    rate(ours, np.zeros(2), 100)
     acro = gym.make("Acrobot-v1")
-    r_acro = best_rate(lambda: single_rate(acro, 1, n), rounds)
-    r_ours = best_rate(lambda: single_rate(ours, np.zeros(2), n), rounds)
+    r_acro = best_rate(lambda: rate(acro, 1, n), rounds)
+    r_ours = best_rate(lambda: rate(ours, np.zeros(2), n), rounds)
     print("\n## 1. One environment through gymnasium.make (steps/s)")
     print(f"{'Acrobot-v1':28s} {r_acro:12,.0f}")
     try:
         reacher = gym.make("Reacher-v5")
         zero = np.zeros(reacher.action_space.shape)
-        r_reach = best_rate(lambda: single_rate(reacher, zero, n), rounds)
+        r_reach = best_rate(lambda: rate(reacher, zero, n), rounds)
         print(f"{'Reacher-v5 (MuJoCo)':28s} {r_reach:12,.0f}")
     except Exception as exc:  # mujoco missing or broken
         r_reach = None

@@ -100,10 +100,10 @@ def test_wrapper_validates_arguments(kwargs, match):
 
 
 def test_wrapper_rejects_other_envs():
+    """Only dolc_gym envs can be wrapped (a non-recording one is fine: metrics come from running sums)."""
     with pytest.raises(ValueError, match="TwoLinkDOB"):
         ResidualWrapper(gym.make("Pendulum-v1"))
-    with pytest.raises(ValueError, match="record=True"):
-        ResidualWrapper(base_env(record=False))
+    ResidualWrapper(base_env(record=False))
 
 
 @pytest.mark.parametrize("fs", [0, -10, 2.5, True, 7])

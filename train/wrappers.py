@@ -143,8 +143,6 @@ def _dob_env(env: gym.Env) -> TwoLinkDOBEnv:
     u = getattr(env, "unwrapped", None)
     if not isinstance(u, TwoLinkDOBEnv):
         raise ValueError(f"expected a dolc_gym/TwoLinkDOB-v0 env (wrapped or not), got {type(u).__name__}")
-    if not getattr(u, "record", True):
-        raise ValueError("the env must have record=True: trial metrics come from the recorded trial")
     return u
 
 
@@ -163,7 +161,7 @@ class ResidualWrapper(gym.Wrapper):
     ``reward_scale * env reward`` (the env's reward is ``-(|x - x_d| / 1 mm)^2``).
 
     Args:
-        env: a ``dolc_gym/TwoLinkDOB-v0`` env (``record=True``), possibly wrapped.
+        env: a ``dolc_gym/TwoLinkDOB-v0`` env, possibly wrapped.
         base: ``"feedback"`` (no base feed-forward) or ``"rlc"`` (repetitive learning controller).
         residual_scale_nm: N m per unit action, scalar or per joint; default (50, 15), see the module
             docstring. Must be positive and at most the env's ``action_limit_nm``.
@@ -176,7 +174,7 @@ class ResidualWrapper(gym.Wrapper):
 
     Raises:
         ValueError: unknown base, bad scale or reward scale, base settings given for
-            ``base="feedback"``, or an env that is not a recording ``TwoLinkDOBEnv``.
+            ``base="feedback"``, or an env that is not a ``TwoLinkDOBEnv``.
     """
 
     def __init__(
@@ -345,7 +343,5 @@ def make_residual_env(
     fs = env_kwargs.get("frame_skip", 1)
     if not (isinstance(fs, (int, np.integer)) and not isinstance(fs, bool) and fs >= 1):
         raise ValueError(f"frame_skip must be a positive integer (simulation steps per RL step), got {fs!r}")
-    if env_kwargs.get("record", True) is not True:
-        raise ValueError("env_kwargs['record'] must be True: trial metrics come from the recorded trial")
     env = gym.make("dolc_gym/TwoLinkDOB-v0", disable_env_checker=True, **env_kwargs)
     return ResidualWrapper(TrialSequenceWrapper(env, rank, n_envs), base=base, **wrapper_kwargs)
