@@ -27,7 +27,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-__all__ = ["Agent", "CheckpointError", "TrialTiming", "memory_state", "restore_memory"]
+__all__ = ["Agent", "CheckpointError", "TrialTiming", "memory_state", "restore_memory", "trial_memory"]
 
 FORMAT_VERSION = 1
 _META_KEY = "__meta_json__"
@@ -156,6 +156,20 @@ class Agent(ABC):
         except (TypeError, ValueError, KeyError) as exc:
             raise CheckpointError(f"{path}: does not fit {cls.__name__}: {exc}") from exc
         return agent
+
+
+def trial_memory(memory: np.ndarray | None, info: dict[str, Any], steps_per_trial: int) -> np.ndarray:
+    """The memory for the trial starting with reset ``info``: zeros ``(n, 2)`` (or ``(B, n, 2)``
+    for a vector env, ``info["num_envs"] = B``) on the first trial, else ``memory`` after checking
+    that its shape still fits the env."""
+    n = int(steps_per_trial)
+    shape = (n, 2) if info.get("num_envs") is None else (int(info["num_envs"]), n, 2)
+    if memory is None:
+        return np.zeros(shape)
+    if memory.shape != shape:
+        raise ValueError(f"memory has shape {memory.shape} (steps per trial x joints, or batch x ...), "
+                         f"the env needs {shape}")
+    return memory
 
 
 def memory_state(memory: np.ndarray | None, timing: TrialTiming | None) -> dict[str, Any]:

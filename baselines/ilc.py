@@ -52,7 +52,7 @@ from scipy import signal
 
 from dolc_gym.control import DOBConfig, FeedbackGains
 
-from .agent import Agent, TrialTiming, memory_state, restore_memory
+from .agent import Agent, TrialTiming, memory_state, restore_memory, trial_memory
 from .filters import zero_phase_lowpass
 
 __all__ = ["DTypeILC", "PDTypeILC", "NormOptimalILC", "closed_loop_error_tf"]
@@ -110,13 +110,8 @@ class _TrialILC(Agent):
         """
         self._check_trial(TrialTiming.from_info(info))
         super().begin_trial(info)
-        n = self.timing.steps_per_trial
-        shape = (n, 2) if info.get("num_envs") is None else (int(info["num_envs"]), n, 2)
-        if self.memory is None:
-            self.memory = np.zeros(shape)
-        elif self.memory.shape != shape:
-            raise ValueError(f"memory has shape {self.memory.shape} (steps per trial x joints, or batch x ...), "
-                             f"the env needs {shape}")
+        self.memory = trial_memory(self.memory, info, self.timing.steps_per_trial)
+        shape = self.memory.shape
         self._prepare_trial()
         self._e = np.zeros(shape)
         self._de = np.zeros(shape)

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from .agent import Agent, TrialTiming, memory_state, restore_memory
+from .agent import Agent, TrialTiming, memory_state, restore_memory, trial_memory
 from .filters import zero_phase_lowpass
 
 __all__ = ["RepetitiveLearningController", "MODES"]
@@ -85,13 +85,8 @@ class RepetitiveLearningController(Agent):
         With a vector env (``info["num_envs"] = B``) the memory is ``(B, n, 2)``, one per arm.
         """
         super().begin_trial(info)
-        n = self.timing.steps_per_trial
-        shape = (n, 2) if info.get("num_envs") is None else (int(info["num_envs"]), n, 2)
-        if self.memory is None:
-            self.memory = np.zeros(shape)
-        elif self.memory.shape != shape:
-            raise ValueError(f"memory has shape {self.memory.shape} (steps per trial x joints, or batch x ...), "
-                             f"the env needs {shape}")
+        self.memory = trial_memory(self.memory, info, self.timing.steps_per_trial)
+        shape = self.memory.shape
         self._r = np.zeros(shape)
         self._memory_at_start = self.memory.copy()
 
