@@ -277,6 +277,7 @@ def test_step_after_end_and_before_reset_raise(make_env):
         ({"render_mode": "ansi"}, ValueError, "render_mode"),
     ],
 )
+@pytest.mark.filterwarnings("ignore:.*render_mode.*:UserWarning")
 def test_bad_constructor_arguments_raise(kwargs, exc, match):
     """Unknown kwargs, scenarios, modes and invalid values raise clear exceptions."""
     with pytest.raises(exc, match=match):

@@ -27,7 +27,7 @@ from baselines.agent import Agent, CheckpointError
 from baselines.rlc import RepetitiveLearningController
 
 from .config import algo_class
-from .wrappers import BASES, DEFAULT_RESIDUAL_SCALE_NM, _scale_pair, policy_observation, residual_torque
+from .wrappers import BASES, DEFAULT_RESIDUAL_SCALE_NM, policy_observation, residual_torque, scale_pair
 
 __all__ = ["FrozenLearner", "ResidualPolicyAgent", "zero_init_last_layer", "last_policy_layer"]
 
@@ -125,7 +125,7 @@ class ResidualPolicyAgent(Agent):
             raise ValueError("base='rlc' needs a base_agent, base='feedback' takes none")
         self.model = model
         self.base = base
-        self.residual_scale_nm = _scale_pair(residual_scale_nm, "residual_scale_nm")
+        self.residual_scale_nm = scale_pair(residual_scale_nm, "residual_scale_nm")
         self.include_reference = bool(include_reference)
         self.normalize_obs = bool(normalize_obs)
         self.freeze_base = bool(freeze_base)

@@ -30,7 +30,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from dolc_gym.envs import TwoLinkDOBVectorEnv
 
-from .wrappers import _obs_layout, _scale_pair
+from .wrappers import observation_layout, scale_pair
 
 __all__ = ["NativeResidualVecEnv"]
 
@@ -57,9 +57,9 @@ class NativeResidualVecEnv(VecEnv):
         if not (np.isfinite(reward_scale) and reward_scale > 0):
             raise ValueError(f"reward_scale must be positive, got {reward_scale!r}")
         self.venv = TwoLinkDOBVectorEnv(num_envs, autoreset_mode="disabled", **env_kwargs)
-        self.residual_scale_nm = _scale_pair(residual_scale_nm, "residual_scale_nm")
+        self.residual_scale_nm = scale_pair(residual_scale_nm, "residual_scale_nm")
         self.reward_scale = float(reward_scale)
-        self._idx, self._scale = _obs_layout(bool(include_reference), bool(normalize_obs))
+        self._idx, self._scale = observation_layout(bool(include_reference), bool(normalize_obs))
         obs_space = spaces.Box(-np.inf, np.inf, (len(self._idx),), np.float32)
         act_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         super().__init__(int(num_envs), obs_space, act_space)

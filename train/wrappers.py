@@ -72,7 +72,7 @@ OBS_SCALE = {
 _REFERENCE = ("q_d", "dq_d")
 
 
-def _obs_layout(include_reference: bool, normalize_obs: bool) -> tuple[np.ndarray, np.ndarray]:
+def observation_layout(include_reference: bool, normalize_obs: bool) -> tuple[np.ndarray, np.ndarray]:
     """Indices into the env observation and the divisor of each kept entry."""
     idx, scale = [], []
     for name, sl in OBS_SLICES.items():
@@ -94,7 +94,7 @@ def policy_observation(obs: np.ndarray, include_reference: bool = True, normaliz
     Returns:
         float32 array, ``(14,)`` or ``(10,)`` without the reference.
     """
-    idx, scale = _obs_layout(include_reference, normalize_obs)
+    idx, scale = observation_layout(include_reference, normalize_obs)
     return (np.asarray(obs, dtype=np.float64)[idx] / scale).astype(np.float32)
 
 
@@ -127,7 +127,8 @@ def residual_torque(action: Any, residual_scale_nm: np.ndarray) -> tuple[np.ndar
     return residual_scale_nm * a, a, clipped
 
 
-def _scale_pair(value: Any, name: str) -> np.ndarray:
+def scale_pair(value: Any, name: str) -> np.ndarray:
+    """A positive, finite per-joint scale ``(2,)`` (N m) from a scalar or pair; ``ValueError`` names ``name``."""
     try:
         a = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -192,7 +193,7 @@ class ResidualWrapper(gym.Wrapper):
         u = _dob_env(env)
         if base not in BASES:
             raise ValueError(f"unknown base {base!r}; valid: {list(BASES)}")
-        scale = _scale_pair(residual_scale_nm, "residual_scale_nm")
+        scale = scale_pair(residual_scale_nm, "residual_scale_nm")
         limit = np.asarray(u.action_space.high, dtype=np.float64)  # the env's action_limit_nm
         if np.any(scale > limit):
             raise ValueError(f"residual_scale_nm {scale.tolist()} exceeds the env's action_limit_nm "
@@ -218,7 +219,7 @@ class ResidualWrapper(gym.Wrapper):
         if base == "rlc":
             self.base_agent = (base_agent if base_agent is not None
                                else RepetitiveLearningController(**(rlc_kwargs or {})))
-        self._idx, self._scale = _obs_layout(self.include_reference, self.normalize_obs)
+        self._idx, self._scale = observation_layout(self.include_reference, self.normalize_obs)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, (len(self._idx),), np.float32)
         self._obs: np.ndarray | None = None  # last raw env observation (14,)
