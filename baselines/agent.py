@@ -68,6 +68,9 @@ class Agent(ABC):
         self.timing: TrialTiming | None = None
         self.step_index = 0
         self.trials_seen = 0
+        #: Whether the last :meth:`end_trial` discarded the trial and kept (rolled back) the memory
+        #: it started with, as after a diverged trial: a bool, or ``(B,)`` bools for a batch.
+        self.memory_restored: Any = False
 
     # -- trial protocol -------------------------------------------------------------------------
     def begin_trial(self, info: dict[str, Any]) -> None:
@@ -89,6 +92,7 @@ class Agent(ABC):
     def end_trial(self, obs: np.ndarray, info: dict[str, Any]) -> None:
         """Finish a trial (``info`` holds ``trial_metrics``); learners update their memory here."""
         self.trials_seen += 1
+        self.memory_restored = False
 
     # -- state ----------------------------------------------------------------------------------
     def config(self) -> dict[str, Any]:

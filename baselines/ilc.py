@@ -153,6 +153,7 @@ class _TrialILC(Agent):
         if self.step_index != n:
             if self.memory.ndim == 2 and np.all(info.get("diverged", False)):
                 self._e = self._de = None
+                self.memory_restored = True
                 return  # incomplete record: keep u_k for the next trial
             raise RuntimeError(f"trial ended after {self.step_index} of {n} steps; "
                                "the memory would be indexed inconsistently")
@@ -166,6 +167,7 @@ class _TrialILC(Agent):
             diverged = np.broadcast_to(np.asarray(metrics.get("diverged", info.get("diverged", False)), dtype=bool),
                                        (self.memory.shape[0],))
             new = np.where(diverged[:, None, None], self.memory, new)
+            self.memory_restored = diverged.copy()
         if not np.all(np.isfinite(new)):
             raise FloatingPointError("the ILC update produced a non-finite memory")
         self.memory = new

@@ -135,6 +135,7 @@ class RepetitiveLearningController(Agent):
         if np.any(diverged):
             keep = np.asarray(diverged)[..., None, None] if batch else True
             new = np.where(keep, self._memory_at_start, new)
+        self.memory_restored = np.array(diverged, dtype=bool) if batch else bool(diverged)
         self.memory = new
 
     def config(self) -> dict[str, Any]:

@@ -102,7 +102,7 @@ def run_trials(env, agent: Agent, n_trials: int, seed: int | None = 0, record_se
                 if terminated or truncated:
                     break
             agent.end_trial(obs, info)
-            log.metrics.append(info["trial_metrics"])
+            log.metrics.append({**info["trial_metrics"], "memory_restored": bool(np.all(agent.memory_restored))})
             if record_series:
                 log.series.append(env.unwrapped.trial_series())
             if bar is not None:
@@ -148,9 +148,10 @@ def run_trials_vector(venv, agent: Agent, n_trials: int, seed: int | None = 0, p
             m = base.trial_metrics()
             info["trial_metrics"] = m
             agent.end_trial(obs, info)
+            restored = np.broadcast_to(np.asarray(agent.memory_restored, dtype=bool), (B,))
             for i, log in enumerate(logs):
-                log.metrics.append({key: (v[i] if np.ndim(v) == 1 else v[i].copy()) if np.ndim(v) else v
-                                    for key, v in m.items()})
+                log.metrics.append({**{key: (v[i] if np.ndim(v) == 1 else v[i].copy()) if np.ndim(v) else v
+                                       for key, v in m.items()}, "memory_restored": bool(restored[i])})
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(rms_mm=f"{1e3 * float(np.mean(m['cartesian_rms_m'])):.3f}")

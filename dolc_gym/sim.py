@@ -17,11 +17,11 @@ import numpy as np
 from . import loop as L
 from .control import DOBConfig, FeedbackGains, design_dob, dirty_derivative_tf, discretise
 from .metrics import metrics_from_sums, trial_metrics
-from .physics import ArmParams, _gravity_terms
+from .physics import ArmParams, _fk, _gravity_terms
 from .scenarios import Realisation, Scenario, TrialContext, make_scenario
 from .task import CircleTask
 
-__all__ = ["SimSettings", "BatchSim", "RESET_MODES", "OBS_SLICES", "OBS_DIM"]
+__all__ = ["SimSettings", "BatchSim", "RESET_MODES", "OBS_SLICES", "OBS_DIM", "BENCHMARK_LIMITS", "PAPER_LITERAL_LIMITS"]
 
 RESET_MODES = ("identical", "continuous")
 
@@ -43,6 +43,14 @@ INFO_PAIRS = (
     ("tau_fb", L.O_TFB), ("tau_ff", L.O_TFF), ("tau", L.O_TAU), ("d_hat", L.O_DHAT), ("tau_d", L.O_TD),
     ("tau_ext", L.O_TEXT),
 )
+#: The environment's default safety limits: a +-100 N m feed-forward clip, and the trial stops at a
+#: joint error beyond 1 rad or a joint speed beyond 50 rad/s. They are settings, not part of the
+#: paper's method; every result records whether they engaged (``ff_saturated_steps``, ``diverged``).
+BENCHMARK_LIMITS: dict[str, float] = {"action_limit_nm": 100.0, "max_joint_error_rad": 1.0,
+                                      "max_joint_velocity_rad_s": 50.0}
+#: The paper's setting: no actuator or feed-forward limit and no stop other than a non-finite state.
+PAPER_LITERAL_LIMITS: dict[str, None] = {"action_limit_nm": None, "max_joint_error_rad": None,
+                                         "max_joint_velocity_rad_s": None}
 #: Batch size from which the kernel runs threaded.
 PARALLEL_MIN_BATCH = 64
 
@@ -61,12 +69,38 @@ def _coerce(value: Any, cls: type, name: str):
 
 
 def _limit_pair(value: Any, name: str) -> np.ndarray:
-    a = np.asarray(value, dtype=np.float64)
+    """A per-joint torque bound (N m); ``None`` means no bound (``inf``)."""
+    if value is None:
+        return np.full(2, np.inf)
+    if isinstance(value, (bool, np.bool_)) or (isinstance(value, (list, tuple)) and any(
+            isinstance(v, (bool, np.bool_)) for v in value)):
+        raise ValueError(f"{name} must be None or a positive scalar or pair (N m), got {value!r}")
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be None or a positive scalar or pair (N m), got {value!r}") from None
     if a.shape == ():
         a = np.array([a, a])
     if a.shape != (2,) or np.any(np.isnan(a)) or np.any(a <= 0):
-        raise ValueError(f"{name} must be a positive scalar or pair (N m), got {value!r}")
+        raise ValueError(f"{name} must be None or a positive scalar or pair (N m), got {value!r}")
     return a
+
+
+def _stop_bound(value: Any, name: str, unit: str) -> float:
+    """A divergence stop (``None``: off, ``inf``)."""
+    if value is None:
+        return math.inf
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or not (value > 0) or math.isnan(value):
+        raise ValueError(f"{name} must be None (no stop) or a positive number ({unit}), got {value!r}")
+    return float(value)
+
+
+def _bound_or_none(a: Any) -> Any:
+    """``inf`` -> ``None`` (JSON form of "no limit")."""
+    if isinstance(a, np.ndarray):
+        return None if np.all(np.isinf(a)) else a.tolist()
+    return None if math.isinf(a) else a
 
 
 @dataclass(frozen=True)
@@ -83,10 +117,10 @@ class SimSettings:
     frame_skip: int
     rk4_substeps: int
     reset_mode: str
-    action_limit_nm: np.ndarray = field(repr=False)
+    action_limit_nm: np.ndarray = field(repr=False)  # inf: no clip
     torque_limit_nm: np.ndarray | None
-    max_joint_error_rad: float
-    max_joint_velocity_rad_s: float
+    max_joint_error_rad: float  # inf: no stop
+    max_joint_velocity_rad_s: float  # inf: no stop
     divergence_penalty: float
     record: bool
 
@@ -107,10 +141,10 @@ class SimSettings:
         frame_skip: int = 1,
         rk4_substeps: int = 1,
         reset_mode: str = "identical",
-        action_limit_nm: Any = 100.0,
+        action_limit_nm: Any = BENCHMARK_LIMITS["action_limit_nm"],
         torque_limit_nm: Any = None,
-        max_joint_error_rad: float = 1.0,
-        max_joint_velocity_rad_s: float = 50.0,
+        max_joint_error_rad: float | None = BENCHMARK_LIMITS["max_joint_error_rad"],
+        max_joint_velocity_rad_s: float | None = BENCHMARK_LIMITS["max_joint_velocity_rad_s"],
         divergence_penalty: float = 1e4,
         record: bool = True,
     ) -> "SimSettings":
@@ -134,10 +168,8 @@ class SimSettings:
             raise ValueError(f"rk4_substeps must be a positive integer, got {rk4_substeps!r}")
         if reset_mode not in RESET_MODES:
             raise ValueError(f"unknown reset_mode {reset_mode!r}; valid: {list(RESET_MODES)}")
-        for name, v in (("max_joint_error_rad", max_joint_error_rad),
-                        ("max_joint_velocity_rad_s", max_joint_velocity_rad_s)):
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be positive and finite, got {v!r}")
+        max_err = _stop_bound(max_joint_error_rad, "max_joint_error_rad", "rad")
+        max_vel = _stop_bound(max_joint_velocity_rad_s, "max_joint_velocity_rad_s", "rad/s")
         if not (math.isfinite(divergence_penalty) and divergence_penalty >= 0):
             raise ValueError(f"divergence_penalty must be non-negative, got {divergence_penalty!r}")
         task.check_reachable(params)
@@ -146,9 +178,16 @@ class SimSettings:
             frame_skip=int(frame_skip), rk4_substeps=int(rk4_substeps), reset_mode=reset_mode,
             action_limit_nm=_limit_pair(action_limit_nm, "action_limit_nm"),
             torque_limit_nm=None if torque_limit_nm is None else _limit_pair(torque_limit_nm, "torque_limit_nm"),
-            max_joint_error_rad=float(max_joint_error_rad), max_joint_velocity_rad_s=float(max_joint_velocity_rad_s),
+            max_joint_error_rad=max_err, max_joint_velocity_rad_s=max_vel,
             divergence_penalty=float(divergence_penalty), record=bool(record),
         )
+
+    @property
+    def limits(self) -> dict[str, Any]:
+        """The safety limits in force (``None``: off): feed-forward clip, actuator limit (N m), stops."""
+        d = self.to_dict()
+        return {k: d[k] for k in ("action_limit_nm", "torque_limit_nm", "max_joint_error_rad",
+                                  "max_joint_velocity_rad_s")}
 
     @property
     def steps_per_trial(self) -> int:
@@ -170,10 +209,10 @@ class SimSettings:
             "gains": {"kp": list(self.gains.kp), "kv": list(self.gains.kv)},
             "scenario": self.scenario.name, "scenario_params": self.scenario.to_dict(),
             "sim_dt": self.sim_dt, "frame_skip": self.frame_skip, "rk4_substeps": self.rk4_substeps,
-            "reset_mode": self.reset_mode, "action_limit_nm": self.action_limit_nm.tolist(),
+            "reset_mode": self.reset_mode, "action_limit_nm": _bound_or_none(self.action_limit_nm),
             "torque_limit_nm": None if self.torque_limit_nm is None else self.torque_limit_nm.tolist(),
-            "max_joint_error_rad": self.max_joint_error_rad,
-            "max_joint_velocity_rad_s": self.max_joint_velocity_rad_s,
+            "max_joint_error_rad": _bound_or_none(self.max_joint_error_rad),
+            "max_joint_velocity_rad_s": _bound_or_none(self.max_joint_velocity_rad_s),
             "divergence_penalty": self.divergence_penalty, "record": self.record,
         }
 
@@ -347,22 +386,56 @@ class BatchSim:
         """Simulation samples done in the current trial, per arm ``(B,)``."""
         return self.state[:, L.S_K].astype(np.int64)
 
+    def _state_errors(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """True Cartesian error ``x - x_d`` (m) and joint error ``q_d - q`` (rad) of the current states."""
+        s = self.state[idx]
+        k = s[:, L.S_K].astype(np.int64)
+        x = np.array([_fk(self.pv[i], s[n, L.S_Q], s[n, L.S_Q + 1]) for n, i in enumerate(idx)]).reshape(-1, 2)
+        ex = x - self.ref[k, L.REF_X:L.REF_X + 2]
+        eq = self.ref[k, L.REF_Q:L.REF_Q + 2] - s[:, L.S_Q:L.S_Q + 2]
+        return ex, eq
+
     def metrics(self, b: int | slice | np.ndarray = slice(None)) -> dict[str, Any]:
-        """Trial metrics from the kernel's running sums, for one arm or a selection of arms."""
-        s = self.state[b]
-        return metrics_from_sums(
+        """Trial metrics from the kernel's running sums, for one arm or a selection of arms.
+
+        A trial that ended before its first sample (divergence on the first step) reports the
+        errors of the state it stopped in (one sample, zero torque) with ``n_samples = 0`` and
+        ``diverged = True``, never NaN.
+        """
+        idx = np.arange(self.num)[b]
+        s = self.state[idx].copy()
+        empty = np.atleast_1d(s[..., L.S_N] == 0)
+        if np.any(empty):
+            where = np.atleast_1d(idx)[empty]
+            ex, eq = self._state_errors(where)
+            rows = s.reshape(-1, L.NS)[empty]
+            d2 = np.sum(ex * ex, axis=1)
+            rows[:, L.S_SEX2], rows[:, L.S_SEX], rows[:, L.S_MEX] = d2, np.sqrt(d2), np.sqrt(d2)
+            rows[:, L.S_SEQ2:L.S_SEQ2 + 2] = eq * eq
+            rows[:, L.S_STAU2:L.S_STAU2 + 2] = 0.0
+            rows[:, L.S_N] = 1.0
+            s.reshape(-1, L.NS)[empty] = rows
+        m = metrics_from_sums(
             s[..., L.S_SEX2], s[..., L.S_SEX], s[..., L.S_MEX], s[..., L.S_SEQ2:L.S_SEQ2 + 2],
             s[..., L.S_STAU2:L.S_STAU2 + 2], s[..., L.S_NSAT], s[..., L.S_N], s[..., L.S_FFSAT],
-            self.status[b] != L.STATUS_OK,
+            self.status[idx] != L.STATUS_OK,
         )
+        n = self.state[idx, L.S_N].astype(np.int64)
+        m["n_samples"] = int(n) if np.ndim(n) == 0 else n
+        return m
 
     def series_metrics(self, b: int) -> dict[str, Any]:
         """Trial metrics of arm ``b`` recomputed from its recorded series (needs ``record``)."""
         k = int(self.state[b, L.S_K])
         r = self.rec[b, 1:k + 1]
-        return trial_metrics(r[:, L.R_EX:L.R_EX + 2], r[:, L.R_EQ:L.R_EQ + 2], r[:, L.R_TAU:L.R_TAU + 2],
-                             r[:, L.R_TSAT], ff_saturated_steps=int(self.state[b, L.S_FFSAT]),
-                             diverged=bool(self.status[b] != L.STATUS_OK))
+        ex, eq, tau, sat = r[:, L.R_EX:L.R_EX + 2], r[:, L.R_EQ:L.R_EQ + 2], r[:, L.R_TAU:L.R_TAU + 2], r[:, L.R_TSAT]
+        if k == 0:  # stopped before the first sample: the state it stopped in (see metrics)
+            ex, eq = self._state_errors(np.array([b]))
+            tau, sat = np.zeros((1, 2)), np.zeros(1)
+        m = trial_metrics(ex, eq, tau, sat, ff_saturated_steps=int(self.state[b, L.S_FFSAT]),
+                          diverged=bool(self.status[b] != L.STATUS_OK))
+        m["n_samples"] = k
+        return m
 
     def series(self, b: int) -> dict[str, np.ndarray]:
         """Recorded time series of arm ``b``'s current trial (see ``TwoLinkDOBEnv.trial_series``)."""
