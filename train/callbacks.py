@@ -1,7 +1,22 @@
-"""SB3 callback that counts the training budget in trials and collects per-trial metrics."""
+"""SB3 callback that counts the training budget in trials and collects per-trial metrics.
+
+**Greedy shadow trials.** A stochastic policy's training trials measure its exploration noise as
+much as what it has learnt (Gaussian noise of 0.02 of the residual scale on a perfect
+feed-forward already costs ~0.6 mm). With ``greedy=True`` the callback also plays, for every
+training trial ``k``, the *deterministic* policy on a shadow copy of that trial: the env stack
+(residual wrapper, base controller, env with its drawn realisation and random stream) is deep-copied
+right after the reset that starts trial ``k``, before any of its steps, and the copy is run to the
+trial's end with ``model.predict(..., deterministic=True)`` and no learning; the copy is then
+dropped. So the greedy trial ``k`` is the policy as learnt from trials ``1 .. k-1`` (for SAC/TD3,
+up to the last gradient step before trial ``k`` starts), on exactly the disturbance and noise of
+the online trial ``k``. Deterministic prediction draws no random numbers, so the online run is the
+same with or without the shadow trials. The greedy metrics are stored in each trial's metric dict
+under ``greedy_<metric>`` (see :data:`GREEDY_KEYS`).
+"""
 
 from __future__ import annotations
 
+import copy
 import time
 from typing import Any
 
@@ -10,7 +25,36 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from baselines.runner import TrialLog, flatten_metrics
 
-__all__ = ["TrialBudgetCallback"]
+__all__ = ["TrialBudgetCallback", "GREEDY_KEYS", "greedy_trial"]
+
+#: Metrics of the greedy shadow trial kept (as ``greedy_<name>``) beside the online ones.
+GREEDY_KEYS = ("cartesian_rms_m", "cartesian_mean_m", "cartesian_max_m", "ff_saturated_steps",
+               "torque_saturated_steps", "diverged", "n_samples")
+
+
+def _residual_stack(env: Any):
+    """The outermost wrapper of ``env`` that has ``observation`` and the pending reset obs (ResidualWrapper)."""
+    from .wrappers import ResidualWrapper
+
+    e = env
+    while not isinstance(e, ResidualWrapper):
+        if not hasattr(e, "env"):
+            raise TypeError(f"greedy shadow trials need a ResidualWrapper env, got {type(env).__name__}")
+        e = e.env
+    return e
+
+
+def greedy_trial(model: Any, env: Any) -> dict[str, Any]:
+    """Play the deterministic policy of ``model`` on a deep copy of ``env`` (a residual env that has
+    just been reset) to the end of the trial; returns the copy's ``trial_metrics``. ``env`` itself
+    is not touched."""
+    shadow = copy.deepcopy(_residual_stack(env))
+    obs = shadow.observation(shadow._obs)
+    while True:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, info = shadow.step(action)
+        if terminated or truncated:
+            return info["trial_metrics"]
 
 
 class TrialBudgetCallback(BaseCallback):
@@ -30,13 +74,15 @@ class TrialBudgetCallback(BaseCallback):
         n_trials: the budget (trials, >= 1).
         progress: show a tqdm bar with the latest Cartesian RMS error (mm).
         desc: bar label.
+        greedy: also play the greedy shadow trial of every training trial (module docstring);
+            needs a ``DummyVecEnv`` (SB3's default) of residual envs.
 
     Attributes:
         metrics: ``{trial index: trial_metrics}``.
         extras: ``{trial index: {residual_clipped_steps, residual_rms_nm_1/2, env_steps, wall_s}}``.
     """
 
-    def __init__(self, n_trials: int, progress: bool = True, desc: str = "train") -> None:
+    def __init__(self, n_trials: int, progress: bool = True, desc: str = "train", greedy: bool = False) -> None:
         super().__init__(verbose=0)
         if not (isinstance(n_trials, (int, np.integer)) and n_trials >= 1):
             raise ValueError(f"n_trials must be a positive integer, got {n_trials!r}")
@@ -46,6 +92,8 @@ class TrialBudgetCallback(BaseCallback):
         self.metrics: dict[int, dict[str, Any]] = {}
         self.extras: dict[int, dict[str, Any]] = {}
         self.extra: dict[int, dict[str, Any]] = {}
+        self.greedy = bool(greedy)
+        self.greedy_metrics: dict[int, dict[str, Any]] = {}
         self._bar = None
         self._t0 = 0.0
 
@@ -61,16 +109,30 @@ class TrialBudgetCallback(BaseCallback):
             from tqdm.auto import tqdm
 
             self._bar = tqdm(total=self.n_trials, desc=self.desc, unit="trial", initial=len(self.metrics))
+        if self.greedy:
+            for i in range(self.training_env.num_envs):
+                self._shadow(i)
+
+    def _shadow(self, i: int) -> None:
+        """Greedy shadow of the trial env ``i`` has just started (once per trial index)."""
+        envs = getattr(self.training_env, "envs", None)
+        if envs is None:
+            raise TypeError("greedy shadow trials need a DummyVecEnv (the envs in this process)")
+        k = int(_residual_stack(envs[i])._info["trial"])
+        if k < self.n_trials and k not in self.greedy_metrics:
+            self.greedy_metrics[k] = greedy_trial(self.model, envs[i])
 
     def _on_step(self) -> bool:
         if self.done:  # a step beyond the budget: stop before SB3 stores or learns from it
             return False
-        for info in self.locals["infos"]:
+        for i, info in enumerate(self.locals["infos"]):
             m = info.get("trial_metrics")
             if m is None:
                 continue
             k = int(info["trial"])
             wall = time.perf_counter() - self._t0
+            if self.greedy:
+                self._shadow(i)  # the env has auto-reset to its next trial
             if k >= self.n_trials:
                 self.extra[k] = m
                 continue
@@ -92,10 +154,16 @@ class TrialBudgetCallback(BaseCallback):
     def trial_log(self, seed: int | None) -> TrialLog:
         """The collected metrics as a :class:`baselines.runner.TrialLog` (trials in index order)."""
         log = TrialLog(seed=seed)
-        log.metrics = [self.metrics[k] for k in sorted(self.metrics)]
+        log.metrics = [self._with_greedy(k) for k in sorted(self.metrics)]
         log.wall_s = time.perf_counter() - self._t0 if self._t0 else 0.0
         return log
 
     def rows(self) -> list[dict[str, Any]]:
         """CSV rows: ``trial`` (from 1) and the :func:`baselines.runner.run_trials` metrics, then extras."""
-        return [{"trial": k + 1, **flatten_metrics(self.metrics[k]), **self.extras[k]} for k in sorted(self.metrics)]
+        return [{"trial": k + 1, **flatten_metrics(self._with_greedy(k)), **self.extras[k]} for k in sorted(self.metrics)]
+
+    def _with_greedy(self, k: int) -> dict[str, Any]:
+        m = dict(self.metrics[k])
+        if k in self.greedy_metrics:
+            m.update({f"greedy_{key}": self.greedy_metrics[k][key] for key in GREEDY_KEYS})
+        return m

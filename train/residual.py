@@ -92,6 +92,9 @@ class TrainArgs:
     """``torch.set_num_threads``; 1 keeps SAC/TD3 step rates steady on this 2-core machine."""
     progress: bool = True
     """Show a progress bar (trials, latest RMS error)."""
+    greedy: bool = True
+    """Also play each training trial's greedy shadow (deterministic policy, no learning; see
+    :mod:`train.callbacks`): ``greedy_*`` columns in ``train_metrics.csv``."""
     verbose: int = 0
     """SB3 verbosity."""
 
@@ -198,7 +201,7 @@ def train_run(args: TrainArgs) -> TrainResult:
     write_json(run_dir / "versions.json", versions())
 
     # -- 6. learning, budget counted in trials ----------------------------------------------------
-    callback = TrialBudgetCallback(args.trials, progress=args.progress,
+    callback = TrialBudgetCallback(args.trials, progress=args.progress, greedy=args.greedy,
                                    desc=f"{args.algo}/{args.base}/{args.scenario}")
     t0 = time.perf_counter()
     first = True
@@ -267,6 +270,8 @@ def parse_args(argv: list[str] | None = None) -> TrainArgs:
     p.add_argument("--eval-trials", type=int, default=d.eval_trials)
     p.add_argument("--torch-threads", type=int, default=d.torch_threads)
     p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--no-greedy", dest="greedy", action="store_false",
+                   help="skip the greedy shadow trials (deterministic policy on a copy of each training trial)")
     p.add_argument("--verbose", type=int, default=d.verbose)
     ns = p.parse_args(argv)
     return TrainArgs(**vars(ns))

@@ -261,6 +261,8 @@ class ResidualWrapper(gym.Wrapper):
         if terminated or truncated:
             if self.base_agent is not None:
                 self.base_agent.end_trial(obs, info)
+            info["trial_metrics"] = {**info["trial_metrics"], "memory_restored": bool(
+                self.base_agent is not None and np.all(self.base_agent.memory_restored))}
             info["residual_metrics"] = {"residual_clipped_steps": self._clipped_steps,
                                         "residual_rms_nm": np.sqrt(self._residual_sq / self._steps)}
         self._obs, self._info = obs, info
