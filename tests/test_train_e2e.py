@@ -60,9 +60,10 @@ def test_tiny_run_writes_every_artifact(algo, tmp_path):
     res = train_run(tiny_args(algo, tmp_path, seed=1, eval_trials=2))
     d = res.run_dir
     assert d.parent == tmp_path and d.name.startswith(f"nominal__{algo}__feedback__1__")
-    for name in ("config.yaml", "versions.json", "model.zip", "agent.json", "train_metrics.csv", "summary.json",
+    for name in ("config.yaml", "versions.json", "policy.pt", "agent.json", "train_metrics.csv", "summary.json",
                  "eval_metrics.csv", "eval_summary.json"):
         assert (d / name).is_file(), name
+    assert not (d / "model.zip").exists()  # nothing in a run directory needs pickle
     cfg = yaml.safe_load((d / "config.yaml").read_text())
     assert cfg["seed"] == 1 and cfg["eval_seed"] == 10_001 and cfg["trials"] == 2
     assert cfg["steps_per_trial"] == 200 and cfg["control_dt_s"] == pytest.approx(0.01)

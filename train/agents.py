@@ -10,30 +10,134 @@ bare env (no wrapper)::
 It computes exactly what :class:`train.wrappers.ResidualWrapper` applies during training:
 ``tau_ff = tau_base + residual_scale_nm * clip(pi(obs), -1, 1)`` with ``pi`` the deterministic
 policy (SAC: ``tanh`` of the mean; TD3: the actor; PPO: the Gaussian mean, clipped).
+
+Run-directory files (nothing in them is un-pickled when loading):
+
+* ``policy.pt``: the policy's ``state_dict`` (tensors only), written by ``torch.save`` and read by
+  ``torch.load(..., weights_only=True)``;
+* ``agent.json``: everything needed to rebuild the policy around those weights: the algorithm, the
+  policy class (from an allow-list, :data:`POLICY_CLASSES`), its constructor keywords (``net_arch``,
+  ``activation_fn`` by name from an allow-list, ...), the observation and action spaces (shapes,
+  bounds, dtype), the SHA-256 of ``policy.pt``, the residual settings and the control timing;
+* ``base_rlc.npz`` (hybrid): the learning controller's memory, a pickle-free
+  :meth:`baselines.agent.Agent.save` checkpoint.
+
+:meth:`ResidualPolicyAgent.load` cross-checks these files with each other and with the run's
+``config.yaml`` and raises :class:`baselines.agent.CheckpointError` naming the field that disagrees.
+Run directories of earlier versions hold the policy only in SB3's ``model.zip``, whose loader
+un-pickles (runs code from the file); they are refused (:class:`UnsafeCheckpointError`) unless
+``trust_pickle=True`` is passed, and ``ResidualPolicyAgent.load(d, trust_pickle=True).save(d)``
+converts one.
 """
 
 from __future__ import annotations
 
 import copy
+import hashlib
+import inspect
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 import torch.nn as nn
+import yaml
 
 from baselines.agent import Agent, CheckpointError
 from baselines.rlc import RepetitiveLearningController
 
-from .config import algo_class
-from .wrappers import BASES, DEFAULT_RESIDUAL_SCALE_NM, policy_observation, residual_torque, scale_pair
+from .config import ALGOS, algo_class
+from .wrappers import BASES, DEFAULT_RESIDUAL_SCALE_NM, observation_layout, policy_observation, residual_torque, scale_pair
 
-__all__ = ["FrozenLearner", "ResidualPolicyAgent", "zero_init_last_layer", "last_policy_layer"]
+__all__ = ["FrozenLearner", "ResidualPolicyAgent", "UnsafeCheckpointError", "zero_init_last_layer",
+           "last_policy_layer", "POLICY_CLASSES"]
 
+#: SB3 archive of earlier run directories (pickle inside): read only with ``trust_pickle=True``.
 MODEL_FILE = "model.zip"
+#: The policy's ``state_dict``, tensors only (``torch.load(..., weights_only=True)``).
+POLICY_FILE = "policy.pt"
 BASE_FILE = "base_rlc.npz"
 AGENT_FILE = "agent.json"
+CONFIG_FILE = "config.yaml"
+#: ``format_version`` of ``agent.json`` with a ``policy`` description (earlier files have none).
+AGENT_FORMAT_VERSION = 2
+#: Policy classes that may be rebuilt from ``agent.json``, per algorithm (``type(policy).__name__``).
+POLICY_CLASSES = {"sac": ("SACPolicy",), "td3": ("TD3Policy",), "ppo": ("ActorCriticPolicy",)}
+#: Policy keywords whose value is a class, written by name; the names that may be read back.
+CLASS_KWARGS = {
+    "activation_fn": ("ReLU", "Tanh", "ELU", "LeakyReLU", "GELU", "SiLU"),
+    "optimizer_class": ("Adam", "AdamW", "SGD", "RMSprop"),
+    "features_extractor_class": ("FlattenExtractor",),
+}
+#: Constructor arguments of the policy that are not in ``agent.json``'s ``policy.kwargs``.
+_SPACE_ARGS = ("self", "observation_space", "action_space", "lr_schedule")
+
+
+class UnsafeCheckpointError(CheckpointError):
+    """The run directory holds the policy only in a format whose loader un-pickles (SB3's ``model.zip``)."""
+
+
+def _policy_class(algo: str, name: str) -> type:
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.sac.policies import SACPolicy
+    from stable_baselines3.td3.policies import TD3Policy
+
+    return {("sac", "SACPolicy"): SACPolicy, ("td3", "TD3Policy"): TD3Policy,
+            ("ppo", "ActorCriticPolicy"): ActorCriticPolicy}[(algo, name)]
+
+
+def _class_kwarg(key: str, name: str) -> type:
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    if key == "features_extractor_class":
+        return {"FlattenExtractor": FlattenExtractor}[name]
+    return getattr(nn if key == "activation_fn" else torch.optim, name)
+
+
+def _zero_lr(_progress_remaining: float) -> float:
+    """Learning-rate schedule of a rebuilt policy (its optimiser is never stepped)."""
+    return 0.0
+
+
+def _plain(value: Any, where: str) -> Any:
+    """``value`` as JSON data (lists for tuples), or ``ValueError`` if it is anything else."""
+    if value is None or isinstance(value, (bool, int, str)):
+        return value
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"{where}: non-finite {value!r}")
+        return value
+    if isinstance(value, (list, tuple)):
+        return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, dict) and all(isinstance(k, str) for k in value):
+        return {k: _plain(v, f"{where}.{k}") for k, v in value.items()}
+    raise ValueError(f"{where}: {value!r} cannot be written without pickle")
+
+
+def _float_list(a: Any) -> list[Any]:
+    return [x if math.isfinite(x) else ("inf" if x > 0 else "-inf") for x in np.asarray(a, np.float64).ravel().tolist()]
+
+
+def _box_spec(space: Any, where: str) -> dict[str, Any]:
+    from gymnasium import spaces
+
+    if type(space) is not spaces.Box:
+        raise ValueError(f"{where}: only Box spaces can be described, got {space!r}")
+    return {"type": "Box", "shape": list(space.shape), "dtype": str(space.dtype),
+            "low": _float_list(space.low), "high": _float_list(space.high)}
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _write_atomic(path: Path, write) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    os.replace(tmp, path)
 
 
 def last_policy_layer(model) -> nn.Linear:
@@ -99,16 +203,23 @@ class ResidualPolicyAgent(Agent):
     """A frozen SB3 residual policy over a base controller, as a :class:`baselines.agent.Agent`.
 
     Args:
-        model: a trained SB3 model (SAC, TD3 or PPO) whose observation is
-            :func:`train.wrappers.policy_observation` of the env observation.
+        model: a trained SB3 model (SAC, TD3 or PPO), or its policy (``model.policy``, e.g. rebuilt
+            by :meth:`load`), whose observation is :func:`train.wrappers.policy_observation` of the
+            env observation.
         base: ``"feedback"`` or ``"rlc"``.
         residual_scale_nm: N m per unit action, ``(2,)``; must match training.
         include_reference, normalize_obs: the observation settings of training.
         base_agent: the base repetitive learning controller (``base="rlc"``).
         freeze_base: restore the base controller's state at every trial start (see
             :class:`FrozenLearner`); ``False`` lets it keep learning across trials.
+        algo: ``"sac"``, ``"td3"`` or ``"ppo"``; needed only if ``model`` is a policy of a class
+            outside :data:`POLICY_CLASSES` (otherwise inferred).
+        env_timing: the training env's ``{"frame_skip", "sim_dt_s", "control_dt_s",
+            "steps_per_trial"}``; if given, a trial at another control step is refused.
 
     Attributes:
+        policy: the SB3 policy that acts (``model.policy``).
+        model: the SB3 model if one was given (``None`` for a policy rebuilt from its weights).
         clipped_steps: agent steps whose policy output was outside [-1, 1] (never for SB3's
             ``predict``, which squashes or clips; counted for safety).
     """
@@ -117,35 +228,60 @@ class ResidualPolicyAgent(Agent):
 
     def __init__(self, model, base: str = "feedback", residual_scale_nm: Any = DEFAULT_RESIDUAL_SCALE_NM,
                  include_reference: bool = True, normalize_obs: bool = True,
-                 base_agent: RepetitiveLearningController | None = None, freeze_base: bool = True) -> None:
+                 base_agent: RepetitiveLearningController | None = None, freeze_base: bool = True, *,
+                 algo: str | None = None, env_timing: dict[str, Any] | None = None) -> None:
+        from stable_baselines3.common.base_class import BaseAlgorithm
+        from stable_baselines3.common.policies import BasePolicy
+
         super().__init__()
         if base not in BASES:
             raise ValueError(f"unknown base {base!r}; valid: {list(BASES)}")
         if (base == "rlc") != (base_agent is not None):
             raise ValueError("base='rlc' needs a base_agent, base='feedback' takes none")
-        self.model = model
+        if isinstance(model, BaseAlgorithm):
+            self.model, self.policy, own = model, model.policy, type(model).__name__.lower()
+        elif isinstance(model, BasePolicy):
+            self.model, self.policy = None, model
+            own = next((a for a, names in POLICY_CLASSES.items() if type(model).__name__ in names), algo)
+        else:
+            raise TypeError(f"model must be an SB3 model or policy, got {type(model).__name__}")
+        if own is None:
+            raise ValueError(f"cannot tell the algorithm of a {type(model).__name__}; pass algo=")
+        if algo is not None and algo != own:
+            raise ValueError(f"algo {algo!r} does not match the {type(model).__name__} given")
+        self.algo = own
         self.base = base
         self.residual_scale_nm = scale_pair(residual_scale_nm, "residual_scale_nm")
         self.include_reference = bool(include_reference)
         self.normalize_obs = bool(normalize_obs)
         self.freeze_base = bool(freeze_base)
+        self.env_timing = None if env_timing is None else _checked_timing(env_timing, "env_timing")
         self.base_agent: Agent | None = None
         if base_agent is not None:
             self.base_agent = FrozenLearner(base_agent) if freeze_base else base_agent
-        self.name = f"{type(model).__name__.lower()}_residual_{base}"
+        self.name = f"{self.algo}_residual_{base}"
         self.clipped_steps = 0
 
     def begin_trial(self, info: dict[str, Any]) -> None:
-        """Start a trial (and the base controller's)."""
+        """Start a trial (and the base controller's).
+
+        Raises:
+            CheckpointError: the env's control step is not the one the policy was trained at.
+        """
         super().begin_trial(info)
+        t = self.env_timing
+        if t is not None and not math.isclose(self.timing.control_dt_s, t["control_dt_s"], rel_tol=1e-9):
+            raise CheckpointError(f"{self.name} was trained at a control step of {t['control_dt_s']:g} s "
+                                  f"(frame_skip {t['frame_skip']}), the env steps {self.timing.control_dt_s:g} s; "
+                                  f"make the env with frame_skip={t['frame_skip']}")
         if self.base_agent is not None:
             self.base_agent.begin_trial(info)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         """``tau_base + residual_scale_nm * clip(pi(obs))`` (N m, ``(2,)``), ``pi`` deterministic."""
         self.step_index += 1
-        a, _ = self.model.predict(policy_observation(obs, self.include_reference, self.normalize_obs),
-                                  deterministic=True)
+        a, _ = self.policy.predict(policy_observation(obs, self.include_reference, self.normalize_obs),
+                                   deterministic=True)
         tau_res, _, clipped = residual_torque(a, self.residual_scale_nm)
         self.clipped_steps += int(clipped.any())
         tau_base = self.base_agent.act(obs, info) if self.base_agent is not None else np.zeros(2)
@@ -158,52 +294,341 @@ class ResidualPolicyAgent(Agent):
             self.base_agent.end_trial(obs, info)
 
     def config(self) -> dict[str, Any]:
-        """The adapter settings written to ``agent.json`` (the model and base live in their own files)."""
-        return {"algo": type(self.model).__name__.lower(), "base": self.base,
+        """The adapter settings written to ``agent.json`` (the weights and base live in their own files)."""
+        return {"algo": self.algo, "base": self.base,
                 "residual_scale_nm": self.residual_scale_nm.tolist(), "include_reference": self.include_reference,
                 "normalize_obs": self.normalize_obs}
 
+    def describe_policy(self) -> dict[str, Any]:
+        """The ``policy`` entry of ``agent.json``: class, constructor keywords, spaces (no weights).
+
+        Raises:
+            ValueError: the policy's class or a keyword cannot be written without pickle (not in
+                :data:`POLICY_CLASSES` / :data:`CLASS_KWARGS`).
+        """
+        cls_name = type(self.policy).__name__
+        if cls_name not in POLICY_CLASSES.get(self.algo, ()) or _policy_class(self.algo, cls_name) is not type(self.policy):
+            raise ValueError(f"{self.algo} policy class {cls_name} is not one of {list(POLICY_CLASSES.get(self.algo, ()))}")
+        kwargs: dict[str, Any] = {}
+        for key, value in self.policy._get_constructor_parameters().items():
+            if key in _SPACE_ARGS or value is None:  # None: the constructor's default (SB3 writes it so)
+                continue
+            if key in CLASS_KWARGS:
+                if not (isinstance(value, type) and value.__name__ in CLASS_KWARGS[key]
+                        and _class_kwarg(key, value.__name__) is value):
+                    raise ValueError(f"policy keyword {key}={value!r} is not one of {list(CLASS_KWARGS[key])}")
+                value = value.__name__
+            kwargs[key] = _plain(value, f"policy keyword {key}")
+        return {"class": cls_name, "kwargs": kwargs,
+                "observation_space": _box_spec(self.policy.observation_space, "observation_space"),
+                "action_space": _box_spec(self.policy.action_space, "action_space")}
+
     # -- files: a run directory ----------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> Path:
-        """Write ``model.zip``, ``agent.json`` and (hybrid) ``base_rlc.npz`` into directory ``path``."""
+        """Write ``policy.pt``, ``agent.json`` and (hybrid) ``base_rlc.npz`` into directory ``path``.
+
+        No pickle: ``policy.pt`` holds tensors only, ``agent.json`` the description the policy is
+        rebuilt from. An SB3 ``model.zip`` already in ``path`` is left alone (and never read by
+        :meth:`load` once ``agent.json`` describes the policy).
+        """
         path = Path(path)
+        description = self.describe_policy()  # fails before anything is written
         path.mkdir(parents=True, exist_ok=True)
-        self.model.save(path / MODEL_FILE)
+        weights = {k: v.detach().to("cpu").clone() for k, v in self.policy.state_dict().items()}
+        _write_atomic(path / POLICY_FILE, lambda p: torch.save(weights, p))
+        description["sha256"] = _sha256(path / POLICY_FILE)
         if self.base_agent is not None:
             inner = self.base_agent.agent if isinstance(self.base_agent, FrozenLearner) else self.base_agent
             if isinstance(self.base_agent, FrozenLearner):  # save the frozen state, not the last trial's
                 inner = copy.deepcopy(inner)
                 inner.load_state_dict(copy.deepcopy(self.base_agent._state))
             inner.save(path / BASE_FILE)
-        (path / AGENT_FILE).write_text(json.dumps(self.config(), indent=2) + "\n")
+        doc = {"format_version": AGENT_FORMAT_VERSION, **self.config(),
+               "obs_scale": observation_layout(self.include_reference, self.normalize_obs)[1].tolist(),
+               "env_timing": self.env_timing, "policy": description}
+        _write_atomic(path / AGENT_FILE, lambda p: p.write_text(json.dumps(doc, indent=2) + "\n"))
         return path
 
     @classmethod
-    def load(cls, path: str | os.PathLike, freeze_base: bool = True) -> "ResidualPolicyAgent":
+    def load(cls, path: str | os.PathLike, freeze_base: bool = True, trust_pickle: bool = False) -> "ResidualPolicyAgent":
         """Rebuild from a run directory written by :func:`train.residual.train` or :meth:`save`.
 
+        The policy is rebuilt from ``agent.json`` and its weights read from ``policy.pt`` with
+        ``torch.load(weights_only=True)``: nothing is un-pickled. ``agent.json`` is checked against
+        ``policy.pt`` (hash, tensor names and shapes), ``base_rlc.npz`` and the run's ``config.yaml``
+        (algo, base, residual and observation settings, frame_skip and control step).
+
+        Args:
+            path: the run directory.
+            freeze_base: ``base="rlc"``: restore the learning controller at every trial start.
+            trust_pickle: allow a directory of an earlier version that holds the policy only in
+                SB3's ``model.zip``, which SB3 un-pickles: **this runs code from the file**; pass it
+                only for files you trust. Ignored when the directory has a ``policy.pt`` description.
+
         Raises:
-            CheckpointError: missing or inconsistent files.
+            UnsafeCheckpointError: only a ``model.zip`` and ``trust_pickle`` is false.
+            CheckpointError: missing, corrupt or inconsistent files (the message names the file and field).
         """
         path = Path(path)
+        cfg = _read_agent_json(path)
+        run_cfg = _read_run_config(path)
+        if "policy" not in cfg:
+            if not trust_pickle:
+                raise UnsafeCheckpointError(
+                    f"{path}: written by an earlier version, it holds the policy only in {MODEL_FILE}, which "
+                    f"Stable-Baselines3 loads by un-pickling, i.e. by running code from the file; refusing to load "
+                    f"it. If you trust where it comes from, pass trust_pickle=True (python -m train.evaluate "
+                    f"--trust-pickle), or convert it once to the pickle-free format with "
+                    f"ResidualPolicyAgent.load(run_dir, trust_pickle=True).save(run_dir); otherwise retrain")
+            algo = _field(cfg, "algo", str, path / AGENT_FILE, choices=ALGOS)
+            try:
+                model = algo_class(algo).load(path / MODEL_FILE, device="cpu")
+            except FileNotFoundError:
+                raise CheckpointError(f"{path}: no {POLICY_FILE} description in {AGENT_FILE} and no {MODEL_FILE}") from None
+            policy, timing = model, _timing_from_run_config(run_cfg)
+        else:
+            if cfg.get("format_version") != AGENT_FORMAT_VERSION:
+                raise CheckpointError(f"{path / AGENT_FILE}: format_version {cfg.get('format_version')!r}, "
+                                      f"expected {AGENT_FORMAT_VERSION}")
+            policy = _rebuild_policy(path, cfg)
+            timing = cfg.get("env_timing")
+            if timing is not None:
+                timing = _checked_timing(timing, f"{path / AGENT_FILE} env_timing")
+        where = path / AGENT_FILE
+        algo = _field(cfg, "algo", str, where, choices=ALGOS)
+        base = _field(cfg, "base", str, where, choices=BASES)
+        include_reference = _field(cfg, "include_reference", bool, where)
+        normalize_obs = _field(cfg, "normalize_obs", bool, where)
         try:
-            cfg = json.loads((path / AGENT_FILE).read_text())
-        except FileNotFoundError:
-            raise CheckpointError(f"{path}: no {AGENT_FILE}; not a residual-policy run directory") from None
-        except json.JSONDecodeError as exc:
-            raise CheckpointError(f"{path / AGENT_FILE}: corrupt ({exc})") from exc
-        try:
-            model = algo_class(cfg["algo"]).load(path / MODEL_FILE, device="cpu")
-        except FileNotFoundError:
-            raise CheckpointError(f"{path}: no {MODEL_FILE}") from None
+            scale = scale_pair(cfg.get("residual_scale_nm"), "residual_scale_nm")
+        except (TypeError, ValueError) as exc:
+            raise CheckpointError(f"{where}: residual_scale_nm: {exc}") from None
+        expected = (14 if include_reference else 10,)
+        if policy.observation_space.shape != expected:  # policy: an SB3 policy, or a legacy SB3 model
+            raise CheckpointError(f"{path}: policy observation {policy.observation_space.shape} does not match "
+                                  f"include_reference={include_reference} ({expected})")
+        if "obs_scale" in cfg or "policy" in cfg:
+            want = observation_layout(include_reference, normalize_obs)[1].tolist()
+            if cfg.get("obs_scale") != want:
+                raise CheckpointError(f"{where}: normalize_obs={normalize_obs} (include_reference={include_reference}) "
+                                      f"means obs_scale {want}, but the file's obs_scale is {cfg.get('obs_scale')!r}")
+        _check_run_config(path, run_cfg, algo=algo, base=base, include_reference=include_reference,
+                          normalize_obs=normalize_obs, residual_scale_nm=scale, timing=timing)
         base_agent = None
-        if cfg["base"] == "rlc":
+        if base == "rlc":
             if not (path / BASE_FILE).exists():
                 raise CheckpointError(f"{path}: base='rlc' but no {BASE_FILE}")
             base_agent = RepetitiveLearningController.load(path / BASE_FILE)
-        expected = (14 if cfg["include_reference"] else 10,)
-        if model.observation_space.shape != expected:
-            raise CheckpointError(f"{path}: policy observation {model.observation_space.shape} does not match "
-                                  f"include_reference={cfg['include_reference']} ({expected})")
-        return cls(model, cfg["base"], cfg["residual_scale_nm"], cfg["include_reference"], cfg["normalize_obs"],
-                   base_agent=base_agent, freeze_base=freeze_base)
+            rows = None if base_agent.memory is None else base_agent.memory.shape[-2]
+            if timing is not None and rows is not None and rows != timing["steps_per_trial"]:
+                raise CheckpointError(f"{path}: {BASE_FILE} holds a memory of {rows} steps, {AGENT_FILE} "
+                                      f"env_timing.steps_per_trial is {timing['steps_per_trial']}")
+        return cls(policy, base, scale, include_reference, normalize_obs, base_agent=base_agent,
+                   freeze_base=freeze_base, algo=algo, env_timing=timing)
+
+
+# -- loading helpers ------------------------------------------------------------------------------
+def _field(cfg: dict[str, Any], key: str, typ: type, where: Any, choices: tuple[str, ...] | None = None) -> Any:
+    """``cfg[key]``, checked to be a ``typ`` (and one of ``choices``), else ``CheckpointError`` naming it."""
+    value = cfg.get(key)
+    if not isinstance(value, typ) or (typ is not bool and isinstance(value, bool)):
+        raise CheckpointError(f"{where}: field {key!r} must be a {typ.__name__}, got {value!r}")
+    if choices is not None and value not in choices:
+        raise CheckpointError(f"{where}: field {key!r} is {value!r}; valid: {list(choices)}")
+    return value
+
+
+def _checked_timing(timing: Any, where: Any) -> dict[str, Any]:
+    """``{"frame_skip", "sim_dt_s", "control_dt_s", "steps_per_trial"}``, consistent, else ``CheckpointError``."""
+    if not isinstance(timing, dict):
+        raise CheckpointError(f"{where}: must be a mapping, got {timing!r}")
+    out = {"frame_skip": _field(timing, "frame_skip", int, where), "steps_per_trial": _field(timing, "steps_per_trial", int, where)}
+    for key in ("sim_dt_s", "control_dt_s"):
+        v = timing.get(key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+            raise CheckpointError(f"{where}: field {key!r} must be a positive number, got {v!r}")
+        out[key] = float(v)
+    if out["frame_skip"] < 1 or out["steps_per_trial"] < 1:
+        raise CheckpointError(f"{where}: frame_skip and steps_per_trial must be >= 1, got {out}")
+    if not math.isclose(out["frame_skip"] * out["sim_dt_s"], out["control_dt_s"], rel_tol=1e-9):
+        raise CheckpointError(f"{where}: frame_skip={out['frame_skip']} x sim_dt_s={out['sim_dt_s']:g} is not "
+                              f"control_dt_s={out['control_dt_s']:g}")
+    return out
+
+
+def _read_agent_json(path: Path) -> dict[str, Any]:
+    try:
+        cfg = json.loads((path / AGENT_FILE).read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no {AGENT_FILE}; not a residual-policy run directory") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{path / AGENT_FILE}: corrupt ({exc})") from exc
+    if not isinstance(cfg, dict):
+        raise CheckpointError(f"{path / AGENT_FILE}: must hold a JSON object")
+    return cfg
+
+
+def _read_run_config(path: Path) -> dict[str, Any] | None:
+    """The run's ``config.yaml`` (``None`` if the directory has none, e.g. written by :meth:`save` alone)."""
+    try:
+        run_cfg = yaml.safe_load((path / CONFIG_FILE).read_text())
+    except FileNotFoundError:
+        return None
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{path / CONFIG_FILE}: corrupt ({exc})") from exc
+    if not isinstance(run_cfg, dict):
+        raise CheckpointError(f"{path / CONFIG_FILE}: must hold a mapping")
+    return run_cfg
+
+
+def _timing_from_run_config(run_cfg: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The control timing of an earlier run directory, from its ``config.yaml``, if it has it all."""
+    if not run_cfg:
+        return None
+    fs = (run_cfg.get("env_kwargs") or {}).get("frame_skip")
+    dt, n = run_cfg.get("control_dt_s"), run_cfg.get("steps_per_trial")
+    if not (isinstance(fs, int) and isinstance(dt, float) and isinstance(n, int)) or fs < 1:
+        return None
+    return _checked_timing({"frame_skip": fs, "sim_dt_s": dt / fs, "control_dt_s": dt, "steps_per_trial": n},
+                           CONFIG_FILE)
+
+
+def _wrapper_default(key: str) -> Any:
+    from .wrappers import ResidualWrapper
+
+    return inspect.signature(ResidualWrapper.__init__).parameters[key].default
+
+
+def _check_run_config(path: Path, run_cfg: dict[str, Any] | None, *, algo: str, base: str, include_reference: bool,
+                      normalize_obs: bool, residual_scale_nm: np.ndarray, timing: dict[str, Any] | None) -> None:
+    """Raise ``CheckpointError`` where ``agent.json`` and ``config.yaml`` disagree (both named)."""
+    if run_cfg is None:
+        return
+
+    def differ(field: str, mine: Any, other_field: str, other: Any) -> CheckpointError:
+        return CheckpointError(f"{path}: {AGENT_FILE} {field}={mine!r} disagrees with {CONFIG_FILE} "
+                               f"{other_field}={other!r}; the files are not from the same run (or were edited)")
+
+    for key, mine in (("algo", algo), ("base", base)):
+        if key in run_cfg and run_cfg[key] != mine:
+            raise differ(key, mine, key, run_cfg[key])
+    hp = run_cfg.get("hyperparams") or {}
+    wrapper = (hp.get("wrapper") if isinstance(hp, dict) else None) or {}
+    if not isinstance(wrapper, dict):
+        raise CheckpointError(f"{path / CONFIG_FILE}: hyperparams.wrapper must be a mapping")
+    for key, mine in (("include_reference", include_reference), ("normalize_obs", normalize_obs)):
+        other = wrapper.get(key, _wrapper_default(key))
+        if other is not mine:
+            raise differ(key, mine, f"hyperparams.wrapper.{key}", other)
+    other = wrapper.get("residual_scale_nm", _wrapper_default("residual_scale_nm"))
+    try:
+        same = np.array_equal(scale_pair(other, "residual_scale_nm"), residual_scale_nm)
+    except (TypeError, ValueError):
+        same = False
+    if not same:
+        raise differ("residual_scale_nm", residual_scale_nm.tolist(), "hyperparams.wrapper.residual_scale_nm", other)
+    if timing is None:
+        return
+    env_kwargs = run_cfg.get("env_kwargs") or {}
+    if not isinstance(env_kwargs, dict):
+        raise CheckpointError(f"{path / CONFIG_FILE}: env_kwargs must be a mapping")
+    if "frame_skip" in env_kwargs and env_kwargs["frame_skip"] != timing["frame_skip"]:
+        raise differ("env_timing.frame_skip", timing["frame_skip"], "env_kwargs.frame_skip", env_kwargs["frame_skip"])
+    if "sim_dt" in env_kwargs and not (isinstance(env_kwargs["sim_dt"], (int, float))
+                                       and math.isclose(env_kwargs["sim_dt"], timing["sim_dt_s"], rel_tol=1e-9)):
+        raise differ("env_timing.sim_dt_s", timing["sim_dt_s"], "env_kwargs.sim_dt", env_kwargs["sim_dt"])
+    dt = run_cfg.get("control_dt_s")
+    if dt is not None and not (isinstance(dt, (int, float)) and math.isclose(dt, timing["control_dt_s"], rel_tol=1e-9)):
+        raise differ("env_timing.control_dt_s", timing["control_dt_s"], "control_dt_s", dt)
+    n = run_cfg.get("steps_per_trial")
+    if n is not None and n != timing["steps_per_trial"]:
+        raise differ("env_timing.steps_per_trial", timing["steps_per_trial"], "steps_per_trial", n)
+
+
+def _box(spec: Any, where: str):
+    """A ``gymnasium.spaces.Box`` from :func:`_box_spec` output, validated."""
+    from gymnasium import spaces
+
+    if not isinstance(spec, dict) or spec.get("type") != "Box":
+        raise CheckpointError(f"{where}: must be a Box description, got {spec!r}")
+    shape, dtype = spec.get("shape"), spec.get("dtype")
+    if not (isinstance(shape, list) and shape and all(isinstance(n, int) and not isinstance(n, bool) and n >= 1
+                                                      for n in shape)):
+        raise CheckpointError(f"{where}.shape: must be a list of positive ints, got {shape!r}")
+    if dtype not in ("float32", "float64"):
+        raise CheckpointError(f"{where}.dtype: must be float32 or float64, got {dtype!r}")
+    bounds = []
+    for key in ("low", "high"):
+        v = spec.get(key)
+        ok = isinstance(v, list) and len(v) == math.prod(shape) and all(
+            x in ("inf", "-inf") or (isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)) for x in v)
+        if not ok:
+            raise CheckpointError(f"{where}.{key}: must be {math.prod(shape)} numbers ('inf'/'-inf' allowed), got {v!r}")
+        bounds.append(np.array([float(x) for x in v], dtype=np.float64).reshape(shape))
+    if not np.all(bounds[0] <= bounds[1]):
+        raise CheckpointError(f"{where}: low > high")
+    return spaces.Box(bounds[0].astype(dtype), bounds[1].astype(dtype), dtype=np.dtype(dtype))
+
+
+def _rebuild_policy(path: Path, cfg: dict[str, Any]):
+    """The SB3 policy described by ``agent.json``'s ``policy`` entry, with the weights of ``policy.pt``."""
+    where = f"{path / AGENT_FILE} policy"
+    algo = _field(cfg, "algo", str, path / AGENT_FILE, choices=ALGOS)
+    desc = cfg["policy"]
+    if not isinstance(desc, dict):
+        raise CheckpointError(f"{where}: must be a mapping, got {desc!r}")
+    name = desc.get("class")
+    if name not in POLICY_CLASSES[algo]:
+        raise CheckpointError(f"{where}.class: {name!r} is not an allowed {algo} policy class "
+                              f"(allowed: {list(POLICY_CLASSES[algo])})")
+    pcls = _policy_class(algo, name)
+    kwargs = desc.get("kwargs")
+    if not isinstance(kwargs, dict):
+        raise CheckpointError(f"{where}.kwargs: must be a mapping, got {kwargs!r}")
+    valid = set(inspect.signature(pcls.__init__).parameters) - set(_SPACE_ARGS)
+    unknown = sorted(set(kwargs) - valid)
+    if unknown:
+        raise CheckpointError(f"{where}.kwargs: unknown {name} keyword(s) {unknown}; valid: {sorted(valid)}")
+    kwargs = dict(kwargs)
+    for key, names in CLASS_KWARGS.items():
+        if key in kwargs:
+            if kwargs[key] not in names:
+                raise CheckpointError(f"{where}.kwargs.{key}: {kwargs[key]!r} is not allowed (allowed: {list(names)})")
+            kwargs[key] = _class_kwarg(key, kwargs[key])
+    obs_space = _box(desc.get("observation_space"), f"{where}.observation_space")
+    act_space = _box(desc.get("action_space"), f"{where}.action_space")
+    if act_space.shape != (2,) or not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
+        raise CheckpointError(f"{where}.action_space: a residual policy acts in Box(-1, 1, (2,)), got {act_space}")
+
+    file = path / POLICY_FILE
+    if not file.is_file():
+        raise CheckpointError(f"{path}: no {POLICY_FILE} (the weights {AGENT_FILE} describes)")
+    sha = desc.get("sha256")
+    if sha != _sha256(file):
+        raise CheckpointError(f"{file}: SHA-256 does not match {AGENT_FILE} policy.sha256 {sha!r} "
+                              "(the file was replaced, truncated, or is from another run)")
+    try:
+        state = torch.load(file, map_location="cpu", weights_only=True)
+    except Exception as exc:  # weights_only refuses anything but tensors and plain containers
+        raise CheckpointError(f"{file}: not a weights-only torch file ({type(exc).__name__}: "
+                              f"{str(exc).splitlines()[0] if str(exc) else ''})") from exc
+    if not (isinstance(state, dict) and all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items())):
+        raise CheckpointError(f"{file}: not a state dict (a mapping of parameter names to tensors), "
+                              f"got {type(state).__name__}")
+    try:
+        with torch.random.fork_rng(devices=[]):  # building initialises weights: leave the caller's RNG alone
+            policy = pcls(obs_space, act_space, _zero_lr, **kwargs)
+    except Exception as exc:
+        raise CheckpointError(f"{where}: the description does not build a {name} ({type(exc).__name__}: {exc})") from exc
+    expected = policy.state_dict()
+    missing, extra = sorted(set(expected) - set(state)), sorted(set(state) - set(expected))
+    if missing or extra:
+        raise CheckpointError(f"{file}: tensors do not match the {name} of {AGENT_FILE} (missing {missing}, "
+                              f"unexpected {extra})")
+    bad = [f"{k}: {tuple(state[k].shape)} {state[k].dtype}, expected {tuple(v.shape)} {v.dtype}"
+           for k, v in expected.items() if state[k].shape != v.shape or state[k].dtype != v.dtype]
+    if bad:
+        raise CheckpointError(f"{file}: tensor shapes/dtypes do not match the {name} of {AGENT_FILE}: {bad}")
+    policy.load_state_dict(state, strict=True)
+    policy.set_training_mode(False)
+    return policy.to("cpu")

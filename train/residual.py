@@ -20,8 +20,10 @@ Each run writes ``<runs-dir>/<scenario>__<algo>__<base>__<seed>__<YYYYmmdd-HHMMS
 ``config.yaml``             the resolved config: CLI arguments, seed, evaluation seed, hyperparameters,
                             env settings, control rate
 ``versions.json``           python, numpy, torch, SB3, gymnasium, dolc_gym, git commit, machine
-``model.zip``               the SB3 model (policy after the last trial)
-``agent.json``              the adapter settings (:class:`train.agents.ResidualPolicyAgent`)
+``policy.pt``               the policy's weights after the last trial (a ``state_dict`` of tensors,
+                            read with ``torch.load(weights_only=True)``: no pickle)
+``agent.json``              the adapter settings (:class:`train.agents.ResidualPolicyAgent`) and the
+                            description the policy is rebuilt from (class, keywords, spaces, hash)
 ``base_rlc.npz``            ``--base rlc``: the learning controller's memory after the last trial
 ``train_metrics.csv``       per training trial: the metrics of ``run_trials`` (``trial`` from 1),
                             then ``residual_clipped_steps``, ``residual_rms_nm_1/2``, ``env_steps``,
@@ -49,7 +51,7 @@ import torch
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import set_random_seed
 
-from .agents import AGENT_FILE, BASE_FILE, MODEL_FILE, ResidualPolicyAgent, zero_init_last_layer
+from .agents import AGENT_FILE, BASE_FILE, POLICY_FILE, ResidualPolicyAgent, zero_init_last_layer
 from .callbacks import TrialBudgetCallback
 from .config import ALGOS, algo_class, load_hyperparams, sb3_kwargs
 from .runinfo import has_tensorboard, versions, write_json, write_yaml
@@ -215,13 +217,16 @@ def train_run(args: TrainArgs) -> TrainResult:
         callback.close()
     wall = time.perf_counter() - t0
 
-    # -- 7. artifacts -----------------------------------------------------------------------------
+    # -- 7. artifacts (pickle-free: weights in policy.pt, their description in agent.json; no SB3
+    #       model.zip, whose loader un-pickles and which nothing here resumes from) --------------------
     w = {k: vec_env.get_attr(k, indices=[0])[0]
-         for k in ("residual_scale_nm", "include_reference", "normalize_obs", "base_agent")}
+         for k in ("residual_scale_nm", "include_reference", "normalize_obs", "base_agent", "frame_skip", "sim_dt")}
+    timing = {"frame_skip": int(w["frame_skip"]), "sim_dt_s": float(w["sim_dt"]), "control_dt_s": control_dt_s,
+              "steps_per_trial": steps_per_trial}
     agent = ResidualPolicyAgent(model, args.base, w["residual_scale_nm"], w["include_reference"], w["normalize_obs"],
-                                base_agent=copy.deepcopy(w["base_agent"]), freeze_base=False)
+                                base_agent=copy.deepcopy(w["base_agent"]), freeze_base=False, env_timing=timing)
     agent.save(run_dir)
-    assert (run_dir / MODEL_FILE).exists() and (run_dir / AGENT_FILE).exists()
+    assert (run_dir / POLICY_FILE).exists() and (run_dir / AGENT_FILE).exists()
     assert args.base != "rlc" or (run_dir / BASE_FILE).exists()
     rows = callback.rows()
     _write_csv(run_dir / "train_metrics.csv", rows)
