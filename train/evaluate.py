@@ -55,11 +55,26 @@ FILTER_HZ = 20.0
 
 
 def load_run_config(run_dir: str | Path) -> dict[str, Any]:
-    """The resolved ``config.yaml`` of a run directory."""
+    """The resolved ``config.yaml`` of a run directory.
+
+    Raises:
+        FileNotFoundError: the directory has no ``config.yaml``.
+        baselines.agent.CheckpointError: (a ``ValueError``) the file is not valid YAML, or not a
+            mapping with an ``env_kwargs`` mapping; the message names the file.
+    """
+    from baselines.agent import CheckpointError
+
     path = Path(run_dir) / "config.yaml"
     if not path.exists():
         raise FileNotFoundError(f"{run_dir}: no config.yaml; not a run directory of train.residual")
-    return yaml.safe_load(path.read_text())
+    try:
+        cfg = yaml.safe_load(path.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{path}: corrupt config.yaml, not valid YAML ({exc})") from exc
+    if not isinstance(cfg, dict) or not isinstance(cfg.get("env_kwargs"), dict):
+        raise CheckpointError(f"{path}: corrupt config.yaml: expected a mapping with an env_kwargs mapping, "
+                              f"got {type(cfg).__name__}")
+    return cfg
 
 
 def make_eval_env(run_cfg: dict[str, Any]) -> gym.Env:
@@ -76,7 +91,7 @@ def _summary(log: TrialLog, **extra: Any) -> dict[str, Any]:
 
 def evaluate(run_dir: str | Path, n_trials: int = 10, seed: int | None = None, freeze_base: bool = True,
              compare: bool = False, progress: bool = False, record_series: bool = False,
-             write: bool = True) -> TrialLog:
+             write: bool = True, trust_pickle: bool = False) -> TrialLog:
     """Run the frozen policy of ``run_dir`` deterministically on ``n_trials`` evaluation trials.
 
     Args:
@@ -88,6 +103,9 @@ def evaluate(run_dir: str | Path, n_trials: int = 10, seed: int | None = None, f
         progress: progress bar.
         record_series: keep each trial's time series in the returned log (``tau_ff`` etc.).
         write: write ``eval_metrics.csv`` / ``eval_summary.json`` (and the comparison files).
+        trust_pickle: load a run directory of an earlier version that holds only SB3's
+            ``model.zip``, which is un-pickled: **runs code from the file** (see
+            :meth:`train.agents.ResidualPolicyAgent.load`).
 
     Returns:
         The :class:`baselines.runner.TrialLog` of the policy.
@@ -95,7 +113,7 @@ def evaluate(run_dir: str | Path, n_trials: int = 10, seed: int | None = None, f
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir)
     seed = cfg["eval_seed"] if seed is None else int(seed)
-    agent = ResidualPolicyAgent.load(run_dir, freeze_base=freeze_base)
+    agent = ResidualPolicyAgent.load(run_dir, freeze_base=freeze_base, trust_pickle=trust_pickle)
     env = make_eval_env(cfg)
     log = run_trials(env, agent, n_trials, seed=seed, record_series=record_series, progress=progress,
                      desc=f"eval {agent.name}")
@@ -186,9 +204,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--base-learning", choices=("frozen", "continue"), default="frozen")
     p.add_argument("--compare", action="store_true", help="also run the learning controller and zero feed-forward")
     p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--trust-pickle", action="store_true",
+                   help="UNSAFE: also load an old run directory that has only SB3's model.zip, which is un-pickled "
+                        "and so runs code from the file; only for files you trust")
     a = p.parse_args(argv)
     log = evaluate(a.run_dir, a.trials, a.seed, freeze_base=a.base_learning == "frozen", compare=a.compare,
-                   progress=a.progress)
+                   progress=a.progress, trust_pickle=a.trust_pickle)
     rms = 1e3 * log.column("cartesian_rms_m")
     print(f"evaluation Cartesian RMS (mm): mean {rms.mean():.3f}; per trial " + ", ".join(f"{x:.3f}" for x in rms))
     if a.compare:
