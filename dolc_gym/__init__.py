@@ -16,6 +16,7 @@ import gymnasium as gym
 from .control import DisturbanceObserver, DOBConfig, FeedbackGains
 from .metrics import trial_metrics
 from .physics import ArmParams
+from .registration import DEFAULT_MAX_EPISODE_STEPS, make_env
 from .scenarios import SCENARIOS, make_scenario
 from .task import CircleTask
 
@@ -23,11 +24,15 @@ __version__ = "0.1.0"
 
 ENV_ID = "dolc_gym/TwoLinkDOB-v0"
 
+# max_episode_steps: the default trial (2000 agent steps); for other trial lengths see
+# dolc_gym.registration (make_env fits the TimeLimit to the trial). The vector entry point accepts
+# the max_episode_steps that gym.make_vec passes on.
 if ENV_ID not in gym.registry:
     gym.register(
         id=ENV_ID,
         entry_point="dolc_gym.envs.two_link_dob:TwoLinkDOBEnv",
-        vector_entry_point="dolc_gym.envs.two_link_dob_vector:TwoLinkDOBVectorEnv",
+        vector_entry_point="dolc_gym.registration:make_vector_env",
+        max_episode_steps=DEFAULT_MAX_EPISODE_STEPS,
     )
 
 __all__ = [
@@ -40,5 +45,6 @@ __all__ = [
     "make_scenario",
     "trial_metrics",
     "ENV_ID",
+    "make_env",
     "__version__",
 ]

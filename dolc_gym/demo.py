@@ -1,7 +1,8 @@
 """Roll out one trial of each base configuration with zero feed-forward and print its metrics.
 
-Usage: ``python -m dolc_gym.demo [--seed S]``. Configurations: feedback + DOB with the smooth and
-constant time laws (the paper's first trial, before any learning) and feedback alone (no DOB).
+Usage: ``python -m dolc_gym.demo [--seed S] [--version]`` (also ``python -m dolc_gym``, ``dolc-demo``).
+Configurations: feedback + DOB with the smooth and constant time laws (the paper's first trial,
+before any learning) and feedback alone (no DOB).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import time
 import gymnasium as gym
 import numpy as np
 
-from . import ENV_ID
+from . import ENV_ID, __version__
 
 CONFIGS = (
     ("feedback + DOB, smooth law", {"time_law": "smooth"}),
@@ -38,6 +39,7 @@ def main(argv: list[str] | None = None) -> None:
     """Print a Markdown table of one-trial metrics for every configuration in :data:`CONFIGS`."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--version", action="version", version=f"dolc-demo {__version__}")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     print("| configuration | Cartesian RMS (mm) | mean (mm) | max (mm) | joint RMS (mrad) | RMS torque (N m) |")
