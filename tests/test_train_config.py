@@ -1,6 +1,11 @@
 """train.config: YAML default + scenario override + key=value overrides, validation, SB3 conversions."""
 
 import pytest
+
+pytest.importorskip("stable_baselines3")  # the rl extra: stable-baselines3, torch, pyyaml
+pytest.importorskip("torch")
+pytest.importorskip("yaml")
+
 import torch.nn as nn
 
 from train.config import ALGOS, ConfigError, LinearSchedule, load_hyperparams, parse_override, parse_value, sb3_kwargs

@@ -6,6 +6,11 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+
+pytest.importorskip("stable_baselines3")  # the rl extra: stable-baselines3, torch, pyyaml
+pytest.importorskip("torch")
+pytest.importorskip("yaml")
+
 import yaml
 
 import dolc_gym

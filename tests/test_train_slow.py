@@ -3,6 +3,10 @@
 import gymnasium as gym
 import pytest
 
+pytest.importorskip("stable_baselines3")  # the rl extra: stable-baselines3, torch, pyyaml
+pytest.importorskip("torch")
+pytest.importorskip("yaml")
+
 import dolc_gym
 from baselines import ZeroFeedforward, run_trials
 from train.evaluate import evaluate
