@@ -30,6 +30,8 @@ import numpy as np
 from numba.extending import register_jitable
 from scipy import signal
 
+from ._checks import NON_NEGATIVE, POSITIVE, boolean, integer, real, real_pair
+
 __all__ = [
     "DOBConfig",
     "FeedbackGains",
@@ -44,17 +46,10 @@ __all__ = [
 ]
 
 
-def _vec2(x: Any, name: str, positive: bool = True) -> tuple[float, float]:
-    a = np.asarray(x, dtype=np.float64)
-    if a.shape == ():
-        a = np.array([a, a], dtype=np.float64)
-    if a.shape != (2,):
-        raise ValueError(f"{name} must be a scalar or a pair (one per joint), got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be finite, got {a.tolist()}")
-    if positive and np.any(a <= 0):
-        raise ValueError(f"{name} must be positive, got {a.tolist()}")
-    return float(a[0]), float(a[1])
+def _vec2(x: Any, name: str, positive: bool = True, unit: str = "") -> tuple[float, float]:
+    """A real scalar or per-joint pair, positive (or, with ``positive=False``, non-negative) and finite."""
+    accepts = ("positive" if positive else "non-negative") + " and finite" + (f", in {unit}" if unit else "")
+    return real_pair(x, name, accepts, POSITIVE if positive else NON_NEGATIVE)
 
 
 @dataclass(frozen=True)
@@ -78,15 +73,20 @@ class DOBConfig:
     zeta: float = 1.0 / math.sqrt(2.0)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "enabled", bool(self.enabled))
-        object.__setattr__(self, "nominal_inertia", _vec2(self.nominal_inertia, "nominal_inertia"))
-        object.__setattr__(self, "nominal_damping", _vec2(self.nominal_damping, "nominal_damping"))
-        if self.q_order not in (1, 2):
-            raise ValueError(f"q_order must be 1 or 2, got {self.q_order!r}")
-        if not (math.isfinite(self.cutoff_hz) and self.cutoff_hz > 0):
-            raise ValueError(f"cutoff_hz must be positive and finite, got {self.cutoff_hz!r}")
-        if not (math.isfinite(self.zeta) and self.zeta > 0):
-            raise ValueError(f"zeta must be positive and finite, got {self.zeta!r}")
+        object.__setattr__(self, "enabled", boolean(self.enabled, "enabled"))
+        object.__setattr__(self, "nominal_inertia", _vec2(self.nominal_inertia, "nominal_inertia", unit="kg m^2"))
+        object.__setattr__(self, "nominal_damping", _vec2(self.nominal_damping, "nominal_damping", unit="N m s/rad"))
+        object.__setattr__(self, "q_order", integer(self.q_order, "q_order", "1 or 2 (int)", lambda n: n in (1, 2)))
+        object.__setattr__(self, "cutoff_hz", real(self.cutoff_hz, "cutoff_hz",
+                                                   "a positive finite frequency in Hz (float)", POSITIVE))
+        object.__setattr__(self, "zeta", real(self.zeta, "zeta", "a positive finite damping ratio (float)", POSITIVE))
+
+    def check_rate(self, dt: float) -> None:
+        """Raise ``ValueError`` if the observer is on and ``cutoff_hz`` is not below the Nyquist
+        frequency ``0.5 / dt`` of its sample time ``dt`` (s)."""
+        if self.enabled and dt > 0 and self.cutoff_hz >= 0.5 / dt:
+            raise ValueError(f"dob cutoff_hz {self.cutoff_hz:g} Hz must be below the Nyquist frequency "
+                             f"{0.5 / dt:g} Hz of sim_dt {dt:g} s")
 
 
 @dataclass(frozen=True)
@@ -94,16 +94,17 @@ class FeedbackGains:
     """Diagonal gains of the feedback law eq. (14); defaults are eq. (49).
 
     Attributes:
-        kp: position gain ``Kp`` per joint (N m/rad).
-        kv: gain ``Kv`` on the filtered error ``r = e + de`` (N m/rad, r mixes rad and rad/s).
+        kp: position gain ``Kp`` per joint (N m/rad), finite and >= 0.
+        kv: gain ``Kv`` on the filtered error ``r = e + de`` (N m/rad, r mixes rad and rad/s), finite
+            and >= 0. Zero gains (no feedback) are allowed; negative ones are refused.
     """
 
     kp: tuple[float, float] = (300.0, 300.0)
     kv: tuple[float, float] = (20.0, 20.0)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "kp", _vec2(self.kp, "kp", positive=False))
-        object.__setattr__(self, "kv", _vec2(self.kv, "kv", positive=False))
+        object.__setattr__(self, "kp", _vec2(self.kp, "kp", positive=False, unit="N m/rad"))
+        object.__setattr__(self, "kv", _vec2(self.kv, "kv", positive=False, unit="N m/rad"))
 
 
 @register_jitable
@@ -207,7 +208,11 @@ def discretise(num: Any, den: Any, dt: float) -> DiscreteFilter:
 
 
 def design_dob(config: DOBConfig, dt: float) -> tuple[list[DiscreteFilter], list[DiscreteFilter]]:
-    """Discrete observer filters per joint: ``(q_filters, q_pn_inverse_filters)``, Tustin at ``dt`` s."""
+    """Discrete observer filters per joint: ``(q_filters, q_pn_inverse_filters)``, Tustin at ``dt`` s.
+
+    Raises ``ValueError`` if the observer is enabled with ``cutoff_hz`` at or above Nyquist.
+    """
+    config.check_rate(dt)
     q_f, qpn_f = [], []
     for j in range(2):
         q_f.append(discretise(*q_filter_tf(config.q_order, config.cutoff_hz, config.zeta), dt))

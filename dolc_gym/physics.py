@@ -40,6 +40,8 @@ from typing import Any
 import numpy as np
 from numba.extending import register_jitable
 
+from ._checks import SettingTypeError, got, is_real
+
 __all__ = [
     "ArmParams",
     "PARAM_FIELDS",
@@ -76,7 +78,7 @@ class ArmParams:
         m1, m2: link masses (kg).
         I1, I2: link inertias about each link's centre of mass (kg m^2).
         l1, l2: link lengths (m).
-        lg1, lg2: joint-to-centre-of-mass distances (m).
+        lg1, lg2: joint-to-centre-of-mass distances (m), ``0 <= lg_i <= l_i``.
         b1, b2: viscous joint friction (N m s/rad).
         g: gravitational acceleration along -y (m/s^2); 0 for a horizontal arm.
         fc1, fc2: Coulomb friction torques (N m); 0 by default.
@@ -106,8 +108,8 @@ class ArmParams:
     def __post_init__(self) -> None:
         for name in PARAM_FIELDS:
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-                raise TypeError(f"ArmParams.{name} must be a real number, got {value!r}")
+            if not is_real(value):  # also a ValueError
+                raise SettingTypeError(f"ArmParams.{name} must be a real number (float), got {got(value)}")
             if not math.isfinite(float(value)):
                 raise ValueError(f"ArmParams.{name} must be finite, got {value!r}")
             object.__setattr__(self, name, float(value))
@@ -117,6 +119,10 @@ class ArmParams:
         for name in ("lg1", "lg2", "b1", "b2", "g", "fc1", "fc2", "fs1", "fs2"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"ArmParams.{name} must be non-negative, got {getattr(self, name)!r}")
+        for lg, l in (("lg1", "l1"), ("lg2", "l2")):
+            if getattr(self, lg) > getattr(self, l) * (1.0 + 1e-12):  # (rounding slack for with_tip_payload)
+                raise ValueError(f"ArmParams.{lg} (centre of mass, m) must lie on its link: 0 <= {lg} <= {l} = "
+                                 f"{getattr(self, l)!r}, got {getattr(self, lg)!r}")
 
     def to_vector(self) -> np.ndarray:
         """Return the parameters as a float64 vector in :data:`PARAM_FIELDS` order."""

@@ -27,11 +27,13 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Iterable
+from collections.abc import Iterable
+from typing import Any, ClassVar
 
 import numpy as np
 from scipy import signal
 
+from ._checks import NON_NEGATIVE, POSITIVE, SettingTypeError, integer, real, real_pair
 from .physics import ArmParams
 
 __all__ = [
@@ -87,24 +89,18 @@ class Realisation:
 
 
 def _check_range(name: str, r: Any, lo: float = 0.0) -> tuple[float, float]:
-    a = np.asarray(r, dtype=np.float64)
-    if a.shape != (2,) or not np.all(np.isfinite(a)) or a[0] > a[1] or a[0] < lo:
+    a = real_pair(r, name, f"a finite range with {lo} <= low <= high", scalar=False, of="low, high")
+    if a[0] > a[1] or a[0] < lo:
         raise ValueError(f"{name} must be a finite range (low, high) with {lo} <= low <= high, got {r!r}")
-    return float(a[0]), float(a[1])
+    return a
 
 
 def _check_pair(name: str, v: Any) -> tuple[float, float]:
-    a = np.asarray(v, dtype=np.float64)
-    if a.shape == ():
-        a = np.array([a, a])
-    if a.shape != (2,) or not np.all(np.isfinite(a)) or np.any(a < 0):
-        raise ValueError(f"{name} must be a non-negative finite pair (one per joint), got {v!r}")
-    return float(a[0]), float(a[1])
+    return real_pair(v, name, "non-negative and finite", NON_NEGATIVE)
 
 
 def _check_spread(spread: float) -> None:
-    if not (math.isfinite(spread) and 0.0 <= spread < 1.0):
-        raise ValueError(f"spread must be in [0, 1), got {spread!r}")
+    real(spread, "spread", "a fraction in [0, 1) (float)", lambda x: 0.0 <= x < 1.0)
 
 
 class Disturbance:
@@ -117,6 +113,9 @@ class Disturbance:
     def draw_constants(self, rng: np.random.Generator) -> dict[str, Any]:
         """Values drawn once per seed and kept across trials (default: none)."""
         return {}
+
+    def check_rate(self, sim_dt_s: float) -> None:
+        """Raise ``ValueError`` if a setting does not fit the simulation step ``sim_dt_s`` (s)."""
 
     def apply(self, real: Realisation, constants: dict[str, Any], rng: np.random.Generator,
               ctx: TrialContext) -> None:
@@ -186,10 +185,8 @@ class CoulombFriction(Disturbance):
     def __post_init__(self) -> None:
         object.__setattr__(self, "coulomb_nm", _check_pair("coulomb_nm", self.coulomb_nm))
         _check_spread(self.spread)
-        if not (math.isfinite(self.stribeck_ratio) and self.stribeck_ratio >= 0):
-            raise ValueError(f"stribeck_ratio must be non-negative, got {self.stribeck_ratio!r}")
-        if not (math.isfinite(self.stribeck_velocity) and self.stribeck_velocity > 0):
-            raise ValueError(f"stribeck_velocity must be positive, got {self.stribeck_velocity!r}")
+        real(self.stribeck_ratio, "stribeck_ratio", "a non-negative finite number (float)", NON_NEGATIVE)
+        real(self.stribeck_velocity, "stribeck_velocity", "a positive finite velocity in rad/s (float)", POSITIVE)
 
     def draw_constants(self, rng):
         s = rng.uniform(1.0 - self.spread, 1.0 + self.spread, size=2)
@@ -217,8 +214,7 @@ class ExternalTorque(Disturbance):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "amplitude_nm", _check_pair("amplitude_nm", self.amplitude_nm))
-        if not (isinstance(self.harmonics, int) and self.harmonics >= 1):
-            raise ValueError(f"harmonics must be a positive integer, got {self.harmonics!r}")
+        integer(self.harmonics, "harmonics", "a positive integer", lambda n: n >= 1)
 
     def draw_constants(self, rng):
         h = np.arange(1, self.harmonics + 1)
@@ -251,8 +247,11 @@ class NonRepeatingTorque(Disturbance):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "std_nm", _check_pair("std_nm", self.std_nm))
-        if not (math.isfinite(self.bandwidth_hz) and self.bandwidth_hz > 0):
-            raise ValueError(f"bandwidth_hz must be positive, got {self.bandwidth_hz!r}")
+        real(self.bandwidth_hz, "bandwidth_hz", "a positive finite frequency in Hz (float)", POSITIVE)
+
+    def check_rate(self, sim_dt_s: float) -> None:
+        if self.bandwidth_hz >= 0.5 / sim_dt_s:
+            raise ValueError(f"nonrepeating bandwidth_hz {self.bandwidth_hz} must be below Nyquist {0.5 / sim_dt_s} Hz")
 
     def apply(self, real, constants, rng, ctx):
         fs = 1.0 / ctx.sim_dt_s
@@ -284,10 +283,13 @@ class SensorNoise(Disturbance):
     velocity_cutoff_hz: float = 200.0
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.q_std_rad) and self.q_std_rad >= 0):
-            raise ValueError(f"q_std_rad must be non-negative, got {self.q_std_rad!r}")
-        if not (math.isfinite(self.velocity_cutoff_hz) and self.velocity_cutoff_hz > 0):
-            raise ValueError(f"velocity_cutoff_hz must be positive, got {self.velocity_cutoff_hz!r}")
+        real(self.q_std_rad, "q_std_rad", "a non-negative finite angle in rad (float)", NON_NEGATIVE)
+        real(self.velocity_cutoff_hz, "velocity_cutoff_hz", "a positive finite frequency in Hz (float)", POSITIVE)
+
+    def check_rate(self, sim_dt_s: float) -> None:
+        if self.velocity_cutoff_hz >= 0.5 / sim_dt_s:
+            raise ValueError(f"sensor_noise velocity_cutoff_hz {self.velocity_cutoff_hz} Hz (velocity estimator) "
+                             f"must be below the Nyquist frequency {0.5 / sim_dt_s:g} Hz of sim_dt {sim_dt_s:g} s")
 
     def apply(self, real, constants, rng, ctx):
         real.q_noise += self.q_std_rad * rng.standard_normal(real.q_noise.shape)
@@ -317,6 +319,11 @@ class Scenario:
     def time_varying(self) -> bool:
         """Whether any component adds time-varying torque or measurement noise."""
         return any(c.time_varying for c in self.components)
+
+    def check_rate(self, sim_dt_s: float) -> None:
+        """Raise ``ValueError`` if a component's setting does not fit the simulation step (s)."""
+        for c in self.components:
+            c.check_rate(sim_dt_s)
 
     def draw_constants(self, rng: np.random.Generator) -> list[dict[str, Any]]:
         """Draw every component's once-per-seed constants, in order."""
@@ -355,6 +362,8 @@ def _component(item: str | Disturbance, params: dict[str, dict[str, Any]]) -> Di
     kwargs = params.get(name, {})
     try:
         return SCENARIOS[name](**kwargs)
+    except SettingTypeError:
+        raise  # a bad value (names its field), not a bad keyword
     except TypeError as exc:
         valid = [f.name for f in dataclasses.fields(SCENARIOS[name])]
         raise TypeError(f"bad settings {kwargs!r} for scenario {name!r}; valid settings: {valid}") from exc
@@ -373,15 +382,25 @@ def make_scenario(
     Raises:
         ValueError: an unknown name (the message lists the valid ones) or a duplicate component.
     """
+    if params is not None and not isinstance(params, dict):
+        raise ValueError(f"scenario_params must be a dict {{component name: settings dict}} or None, "
+                         f"got {type(params).__name__}")
     params = dict(params or {})
+    bad_settings = [k for k, v in params.items() if not isinstance(v, dict)]
+    if bad_settings:
+        raise ValueError(f"scenario_params[{bad_settings[0]!r}] must be a dict of settings, "
+                         f"got {type(params[bad_settings[0]]).__name__}")
     if isinstance(spec, Scenario):
         items: list[Any] = list(spec.components)
     elif isinstance(spec, str):
         items = [s for s in spec.split("+")]
     elif isinstance(spec, Disturbance):
         items = [spec]
-    else:
+    elif isinstance(spec, Iterable) and not isinstance(spec, (bytes, dict)):
         items = list(spec)
+    else:
+        raise ValueError(f"scenario must be a name such as 'payload+coulomb' (valid components: {sorted(SCENARIOS)}), "
+                         f"a Disturbance, a list of them or a Scenario, got {spec!r} ({type(spec).__name__})")
     unknown_params = set(params) - set(SCENARIOS)
     if unknown_params:
         raise ValueError(f"scenario_params names unknown scenarios {sorted(unknown_params)}; valid: {sorted(SCENARIOS)}")
@@ -389,7 +408,8 @@ def make_scenario(
     names = [c.name for c in comps]
     dup = {n for n in names if names.count(n) > 1}
     if dup:
-        raise ValueError(f"scenario lists {sorted(dup)} more than once")
+        raise ValueError(f"scenario lists the component {', '.join(repr(d) for d in sorted(dup))} more than once "
+                         f"(in {spec!r}); each component may appear once")
     missing = set(params) - set(names)
     if missing:
         raise ValueError(f"scenario_params given for {sorted(missing)}, which the scenario {spec!r} does not use")

@@ -15,6 +15,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from . import loop as L
+from ._checks import NON_NEGATIVE, POSITIVE, SettingTypeError, boolean, integer, real
 from .control import DOBConfig, FeedbackGains, design_dob, dirty_derivative_tf, discretise
 from .metrics import metrics_from_sums, trial_metrics
 from .physics import ArmParams, _fk, _gravity_terms
@@ -63,6 +64,8 @@ def _coerce(value: Any, cls: type, name: str):
     if isinstance(value, dict):
         try:
             return cls(**value)
+        except SettingTypeError:
+            raise  # a bad value (names its field), not a bad keyword
         except TypeError as exc:
             raise TypeError(f"bad {name} settings {value!r}: {exc}") from exc
     raise TypeError(f"{name} must be a {cls.__name__}, a dict or None, got {type(value).__name__}")
@@ -157,21 +160,21 @@ class SimSettings:
         dob = _coerce(dob, DOBConfig, "dob")
         gains = _coerce(gains, FeedbackGains, "gains")
         scen = make_scenario(scenario, scenario_params)
-        if isinstance(sim_dt, bool) or not (isinstance(sim_dt, (float, int)) and math.isfinite(sim_dt) and sim_dt > 0):
-            raise ValueError(f"sim_dt must be a positive number of seconds, got {sim_dt!r}")
+        sim_dt = real(sim_dt, "sim_dt", "a positive finite number of seconds (float)", POSITIVE)
+        dob.check_rate(sim_dt)
+        scen.check_rate(sim_dt)
         n = round(task.period_s / sim_dt)
         if n < 1 or abs(n * sim_dt - task.period_s) > 1e-9 * task.period_s:
             raise ValueError(f"period_s {task.period_s} must be a whole number of sim_dt {sim_dt}")
-        if not (isinstance(frame_skip, (int, np.integer)) and frame_skip >= 1 and n % frame_skip == 0):
-            raise ValueError(f"frame_skip must be a positive integer dividing T/sim_dt = {n}, got {frame_skip!r}")
-        if not (isinstance(rk4_substeps, (int, np.integer)) and rk4_substeps >= 1):
-            raise ValueError(f"rk4_substeps must be a positive integer, got {rk4_substeps!r}")
-        if reset_mode not in RESET_MODES:
+        integer(frame_skip, "frame_skip", f"a positive integer dividing T/sim_dt = {n} (int)",
+                lambda k: k >= 1 and n % k == 0)
+        integer(rk4_substeps, "rk4_substeps", "a positive integer (int)", lambda k: k >= 1)
+        if not isinstance(reset_mode, str) or reset_mode not in RESET_MODES:
             raise ValueError(f"unknown reset_mode {reset_mode!r}; valid: {list(RESET_MODES)}")
         max_err = _stop_bound(max_joint_error_rad, "max_joint_error_rad", "rad")
         max_vel = _stop_bound(max_joint_velocity_rad_s, "max_joint_velocity_rad_s", "rad/s")
-        if not (math.isfinite(divergence_penalty) and divergence_penalty >= 0):
-            raise ValueError(f"divergence_penalty must be non-negative, got {divergence_penalty!r}")
+        real(divergence_penalty, "divergence_penalty", "a non-negative finite reward penalty (float)", NON_NEGATIVE)
+        boolean(record, "record")
         task.check_reachable(params)
         return cls(
             task=task, params=params, dob=dob, gains=gains, scenario=scen, sim_dt=float(sim_dt), n_steps=int(n),

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from ._checks import POSITIVE, integer, real, real_pair
 from .physics import ArmParams, inverse_kinematics, jacobian, jacobian_dot
 
 __all__ = ["CircleTask", "TIME_LAWS"]
@@ -55,20 +56,18 @@ class CircleTask:
     elbow: int = -1
 
     def __post_init__(self) -> None:
-        c = np.asarray(self.centre_m, dtype=np.float64)
-        if c.shape != (2,) or not np.all(np.isfinite(c)):
-            raise ValueError(f"centre_m must be a finite pair (m), got {self.centre_m!r}")
-        object.__setattr__(self, "centre_m", (float(c[0]), float(c[1])))
-        if not (math.isfinite(self.radius_m) and self.radius_m > 0):
-            raise ValueError(f"radius_m must be positive and finite, got {self.radius_m!r}")
-        if not (math.isfinite(self.period_s) and self.period_s > 0):
-            raise ValueError(f"period_s must be positive and finite, got {self.period_s!r}")
-        if self.direction not in (1, -1):
-            raise ValueError(f"direction must be +1 (counter-clockwise) or -1, got {self.direction!r}")
-        if self.time_law not in TIME_LAWS:
+        object.__setattr__(self, "centre_m", real_pair(self.centre_m, "centre_m", "finite, in metres",
+                                                       scalar=False, of="x, y"))
+        object.__setattr__(self, "radius_m", real(self.radius_m, "radius_m",
+                                                  "a positive finite number of metres (float)", POSITIVE))
+        object.__setattr__(self, "period_s", real(self.period_s, "period_s",
+                                                  "a positive finite number of seconds (float)", POSITIVE))
+        object.__setattr__(self, "direction", integer(self.direction, "direction",
+                                                      "+1 (counter-clockwise) or -1 (int)", lambda d: d in (1, -1)))
+        if not isinstance(self.time_law, str) or self.time_law not in TIME_LAWS:
             raise ValueError(f"unknown time_law {self.time_law!r}; valid: {list(TIME_LAWS)}")
-        if self.elbow not in (1, -1):
-            raise ValueError(f"elbow must be -1 (q2 < 0) or +1, got {self.elbow!r}")
+        object.__setattr__(self, "elbow", integer(self.elbow, "elbow", "-1 (q2 < 0) or +1 (int)",
+                                                  lambda d: d in (1, -1)))
 
     def phase(self, t: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Path phase ``phi`` (rad) and its derivatives ``phi'`` (rad/s), ``phi''`` (rad/s^2)."""
