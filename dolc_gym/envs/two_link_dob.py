@@ -17,8 +17,8 @@ so a repetitive learning controller and an RL residual act through the same chan
 
 ``Box(-action_limit_nm, action_limit_nm, (2,), float64)``: feed-forward joint torque ``tau_ff``
 (N m), held for ``frame_skip`` steps. Default bounds +-100 N m. Actions outside the bounds are
-clipped *and reported* (``info["ff_saturated"]``, ``trial_metrics["ff_saturated_steps"]``); NaN/inf
-or a wrong shape raise ``ValueError``.
+clipped *and reported* (``info["ff_saturated"]``, ``trial_metrics["ff_saturated_steps"]``); NaN/inf,
+a wrong shape or a non-real dtype (bool, complex, string, object) raise ``ValueError``.
 
 ## Observation space
 
@@ -69,7 +69,9 @@ measured ``q_meas``, ``dq_meas``; ``q_d``, ``dq_d``, ``e``, ``de``, ``r`` (measu
 (true lumped disturbance of eq. 4 at that step's start: ``tau - Mn ddq - Bn dq``), ``tau_ext``
 (scenario torque); ``ff_saturated`` (per joint), ``torque_saturated_steps``, ``reward_terms``,
 ``diverged``. The reset info adds ``scenario``, ``drawn`` (the scenario's random values),
-``steps_per_trial``, ``control_dt_s``, ``period_s`` and ``reset_mode``. At the last step of a trial: ``trial_metrics`` (:func:`dolc_gym.metrics.trial_metrics`).
+``steps_per_trial``, ``control_dt_s``, ``period_s``, ``reset_mode`` and the settings a learnt
+memory depends on (:func:`learning_settings`: ``time_law``, ``sim_dt_s``, ``frame_skip``, ``gains``,
+``dob``). At the last step of a trial: ``trial_metrics`` (:func:`dolc_gym.metrics.trial_metrics`).
 
 ## Arguments
 
@@ -91,6 +93,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .. import loop as L
+from .._checks import real_array
 from ..physics import _fk, forward_kinematics
 from ..render import draw_frame
 from ..sim import INFO_PAIRS, OBS_DIM, OBS_SLICES, RESET_MODES, BatchSim, SimSettings
@@ -101,6 +104,15 @@ __all__ = ["TwoLinkDOBEnv", "OBS_SLICES", "RESET_MODES"]
 _INFO_NAMES = tuple(name for name, _ in sorted(INFO_PAIRS, key=lambda p: p[1]))
 _INFO_END = 2 * len(INFO_PAIRS)
 assert sorted(i for _, i in INFO_PAIRS) == list(range(0, _INFO_END, 2))
+
+
+def learning_settings(st: SimSettings) -> dict[str, Any]:
+    """The reset-info entries a learnt time-indexed memory depends on (JSON-serialisable): ``time_law``,
+    ``sim_dt_s`` (s), ``frame_skip``, ``gains`` (``kp``, ``kv`` per joint) and ``dob`` (every
+    :class:`~dolc_gym.control.DOBConfig` field). Checkpoints record them and refuse other values."""
+    d = st.to_dict()
+    return {"time_law": d["time_law"], "sim_dt_s": d["sim_dt"], "frame_skip": d["frame_skip"],
+            "gains": d["gains"], "dob": d["dob"]}
 
 
 class TwoLinkDOBEnv(gym.Env):
@@ -189,6 +201,7 @@ class TwoLinkDOBEnv(gym.Env):
         info["control_dt_s"] = self.control_dt
         info["period_s"] = self.task.period_s
         info["reset_mode"] = self.reset_mode
+        info.update(learning_settings(self.settings))
         return obs, info
 
     # ------------------------------------------------------------------- step
@@ -196,7 +209,8 @@ class TwoLinkDOBEnv(gym.Env):
         """Apply feed-forward torque ``action`` (N m) for ``frame_skip`` simulation steps."""
         if self._needs_reset:
             raise RuntimeError("step() called before reset() or after the trial ended; call reset() first")
-        a = action if type(action) is np.ndarray and action.dtype == np.float64 else np.asarray(action, dtype=np.float64)
+        a = (action if type(action) is np.ndarray and action.dtype == np.float64
+             else real_array(action, "action", "feed-forward torque, N m"))
         if a.shape != (2,):
             raise ValueError(f"action must have shape (2,) (feed-forward torque, N m), got {a.shape}")
         a0, a1 = float(a[0]), float(a[1])

@@ -9,7 +9,7 @@ scenario from its own generator ``np.random.default_rng``-compatible stream seed
 
 * ``reset(seed=s)`` seeds sub-env ``i`` with ``s + i``; ``seed=[s_0, ..., s_{N-1}]`` sets each;
   ``reset()`` starts every sub-env's next trial (unseeded, as the single env).
-  ``options={"reset_mask": mask}`` resets only the selected sub-envs.
+  ``options={"reset_mask": mask}`` resets only the selected sub-envs (``mask``: bool array ``(N,)``).
 * Per-environment parameters: ``params=[ArmParams, ...]`` (one per sub-env; link lengths shared).
 * Actions ``(N, 2)`` N m; observations ``(N, 14)``; rewards, terminations, truncations ``(N,)``.
 * ``metadata["autoreset_mode"]``: ``NEXT_STEP`` by default (a sub-env that ended is reset by the
@@ -33,7 +33,9 @@ from gymnasium.vector.utils import batch_space
 
 from .. import loop as L
 from ..physics import ArmParams
+from .._checks import real_array
 from ..sim import INFO_PAIRS, OBS_DIM, BatchSim, SimSettings
+from .two_link_dob import learning_settings
 
 __all__ = ["TwoLinkDOBVectorEnv"]
 
@@ -132,10 +134,11 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         if mask is None:
             idx = np.arange(self.num_envs)
         else:
-            mask = np.asarray(mask, dtype=bool)
-            if mask.shape != (self.num_envs,):
-                raise ValueError(f"reset_mask must have shape ({self.num_envs},), got {mask.shape}")
-            idx = np.flatnonzero(mask)
+            m = np.asarray(mask)
+            if m.dtype != np.bool_ or m.shape != (self.num_envs,):
+                raise ValueError(f"reset_mask must be a boolean array of shape ({self.num_envs},) (True: reset that "
+                                 f"sub-env), got dtype {m.dtype} and shape {m.shape}")
+            idx = np.flatnonzero(m)
         self._reset_envs(idx, seeds)
         self._reset_called = True
         self.sim.refresh()
@@ -143,7 +146,7 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         st = self.settings
         info.update({"num_envs": self.num_envs, "steps_per_trial": st.steps_per_trial,
                      "control_dt_s": st.control_dt, "period_s": st.task.period_s,
-                     "reset_mode": st.reset_mode, "scenario": st.scenario.name})
+                     "reset_mode": st.reset_mode, "scenario": st.scenario.name, **learning_settings(st)})
         return self.sim.observations(), info
 
     # ---------------------------------------------------------------------- step
@@ -151,7 +154,8 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         """Apply feed-forward torques ``actions (N, 2)`` (N m) for ``frame_skip`` simulation steps."""
         if not self._reset_called:
             raise RuntimeError("step() called before reset()")
-        a = np.asarray(actions, dtype=np.float64)
+        a = (actions if type(actions) is np.ndarray and actions.dtype == np.float64
+             else real_array(actions, "actions", "feed-forward torques, N m"))
         if a.shape != (self.num_envs, 2):
             raise ValueError(f"actions must have shape ({self.num_envs}, 2) (N m), got {a.shape}")
         if not np.isfinite(a).all():
