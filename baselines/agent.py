@@ -20,7 +20,9 @@ from __future__ import annotations
 import json
 import math
 import os
+import uuid
 import zipfile
+import zlib
 from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, ClassVar
@@ -37,22 +39,89 @@ class CheckpointError(ValueError):
     """A checkpoint file is unreadable, corrupt, or does not match the agent or environment."""
 
 
-class TrialTiming:
-    """Timing of the trials an agent is acting in, read from the env's reset ``info``."""
+#: Reset-info entries (besides the timing) a time-indexed memory depends on, when the env reports
+#: them (:func:`dolc_gym.envs.two_link_dob.learning_settings`): recorded in checkpoints and compared.
+SETTING_KEYS = ("time_law", "sim_dt_s", "frame_skip", "gains", "dob")
 
-    def __init__(self, steps_per_trial: int, control_dt_s: float, period_s: float, reset_mode: str = "identical"):
+
+def _jsonable(value: Any) -> Any:
+    """``value`` with tuples as lists and NumPy scalars/arrays as Python numbers/lists."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equality of JSON-like values, floats to a relative 1e-9."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, bool) or isinstance(b, bool):
+        return a is b
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        return math.isclose(a, b, rel_tol=1e-9, abs_tol=0.0)
+    return a == b
+
+
+class TrialTiming:
+    """Timing (and learning-relevant settings) of the trials an agent acts in, from the reset ``info``.
+
+    Attributes:
+        steps_per_trial, control_dt_s (s), period_s (s), reset_mode: the trial timing.
+        settings: the entries of :data:`SETTING_KEYS` the env reported (JSON form).
+        from_checkpoint: whether this was restored from a checkpoint (then a mismatch with the env
+            raises :class:`CheckpointError`).
+    """
+
+    def __init__(self, steps_per_trial: int, control_dt_s: float, period_s: float, reset_mode: str = "identical",
+                 settings: dict[str, Any] | None = None, from_checkpoint: bool = False):
         self.steps_per_trial = int(steps_per_trial)
         self.control_dt_s = float(control_dt_s)
         self.period_s = float(period_s)
         self.reset_mode = str(reset_mode)
+        self.settings = _jsonable(dict(settings or {}))
+        self.from_checkpoint = bool(from_checkpoint)
 
     @classmethod
     def from_info(cls, info: dict[str, Any]) -> "TrialTiming":
         """Build from a reset ``info`` of :class:`dolc_gym.envs.TwoLinkDOBEnv`."""
         try:
-            return cls(info["steps_per_trial"], info["control_dt_s"], info["period_s"], info.get("reset_mode", "identical"))
+            return cls(info["steps_per_trial"], info["control_dt_s"], info["period_s"], info.get("reset_mode", "identical"),
+                       {k: info[k] for k in SETTING_KEYS if k in info})
         except KeyError as exc:
             raise KeyError(f"begin_trial() needs the env's reset info; missing {exc}") from None
+
+    def mismatch(self, other: "TrialTiming") -> str | None:
+        """The first setting in which ``other`` differs, as ``"name a (here) vs b (other)"``, or ``None``.
+
+        Settings of :data:`SETTING_KEYS` are compared only when both sides know them.
+        """
+        pairs = [("steps_per_trial", self.steps_per_trial, other.steps_per_trial),
+                 ("period_s", self.period_s, other.period_s), ("control_dt_s", self.control_dt_s, other.control_dt_s),
+                 ("reset_mode", self.reset_mode, other.reset_mode)]
+        pairs += [(k, self.settings[k], other.settings[k]) for k in SETTING_KEYS
+                  if k in self.settings and k in other.settings]
+        for name, a, b in pairs:
+            if not _same(a, b):
+                return f"{name} {a!r} vs {b!r}"
+        return None
+
+    def refuse(self, other: "TrialTiming", mismatch: str) -> None:
+        """Raise: a memory learnt under these settings cannot be used under ``other``'s.
+
+        :class:`CheckpointError` if this timing came from a checkpoint, else ``ValueError``.
+        """
+        origin = "the checkpoint's memory was learnt" if self.from_checkpoint else "the memory was learnt"
+        msg = (f"{origin} with other settings than the env's: {mismatch} (memory vs env; "
+               f"{self.steps_per_trial} steps of T={self.period_s} s, the memory is indexed by time-in-trial)")
+        raise (CheckpointError if self.from_checkpoint else ValueError)(msg)
 
 
 class Agent(ABC):
@@ -76,14 +145,16 @@ class Agent(ABC):
     def begin_trial(self, info: dict[str, Any]) -> None:
         """Start a trial; ``info`` is the env's reset info."""
         timing = TrialTiming.from_info(info)
-        if self.timing is not None and (timing.steps_per_trial, timing.period_s) != (
-                self.timing.steps_per_trial, self.timing.period_s):
-            self._check_timing(timing)
+        if self.timing is not None:
+            mismatch = self.timing.mismatch(timing)
+            if mismatch is not None:
+                self._check_timing(timing, mismatch)
         self.timing = timing
         self.step_index = 0
 
-    def _check_timing(self, timing: TrialTiming) -> None:
-        """Called when the trial timing changes; learners with memory refuse (override)."""
+    def _check_timing(self, timing: TrialTiming, mismatch: str) -> None:
+        """Called when the trial timing or settings change (``mismatch`` names the first difference);
+        learners with a memory refuse (override, e.g. with ``self.timing.refuse(timing, mismatch)``)."""
 
     @abstractmethod
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
@@ -109,57 +180,156 @@ class Agent(ABC):
 
     # -- files ----------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> Path:
-        """Write a checkpoint (``.npz`` with arrays and JSON metadata, no pickle); returns the path."""
+        """Write a checkpoint (``.npz`` with arrays and JSON metadata, no pickle); returns the path.
+
+        The file is written to a temporary file in the same folder and moved into place, so a
+        failure leaves neither a partial checkpoint nor a temporary file behind.
+
+        Raises:
+            CheckpointError: ``path`` is a directory.
+        """
         path = Path(path)
+        if path.is_dir():
+            raise CheckpointError(f"cannot write a checkpoint to {path}: it is a directory; give a file path "
+                                  f"such as {path / (self.name + '.npz')}")
         state = self.state_dict()
         arrays = {k: np.asarray(v) for k, v in state.items() if isinstance(v, np.ndarray)}
         scalars = {k: v for k, v in state.items() if not isinstance(v, np.ndarray)}
         meta = {"format_version": FORMAT_VERSION, "class": type(self).__name__, "name": self.name,
-                "config": self.config(), "scalars": scalars, "arrays": sorted(arrays)}
+                "config": self.config(), "scalars": scalars, "arrays": sorted(arrays),
+                "shapes": {k: list(a.shape) for k, a in arrays.items()},
+                "dtypes": {k: a.dtype.str for k, a in arrays.items()}}
         payload = dict(arrays)
         payload[_META_KEY] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **payload)
-        os.replace(tmp, path)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
+        try:
+            with open(tmp, "xb") as fh:
+                np.savez(fh, **payload)
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
         return path
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "Agent":
+    def load(cls, path: str | os.PathLike, max_bytes: int | None = None) -> "Agent":
         """Rebuild an agent of this class from a checkpoint written by :meth:`save`.
 
+        Before anything is decompressed, the zip members are checked: only ``<name>.npy`` members,
+        each array declared in the metadata, declared sizes within ``max_bytes`` in total (default
+        :data:`MAX_CHECKPOINT_BYTES`), no member compressed more than :data:`MAX_COMPRESSION_RATIO`
+        times, numeric dtypes only (no object arrays), and each ``.npy`` header's shape consistent
+        with the member's size; shapes and dtypes must match the metadata.
+
         Raises:
-            CheckpointError: unreadable or corrupt file, wrong class or version, bad arrays.
+            CheckpointError: unreadable, oversized or corrupt file, wrong class or version, bad arrays.
         """
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                files = {k: data[k] for k in data.files}
-        except FileNotFoundError:
-            raise
-        except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
-            raise CheckpointError(f"{path}: not a readable agent checkpoint ({exc})") from exc
-        if _META_KEY not in files:
-            raise CheckpointError(f"{path}: no metadata entry; not written by Agent.save()")
-        try:
-            meta = json.loads(files.pop(_META_KEY).tobytes().decode())
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise CheckpointError(f"{path}: corrupt metadata ({exc})") from exc
+        limit = MAX_CHECKPOINT_BYTES if max_bytes is None else int(max_bytes)
+        meta, files = _read_checkpoint(path, limit)
         if meta.get("format_version") != FORMAT_VERSION:
             raise CheckpointError(f"{path}: format version {meta.get('format_version')!r}, expected {FORMAT_VERSION}")
         if meta.get("class") != cls.__name__:
             raise CheckpointError(f"{path}: holds a {meta.get('class')!r}, not a {cls.__name__}")
-        if sorted(files) != sorted(meta.get("arrays", [])):
-            raise CheckpointError(f"{path}: arrays {sorted(files)} do not match the metadata {meta.get('arrays')}")
         for k, a in files.items():
             if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
                 raise CheckpointError(f"{path}: array {k!r} has non-finite values")
+        config, scalars = meta.get("config", {}), meta.get("scalars", {})
+        if not isinstance(config, dict) or not isinstance(scalars, dict):
+            raise CheckpointError(f"{path}: corrupt metadata (config and scalars must be dicts)")
         try:
-            agent = cls(**meta.get("config", {}))
-            agent.load_state_dict({**meta.get("scalars", {}), **files})
+            agent = cls(**config)
+            agent.load_state_dict({**scalars, **files})
         except (TypeError, ValueError, KeyError) as exc:
             raise CheckpointError(f"{path}: does not fit {cls.__name__}: {exc}") from exc
+        for key, field, value in (("shapes", "shape", lambda a: list(a.shape)), ("dtypes", "dtype", lambda a: a.dtype.str)):
+            recorded = meta.get(key)
+            if recorded is None:  # older checkpoints record neither
+                continue
+            if not isinstance(recorded, dict) or set(recorded) != set(files):
+                raise CheckpointError(f"{path}: metadata {key} {recorded!r} do not list the arrays {sorted(files)}")
+            for k, a in files.items():
+                if value(a) != recorded[k]:
+                    raise CheckpointError(f"{path}: array {k!r} has {field} {value(a)}, the metadata records {recorded[k]}")
         return agent
+
+
+#: Largest total uncompressed size of a checkpoint's members that :meth:`Agent.load` reads (bytes).
+MAX_CHECKPOINT_BYTES = 1 << 30
+#: Largest uncompressed/compressed size ratio of a checkpoint member above 1 MiB (zip-bomb guard).
+MAX_COMPRESSION_RATIO = 100
+_ARRAY_KINDS = "biuf"  # bool, signed and unsigned integers, floats
+
+
+def _read_checkpoint(path: Path, max_bytes: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """``(metadata, arrays)`` of a checkpoint, checked member by member before decompression."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            infos = zf.infolist()
+            names = [i.filename for i in infos]
+            if len(set(names)) != len(names):
+                raise CheckpointError(f"{path}: duplicate zip members in {names}")
+            total = 0
+            for i in infos:
+                key = i.filename[:-4]
+                if not i.filename.endswith(".npy") or not (key == _META_KEY or key.isidentifier()):
+                    raise CheckpointError(f"{path}: unexpected member {i.filename!r}; a checkpoint holds only "
+                                          "<name>.npy arrays")
+                if i.file_size > max_bytes:
+                    raise CheckpointError(f"{path}: member {i.filename!r} declares {i.file_size} bytes uncompressed, "
+                                          f"above the limit of {max_bytes} bytes (max_bytes)")
+                if i.file_size > (1 << 20) and i.file_size > MAX_COMPRESSION_RATIO * max(i.compress_size, 1):
+                    raise CheckpointError(f"{path}: member {i.filename!r} expands {i.file_size / max(i.compress_size, 1):.0f}x "
+                                          f"({i.compress_size} -> {i.file_size} bytes), above the compression ratio "
+                                          f"limit {MAX_COMPRESSION_RATIO}; refusing a possible zip bomb")
+                total += i.file_size
+            if total > max_bytes:
+                raise CheckpointError(f"{path}: members declare {total} bytes uncompressed in total, above the limit "
+                                      f"of {max_bytes} bytes (max_bytes)")
+            by_key = {i.filename[:-4]: i for i in infos}
+            if _META_KEY not in by_key:
+                raise CheckpointError(f"{path}: no metadata entry; not written by Agent.save()")
+            raw = _read_member(zf, by_key.pop(_META_KEY), path)
+            if raw.dtype != np.uint8 or raw.ndim != 1:
+                raise CheckpointError(f"{path}: corrupt metadata entry (dtype {raw.dtype}, shape {raw.shape})")
+            try:
+                meta = json.loads(raw.tobytes().decode())
+            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+                raise CheckpointError(f"{path}: corrupt metadata ({exc})") from exc
+            if not isinstance(meta, dict):
+                raise CheckpointError(f"{path}: corrupt metadata (not a JSON object)")
+            listed = meta.get("arrays", [])
+            if not isinstance(listed, list) or sorted(by_key) != sorted(listed):
+                raise CheckpointError(f"{path}: arrays {sorted(by_key)} do not match the metadata {listed!r}")
+            files = {k: _read_member(zf, i, path) for k, i in by_key.items()}
+    except FileNotFoundError:
+        raise
+    except CheckpointError:
+        raise
+    except (zipfile.BadZipFile, zlib.error, ValueError, OSError, EOFError, NotImplementedError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: not a readable agent checkpoint ({exc})") from exc
+    return meta, files
+
+
+def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, path: Path) -> np.ndarray:
+    """One ``.npy`` member: header checked (numeric dtype, size matching the shape), then read."""
+    with zf.open(info) as fh:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
+        elif version == (2, 0):
+            shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
+        else:
+            raise CheckpointError(f"{path}: member {info.filename!r} has unsupported .npy version {version}")
+        header = fh.tell()
+    if dtype.hasobject or dtype.kind not in _ARRAY_KINDS or dtype.fields is not None:
+        raise CheckpointError(f"{path}: array {info.filename[:-4]!r} has dtype {dtype}; checkpoints hold only "
+                              "bool, integer or float arrays")
+    if header + math.prod(shape) * dtype.itemsize != info.file_size:
+        raise CheckpointError(f"{path}: array {info.filename[:-4]!r} declares shape {shape} of {dtype}, which does "
+                              f"not match its {info.file_size}-byte member")
+    with zf.open(info) as fh:
+        return np.lib.format.read_array(fh, allow_pickle=False)
 
 
 def trial_memory(memory: np.ndarray | None, info: dict[str, Any], steps_per_trial: int) -> np.ndarray:
@@ -180,16 +350,20 @@ def memory_state(memory: np.ndarray | None, timing: TrialTiming | None) -> dict[
     """The checkpoint entries of a time-indexed learning memory ``(n, 2)`` or ``(B, n, 2)``."""
     if memory is None:
         return {}
-    return {"memory": memory.copy(), "control_dt_s": timing.control_dt_s, "period_s": timing.period_s,
-            "reset_mode": timing.reset_mode}
+    return {"memory": memory.copy(), "steps_per_trial": timing.steps_per_trial, "control_dt_s": timing.control_dt_s,
+            "period_s": timing.period_s, "reset_mode": timing.reset_mode, "env_settings": dict(timing.settings)}
 
 
 def restore_memory(state: dict[str, Any]) -> tuple[np.ndarray | None, TrialTiming | None]:
     """Validate and return ``(memory, timing)`` from :func:`memory_state` entries.
 
+    The returned timing is marked ``from_checkpoint``: the next ``begin_trial`` compares it (and the
+    recorded ``env_settings``) with the env's reset info and raises :class:`CheckpointError` naming
+    the first mismatching setting.
+
     Raises:
         ValueError: a memory that is not ``(n, 2)``/``(B, n, 2)``, non-finite, or whose length does
-            not match ``period_s / control_dt_s``.
+            not match ``period_s / control_dt_s`` (or ``steps_per_trial``); malformed settings.
     """
     mem = state.get("memory")
     if mem is None:
@@ -205,4 +379,13 @@ def restore_memory(state: dict[str, Any]) -> tuple[np.ndarray | None, TrialTimin
     n = round(period / dt)
     if n != mem.shape[-2] or abs(n * dt - period) > 1e-9 * period:
         raise ValueError(f"memory has {mem.shape[-2]} steps but period/control_dt gives {period / dt:g}")
-    return mem.copy(), TrialTiming(n, dt, period, state.get("reset_mode", "identical"))
+    steps = state.get("steps_per_trial", n)
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps != n:
+        raise ValueError(f"steps_per_trial {steps!r} does not match the memory's {n} steps")
+    reset_mode = state.get("reset_mode", "identical")
+    if not isinstance(reset_mode, str):
+        raise ValueError(f"reset_mode must be a string, got {reset_mode!r}")
+    settings = state.get("env_settings", {})
+    if not isinstance(settings, dict) or not set(settings) <= set(SETTING_KEYS):
+        raise ValueError(f"env_settings must be a dict with keys from {list(SETTING_KEYS)}, got {settings!r}")
+    return mem.copy(), TrialTiming(n, dt, period, reset_mode, settings, from_checkpoint=True)

@@ -57,6 +57,9 @@ from .filters import zero_phase_lowpass
 
 __all__ = ["DTypeILC", "PDTypeILC", "NormOptimalILC", "closed_loop_error_tf"]
 
+#: Default memory limit of :class:`NormOptimalILC`'s lifted model (bytes): 2 GiB.
+DEFAULT_MAX_LIFTED_BYTES = 2 << 30
+
 
 def _pair(value: Any, name: str, positive: bool = False) -> np.ndarray:
     """A finite, non-negative (or positive) scalar or per-joint pair as a float64 ``(2,)`` array."""
@@ -122,11 +125,10 @@ class _TrialILC(Agent):
     def _prepare_trial(self) -> None:
         """Subclass hook: per-timing precomputation, once the trial's timing is accepted."""
 
-    def _check_timing(self, timing: TrialTiming) -> None:
-        raise ValueError(
-            f"trial timing changed from {self.timing.steps_per_trial} steps of T={self.timing.period_s} s "
-            f"to {timing.steps_per_trial} steps of T={timing.period_s} s; the memory is indexed by time-in-trial"
-        )
+    def _check_timing(self, timing: TrialTiming, mismatch: str) -> None:
+        """Refuse an env whose timing or learning settings differ from the memory's (a checkpoint's:
+        :class:`~baselines.agent.CheckpointError`)."""
+        self.timing.refuse(timing, mismatch)
 
     def _record(self, j: int, obs: np.ndarray) -> None:
         """Store ``e``, ``de`` of sample ``j`` (1..n) at row ``j - 1``."""
@@ -320,20 +322,29 @@ class NormOptimalILC(_TrialILC):
     ~0.09 per trial at low frequency on the model), ``w_u = 0``.
 
     ``G^T G + (w_du + w_u) I`` is Cholesky-factorised once per joint (``scipy.linalg.cho_factor``)
-    at the first trial (or the first after a load); ``n = 2000`` takes well under a second.
+    at the first trial (or the first after a load); ``n = 2000`` takes well under a second. Memory
+    grows as ``n^2`` (:meth:`lifted_bytes`: 160 MB at n = 2000, 16 GB at n = 20000, i.e. T = 20 s at
+    1 kHz); a trial needing more than ``max_lifted_bytes`` is refused at ``begin_trial``.
 
     Args:
         w_du: weight on the input change (> 0 unless ``w_u > 0``), (rad/N m)^2.
         w_u: weight on the input itself (>= 0), (rad/N m)^2.
         nominal_inertia, nominal_damping: ``Mn``, ``Bn`` of the observer (eq. 48).
         kp, kv: feedback gains (eq. 49).
+        max_lifted_bytes: memory limit of the lifted model (bytes, default 2 GiB: up to n = 7327
+            steps per trial); a resource setting, not part of :meth:`config`.
     """
 
     name = "no_ilc"
 
     def __init__(self, w_du: float = 1e-6, w_u: float = 0.0, nominal_inertia: Any = None,
-                 nominal_damping: Any = None, kp: Any = None, kv: Any = None) -> None:
+                 nominal_damping: Any = None, kp: Any = None, kv: Any = None,
+                 max_lifted_bytes: int = DEFAULT_MAX_LIFTED_BYTES) -> None:
         super().__init__()
+        if isinstance(max_lifted_bytes, bool) or not isinstance(max_lifted_bytes, (int, np.integer)) \
+                or max_lifted_bytes <= 0:
+            raise ValueError(f"max_lifted_bytes must be a positive integer number of bytes, got {max_lifted_bytes!r}")
+        self.max_lifted_bytes = int(max_lifted_bytes)
         for nm, w in (("w_du", w_du), ("w_u", w_u)):
             if isinstance(w, bool) or not isinstance(w, (int, float, np.integer, np.floating)) \
                     or not (math.isfinite(w) and w >= 0):
@@ -354,6 +365,23 @@ class NormOptimalILC(_TrialILC):
         self._model_key: tuple[int, float] | None = None
 
     # -- model ----------------------------------------------------------------------------------
+    @staticmethod
+    def lifted_bytes(n: int) -> int:
+        """Peak memory (bytes) of the lifted model and its factors for ``n`` steps per trial:
+        five ``n x n`` float64 matrices (``G`` for both joints, ``G^T G`` and two Cholesky factors)."""
+        return 5 * 8 * int(n) * int(n)
+
+    def _check_size(self, n: int) -> None:
+        need = self.lifted_bytes(n)
+        if need > self.max_lifted_bytes:
+            raise ValueError(
+                f"NormOptimalILC needs about {need / 2**30:.2f} GiB ({need} bytes) for the lifted n x n model of "
+                f"n = {n} steps per trial, above max_lifted_bytes = {self.max_lifted_bytes} bytes; use fewer steps "
+                "(a shorter period_s or a larger frame_skip) or raise max_lifted_bytes")
+
+    def _check_trial(self, timing: TrialTiming) -> None:
+        self._check_size(timing.steps_per_trial)
+
     def impulse_response(self, n: int, dt: float) -> np.ndarray:
         """Markov parameters ``h_1..h_n`` of the ZOH-discretised ``H`` per joint, ``(n, 2)`` rad/(N m).
 
@@ -372,7 +400,11 @@ class NormOptimalILC(_TrialILC):
         return h
 
     def lifted_model(self, n: int, dt: float) -> np.ndarray:
-        """Lifted ``G`` per joint, ``(2, n, n)``: lower-triangular Toeplitz, first column ``h_1..h_n``."""
+        """Lifted ``G`` per joint, ``(2, n, n)``: lower-triangular Toeplitz, first column ``h_1..h_n``.
+
+        Raises ``ValueError`` (naming the size and ``max_lifted_bytes``) before allocating too much.
+        """
+        self._check_size(n)
         h = self.impulse_response(n, dt)
         return np.stack([scipy.linalg.toeplitz(h[:, j], np.zeros(n)) for j in range(2)])
 

@@ -90,11 +90,10 @@ class RepetitiveLearningController(Agent):
         self._r = np.zeros(shape)
         self._memory_at_start = self.memory.copy()
 
-    def _check_timing(self, timing: TrialTiming) -> None:
-        raise ValueError(
-            f"trial timing changed from {self.timing.steps_per_trial} steps of T={self.timing.period_s} s "
-            f"to {timing.steps_per_trial} steps of T={timing.period_s} s; the memory is indexed by time-in-trial"
-        )
+    def _check_timing(self, timing: TrialTiming, mismatch: str) -> None:
+        """Refuse an env whose timing or learning settings differ from the memory's (a checkpoint's:
+        :class:`~baselines.agent.CheckpointError`)."""
+        self.timing.refuse(timing, mismatch)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         """``tau_l(t) = tau_l(t - T) + Kl r(t)`` (eq. 16) or the stored memory (ilc mode), N m."""
