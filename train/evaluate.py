@@ -55,11 +55,26 @@ FILTER_HZ = 20.0
 
 
 def load_run_config(run_dir: str | Path) -> dict[str, Any]:
-    """The resolved ``config.yaml`` of a run directory."""
+    """The resolved ``config.yaml`` of a run directory.
+
+    Raises:
+        FileNotFoundError: the directory has no ``config.yaml``.
+        baselines.agent.CheckpointError: (a ``ValueError``) the file is not valid YAML, or not a
+            mapping with an ``env_kwargs`` mapping; the message names the file.
+    """
+    from baselines.agent import CheckpointError
+
     path = Path(run_dir) / "config.yaml"
     if not path.exists():
         raise FileNotFoundError(f"{run_dir}: no config.yaml; not a run directory of train.residual")
-    return yaml.safe_load(path.read_text())
+    try:
+        cfg = yaml.safe_load(path.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{path}: corrupt config.yaml, not valid YAML ({exc})") from exc
+    if not isinstance(cfg, dict) or not isinstance(cfg.get("env_kwargs"), dict):
+        raise CheckpointError(f"{path}: corrupt config.yaml: expected a mapping with an env_kwargs mapping, "
+                              f"got {type(cfg).__name__}")
+    return cfg
 
 
 def make_eval_env(run_cfg: dict[str, Any]) -> gym.Env:
