@@ -2,52 +2,68 @@
 
 Usage (also ``python -m bench``)::
 
-    dolc-bench                                   # the quick comparison (defaults below)
-    dolc-bench --methods rlc,ilc_norm_opt --scenarios nominal --seeds 5 --trials 50
+    dolc-bench                                   # the default comparison (below)
+    dolc-bench --methods rlc,rlc@100Hz,ilc_norm_opt --scenarios nominal --seeds 5 --trials 50
+    dolc-bench --limits paper                    # no feed-forward clip, no divergence stops
     dolc-bench --long                            # 300 trials: long-term stability
     dolc-bench --resume                          # finish an interrupted run
     dolc-bench --list                            # the method and scenario names
 
-Defaults: ``nominal`` plus ``payload+coulomb`` (repeating plant change) and
-``nonrepeating+sensor_noise`` (non-repeating disturbance and noise), seeds 0, 1, 2, 20 trials, every
-non-RL method and the online PPO residual, all cores.
+Defaults: ``nominal``, ``payload+coulomb`` (repeating plant change) and
+``nonrepeating+sensor_noise`` (non-repeating disturbance and noise); seeds 0-9; 20 trials;
+every non-RL method at 1 kHz, the paper's law also at 100 Hz (``rlc@100Hz``, the RL rate) and the
+online PPO residual at 100 Hz; the benchmark's limits (``--limits benchmark``: +-100 N m
+feed-forward clip, stops at 1 rad joint error or 50 rad/s), every engagement of which is marked
+in the tables.
 
 Protocol: seed ``s`` of a scenario is the trial sequence of ``gymnasium.make(...).reset(seed=s)``
 followed by unseeded resets, identical for every method (the env draws the scenario from its own
-generator, whatever the agent does). Learners start from scratch. The unit of work is a method on
-a scenario (all seeds batched where the method allows it); each (method, scenario, seed) result
-is written atomically to ``units/`` as it completes, so an interrupted run loses nothing finished
-and ``--resume`` recomputes only what is missing. Results do not depend on ``--workers``.
+generator, whatever the agent does). Learners start from scratch. A *unit* is one method (at one
+control rate) on one scenario and one seed; each is written atomically to ``units/`` with its
+identity and checksum as it completes (:mod:`bench.units`), so an interrupted run loses nothing
+finished, and ``--resume`` verifies every stored unit and recomputes what is missing or invalid.
+A unit that fails is recorded under ``failures/`` and the others go on; the exit status is 1 if
+any failed, 130 after SIGINT, 143 after SIGTERM, 2 for bad arguments. Results do not depend on
+``--workers``.
 
-Outputs in ``results/<name>/``: ``table.md`` (also printed), ``per_trial.csv``, ``summary.json``,
-``config.json`` (resolved settings, library versions, git commit), ``learning_curves_*.png`` and
-``final_rms.png``.
+Outputs in ``results/<name>/`` (:mod:`dolc_gym.report`): ``table.md`` (also printed),
+``per_trial.csv``, ``summary.json``, ``config.json`` (settings and provenance),
+``learning_curves_*.png``, ``final_rms.png``.
 """
 
 from __future__ import annotations
 
 import argparse
-import concurrent.futures as cf
-import multiprocessing as mp
-import os
-import platform
-import shutil
-import subprocess
 import sys
 import time
+import traceback
 from pathlib import Path
 from typing import Any
 
+from dolc_gym.provenance import provenance, read_json, usable_cpus, write_json_atomic
 from dolc_gym.scenarios import make_scenario
+from dolc_gym.sim import BENCHMARK_LIMITS, PAPER_LITERAL_LIMITS
 
-from .methods import DEFAULT_METHODS, METHODS, run_unit
-from .report import Results, markdown_table, method_labels, plot_all, summary, write_json_atomic, write_per_trial_csv
+from .executor import Item, Outcome, install_signal_handlers, run_items
+from .methods import DEFAULT_METHODS, METHODS, resolve_method
+from .units import FolderError, FolderLock, check_name, code_hash, load_unit, prepare_folder, settings_hash, unit_path, unit_record
 
 DEFAULT_SCENARIOS = ("nominal", "payload+coulomb", "nonrepeating+sensor_noise")
+DEFAULT_SEEDS = 10
 TIME_LAWS = ("smooth", "constant")
 RESET_MODES = ("identical", "continuous")
-#: Settings that define a results directory (a resume must match them).
-_IDENTITY = ("methods", "scenarios", "seeds", "trials", "time_law", "reset_mode", "frame_skip", "pretrained")
+LIMITS = {"benchmark": BENCHMARK_LIMITS, "paper": PAPER_LITERAL_LIMITS}
+#: Settings that define a results folder (a resume must match them).
+IDENTITY = ("methods", "scenarios", "seeds", "trials", "time_law", "reset_mode", "frame_skip", "limits", "pretrained")
+
+
+class UsageError(Exception):
+    """A bad command line: printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, no usage dump
+        raise UsageError(message)
 
 
 def _csv_list(text: str) -> list[str]:
@@ -55,7 +71,7 @@ def _csv_list(text: str) -> list[str]:
 
 
 def _seeds(text: str) -> list[int]:
-    """``"3"`` -> [0, 1, 2]; ``"4,7,9"`` -> [4, 7, 9]; ``"10-12"`` -> [10, 11, 12]."""
+    """``"3"`` -> [0, 1, 2] (a count); ``"4,7,9"`` -> [4, 7, 9]; ``"10-12"`` -> [10, 11, 12]."""
     try:
         if "," in text:
             seeds = [int(s) for s in _csv_list(text)]
@@ -65,252 +81,364 @@ def _seeds(text: str) -> list[int]:
         else:
             seeds = list(range(int(text)))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--seeds takes a count (3), a list (0,4,7) or a range (10-12), got {text!r}")
+        raise argparse.ArgumentTypeError(f"--seeds takes a count (3 = seeds 0,1,2), a list (0,4,7) or a range "
+                                         f"(10-12), got {text!r}")
     if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
         raise argparse.ArgumentTypeError(f"--seeds must name distinct non-negative seeds, got {text!r}")
     return seeds
 
 
+def _version() -> str:
+    import dolc_gym
+
+    return f"dolc-bench {dolc_gym.__version__}"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
-    ap = argparse.ArgumentParser(prog="dolc-bench", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                 epilog="Methods:\n" + method_labels(list(METHODS)))
-    ap.add_argument("--methods", type=_csv_list, default=None, help="comma list (default: the quick comparison)")
+    from dolc_gym.report import rate_label  # noqa: F401  (documented in the epilog)
+
+    ap = _Parser(prog="dolc-bench", description=__doc__.split("\n\n")[0],
+                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                 epilog="Methods (add @RATE for another control rate, e.g. rlc@100Hz):\n" + method_legend(list(METHODS)))
+    ap.add_argument("--version", action="version", version=_version())
+    ap.add_argument("--methods", type=_csv_list, default=None,
+                    help="comma list of NAME or NAME@RATE (default: the comparison above)")
     ap.add_argument("--scenarios", type=_csv_list, default=None, help="comma list; combine components with '+'")
-    ap.add_argument("--seeds", type=_seeds, default=None, help="count, list or range (default 3 -> 0,1,2)")
+    ap.add_argument("--seeds", type=_seeds, default=None,
+                    help=f"a count N (seeds 0..N-1), a list or a range (default {DEFAULT_SEEDS}: seeds 0-{DEFAULT_SEEDS - 1})")
     ap.add_argument("--trials", type=int, default=None, help="trials per seed (default 20; 300 with --long)")
     ap.add_argument("--time-law", choices=TIME_LAWS, default="smooth")
     ap.add_argument("--reset-mode", choices=RESET_MODES, default="identical")
-    ap.add_argument("--frame-skip", type=int, default=1, help="agent decimation of the non-RL methods (default 1)")
+    ap.add_argument("--limits", choices=tuple(LIMITS), default="benchmark",
+                    help="benchmark: +-100 N m clip, 1 rad / 50 rad/s stops; paper: none (the paper's setting)")
+    ap.add_argument("--frame-skip", type=int, default=1,
+                    help="agent decimation of methods given without @RATE (default 1: 1 kHz; RL methods: 100 Hz)")
     ap.add_argument("--long", action="store_true", help="preset: 300 trials, results/long")
-    ap.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    ap.add_argument("--workers", type=int, default=None, help="processes (default: the CPUs this process may use)")
     ap.add_argument("--name", default=None, help="results/<name> (default 'default', 'long' with --long)")
     ap.add_argument("--results-dir", default="results", help="parent folder of the run (default results/)")
     ap.add_argument("--resume", action="store_true", help="continue an interrupted run in the same folder")
-    ap.add_argument("--overwrite", action="store_true", help="replace an existing results folder")
+    ap.add_argument("--allow-version-change", action="store_true",
+                    help="with --resume: accept units computed by other code or library versions")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing results folder made by dolc-bench")
     ap.add_argument("--pretrained", default=None, help="SB3 run directory for the 'pretrained' method")
     ap.add_argument("--no-plots", action="store_true")
-    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--quiet", action="store_true", help="no progress output")
     ap.add_argument("--list", action="store_true", help="print method and scenario names and exit")
     return ap
 
 
-def _git_commit() -> str | None:
-    try:
-        root = Path(__file__).resolve().parents[1]
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5)
-        return out.stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        return None
+def method_legend(specs: list[str]) -> str:
+    """A Markdown legend of method names or labels."""
+    return "\n".join(f"- `{s}`: {METHODS[s.split('@')[0]].label}" for s in specs)
 
 
-def _versions() -> dict[str, str]:
-    import gymnasium
-    import numba
-    import numpy
-    import scipy
-
-    import dolc_gym
-
-    v = {"python": platform.python_version(), "dolc_gym": dolc_gym.__version__, "numpy": numpy.__version__,
-         "scipy": scipy.__version__, "gymnasium": gymnasium.__version__, "numba": numba.__version__}
-    for mod in ("stable_baselines3", "torch"):
+def resolve(args: argparse.Namespace) -> dict[str, Any]:
+    """Validate the selection (raises :class:`UsageError` naming the bad value)."""
+    specs = args.methods or list(DEFAULT_METHODS)
+    runs = {}
+    for spec in specs:
         try:
-            v[mod] = __import__(mod).__version__
-        except ImportError:
-            pass
-    return v
-
-
-def resolve(args: argparse.Namespace, ap: argparse.ArgumentParser) -> dict[str, Any]:
-    """Validate the selection; unknown names end the program with the list of valid ones."""
-    methods = args.methods or list(DEFAULT_METHODS)
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown:
-        ap.error(f"unknown method(s) {unknown}; valid: {', '.join(METHODS)}")
-    if len(set(methods)) != len(methods):
-        ap.error(f"--methods lists a method twice: {methods}")
-    scenarios = args.scenarios or list(DEFAULT_SCENARIOS)
-    canon = []
-    for s in scenarios:
+            run = resolve_method(spec, args.frame_skip if args.frame_skip >= 1 else 1)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        if run.label in runs:
+            raise UsageError(f"--methods lists {run.label} twice ({runs[run.label]!r} and {spec!r})")
+        runs[run.label] = spec
+    canon: list[str] = []
+    for s in args.scenarios or list(DEFAULT_SCENARIOS):
         try:
-            canon.append(make_scenario(s).name)
+            name = make_scenario(s).name
         except (ValueError, TypeError) as exc:
-            ap.error(str(exc))
-    if "pretrained" in methods and not args.pretrained:
-        ap.error("method 'pretrained' needs --pretrained RUN_DIR")
+            raise UsageError(str(exc)) from None
+        if name not in canon:
+            canon.append(name)
+    pretrained = None
+    if any(spec.split("@")[0] == "pretrained" for spec in specs):
+        if not args.pretrained:
+            raise UsageError("method 'pretrained' needs --pretrained RUN_DIR")
+        run_dir = Path(args.pretrained)
+        if not (run_dir / "config.yaml").is_file():
+            raise UsageError(f"--pretrained {args.pretrained}: not a run directory of train.residual (no config.yaml)")
+        pretrained = str(run_dir.resolve())
     trials = args.trials if args.trials is not None else (300 if args.long else 20)
     if trials < 1:
-        ap.error("--trials must be >= 1")
+        raise UsageError("--trials must be >= 1")
     if args.frame_skip < 1 or 2000 % args.frame_skip:
-        ap.error("--frame-skip must divide the 2000 steps of a trial")
-    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+        raise UsageError("--frame-skip must be a positive divisor of the 2000 steps of a trial")
+    workers = args.workers if args.workers is not None else usable_cpus()
     if workers < 1:
-        ap.error("--workers must be >= 1")
+        raise UsageError("--workers must be >= 1")
+    name = args.name or ("long" if args.long else "default")
+    try:
+        check_name(name)
+    except FolderError as exc:
+        raise UsageError(str(exc)) from None
+    env_kwargs = {"time_law": args.time_law, "reset_mode": args.reset_mode, **LIMITS[args.limits]}
     return {
-        "methods": methods, "scenarios": canon, "seeds": args.seeds or [0, 1, 2], "trials": trials,
-        "time_law": args.time_law, "reset_mode": args.reset_mode, "frame_skip": args.frame_skip,
-        "pretrained": str(Path(args.pretrained).resolve()) if args.pretrained else None, "workers": workers,
-        "name": args.name or ("long" if args.long else "default"),
+        "methods": list(runs), "method_specs": runs, "scenarios": canon,
+        "seeds": args.seeds or list(range(DEFAULT_SEEDS)), "trials": trials, "time_law": args.time_law,
+        "reset_mode": args.reset_mode, "frame_skip": args.frame_skip, "limits": args.limits,
+        "env_kwargs": env_kwargs, "pretrained": pretrained, "workers": workers, "name": name,
     }
 
 
-def _unit_path(units: Path, method: str, scenario: str, seed: int) -> Path:
-    return units / f"{method}__{scenario.replace('+', '_')}__seed{seed}.json"
+def _unit_settings(cfg: dict[str, Any], label: str) -> str:
+    run = resolve_method(cfg["method_specs"][label], cfg["frame_skip"])
+    return settings_hash({"env": cfg["env_kwargs"], "frame_skip": run.frame_skip,
+                          "method_env": run.method.env_kwargs, "pretrained": cfg["pretrained"]})
 
 
-def plan(cfg: dict[str, Any], units: Path) -> list[tuple[str, str, list[int]]]:
-    """Work units still to run: (method, scenario, seeds), batching seeds for vector methods."""
-    todo = []
+def _expected(cfg: dict[str, Any], label: str, scenario: str, seed: int) -> dict[str, Any]:
+    return {"method": label, "scenario": scenario, "seed": seed, "n_trials": cfg["trials"],
+            "settings": _unit_settings(cfg, label)}
+
+
+def verify_units(cfg: dict[str, Any], units: Path, code: str | None) -> tuple[dict, dict[tuple, str]]:
+    """Stored valid units ``{(label, scenario, seed): record}`` and the invalid ones with the reason.
+
+    ``code``: the source hash a unit must carry (``None``: any).
+    """
+    valid, invalid = {}, {}
     for scenario in cfg["scenarios"]:
-        for method in cfg["methods"]:
-            missing = [s for s in cfg["seeds"] if not _unit_path(units, method, scenario, s).exists()]
+        for label in cfg["methods"]:
+            for s in cfg["seeds"]:
+                exp = _expected(cfg, label, scenario, s)
+                if code is not None:
+                    exp["code"] = code
+                rec, why = load_unit(unit_path(units, label, scenario, s), exp)
+                if rec is not None:
+                    valid[label, scenario, s] = rec
+                elif why != "missing":
+                    invalid[label, scenario, s] = why
+    return valid, invalid
+
+
+def plan(cfg: dict[str, Any], done: dict) -> list[Item]:
+    """Work items still to run: batched methods get all their missing seeds in one item."""
+    todo: list[Item] = []
+    for scenario in cfg["scenarios"]:
+        for label in cfg["methods"]:
+            missing = tuple(s for s in cfg["seeds"] if (label, scenario, s) not in done)
             if not missing:
                 continue
-            if METHODS[method].kind == "vector":
-                todo.append((method, scenario, missing))
+            if METHODS[label.split("@")[0]].kind == "vector":
+                todo.append((label, scenario, missing))
             else:
-                todo += [(method, scenario, [s]) for s in missing]
-    return todo
+                todo += [(label, scenario, (s,)) for s in missing]
+    # heaviest first so a pool stays busy
+    return sorted(todo, key=lambda u: (METHODS[u[0].split("@")[0]].kind != "sb3",
+                                       METHODS[u[0].split("@")[0]].kind == "vector"))
 
 
-def _env_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
-    return {"time_law": cfg["time_law"], "reset_mode": cfg["reset_mode"], "frame_skip": cfg["frame_skip"]}
+def per_trial_rows(cfg: dict[str, Any], valid: dict) -> list[dict[str, Any]]:
+    """Flat per-trial rows of every valid unit (the input of :func:`dolc_gym.report.per_trial_frame`)."""
+    import numpy as np
+
+    from baselines.runner import flatten_metrics
+
+    rows = []
+    for (label, scenario, seed), rec in valid.items():
+        run = resolve_method(cfg["method_specs"][label], cfg["frame_skip"])
+        n = len(rec["trials"])
+        for t, m in enumerate(rec["trials"], start=1):
+            rows.append({"method": label, "scenario": scenario, "time_law": cfg["time_law"], "seed": seed, "trial": t,
+                         "control_rate_hz": 1.0 / (1e-3 * run.frame_skip),
+                         "wall_s_per_trial": rec["wall_s"] / n,
+                         **flatten_metrics({k: np.asarray(v) if isinstance(v, list) else v for k, v in m.items()})})
+    return rows
 
 
-def _worker_init() -> None:
-    import numba
+class Progress:
+    """Units done out of the total: a tqdm bar on a terminal, one plain line per item otherwise."""
 
-    numba.set_num_threads(1)
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    try:
-        import torch
+    def __init__(self, total: int, quiet: bool) -> None:
+        self.total, self.done, self.quiet = total, 0, quiet
+        self.t0 = time.perf_counter()
+        self.bar = None
+        if not quiet and total and sys.stderr.isatty():
+            from tqdm.auto import tqdm
 
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
+            self.bar = tqdm(total=total, unit="unit", desc="dolc-bench")
+
+    def update(self, item: Item, outcome: Outcome) -> None:
+        n = len(item[2])
+        self.done += n
+        what = f"{item[0]} / {item[1]} / seed{'s' if n > 1 else ''} {','.join(map(str, item[2]))}"
+        if self.bar is not None:
+            self.bar.update(n)
+            self.bar.set_postfix_str(f"{item[0]} / {item[1]}" + (" FAILED" if outcome.status != "ok" else ""))
+        elif not self.quiet:
+            print(f"[{self.done}/{self.total} units, {time.perf_counter() - self.t0:.0f} s] {what}: "
+                  f"{'done' if outcome.status == 'ok' else 'FAILED'} in {outcome.wall_s:.1f} s", file=sys.stderr,
+                  flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
-def _execute(unit: tuple[str, str, list[int]], cfg: dict[str, Any]) -> tuple[tuple[str, str, list[int]], dict, float]:
-    method, scenario, seeds = unit
+def _warm_up() -> None:
+    """Compile (or load from numba's cache) the kernels once, before any worker starts."""
+    import gymnasium as gym
+    import numpy as np
+
+    import dolc_gym
+
+    env = gym.make(dolc_gym.ENV_ID)
+    env.reset(seed=0)
+    env.step(np.zeros(2))
+    env.close()
+
+
+def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_change: bool = False,
+            plots: bool = True, quiet: bool = False, legend: str = "") -> tuple[int, dict[str, Any]]:
+    """Run (or finish) the configuration ``cfg`` into the folder ``out`` (prepared by the caller,
+    locked) and write the report; returns ``(exit status, summary)`` with status 0, or 1 if a unit
+    failed."""
+    from dolc_gym.report import per_trial_frame, write_report
+
+    units = out / "units"
+    failures = out / "failures"
+    units.mkdir(parents=True, exist_ok=True)
+    cfg_path = out / "config.json"
+    code = code_hash()
+    prov = provenance()
+    history: list[dict[str, Any]] = []
+    if resume and cfg_path.exists():
+        try:
+            old = read_json(cfg_path)
+        except ValueError as exc:
+            raise FolderError(str(exc)) from None
+        diff = [k for k in IDENTITY if old.get(k) != cfg.get(k)]
+        if diff:
+            raise FolderError(f"{out} holds a run with different {diff}; use another --name or --overwrite")
+        changed = old.get("code_hash") != code or old.get("provenance", {}).get("versions") != prov["versions"]
+        if changed and not allow_version_change:
+            raise FolderError(f"{out} was computed by other code or library versions (code {old.get('code_hash')} vs "
+                              f"{code}); rerun from scratch (--overwrite) or pass --allow-version-change")
+        history = old.get("invocations", [])
+        prov_first, code_first = old.get("provenance", prov), old.get("code_hash", code)
+    else:
+        prov_first, code_first = prov, code
+    meta = {k: cfg[k] for k in (*IDENTITY, "method_specs", "env_kwargs", "workers", "name")}
+    meta.update(code_hash=code_first, provenance=prov_first,
+                invocations=history + [{"code_hash": code, "provenance": prov, "resume": resume}])
+    write_json_atomic(cfg_path, meta)
+
+    valid, invalid = verify_units(cfg, units, None if allow_version_change else code)
+    if invalid and not quiet:
+        print(f"re-running {len(invalid)} invalid unit(s):", file=sys.stderr)
+        for (label, scenario, seed), why in invalid.items():
+            print(f"  {unit_path(units, label, scenario, seed).name}: {why}", file=sys.stderr)
+    todo = plan(cfg, valid)
+    n_units = sum(len(i[2]) for i in todo)
+    total = len(cfg["methods"]) * len(cfg["scenarios"]) * len(cfg["seeds"])
+    if not quiet:
+        print(f"dolc-bench: {n_units} of {total} units to run ({len(cfg['methods'])} methods x "
+              f"{len(cfg['scenarios'])} scenario{'s' if len(cfg['scenarios']) > 1 else ''} x "
+              f"{len(cfg['seeds'])} seed{'s' if len(cfg['seeds']) > 1 else ''}; one unit = one method on one "
+              f"scenario and seed, {cfg['trials']} trials) with {cfg['workers']} worker(s)", file=sys.stderr)
+    failed: dict[tuple[str, str, int], str] = {}
+    progress = Progress(n_units, quiet)
+
+    def on_done(item: Item, outcome: Outcome) -> None:
+        label, scenario, seeds = item
+        if outcome.status == "ok":
+            ident = {**_expected(cfg, label, scenario, 0), "code": code, "versions": prov["versions"]}
+            for s in seeds:
+                ident["seed"] = s
+                write_json_atomic(unit_path(units, label, scenario, s),
+                                  unit_record(ident, outcome.results[s], outcome.wall_s / len(seeds)))
+                fpath = failures / unit_path(units, label, scenario, s).with_suffix(".txt").name
+                if fpath.exists():
+                    fpath.unlink()  # an earlier failure of this unit, now superseded
+        else:
+            failures.mkdir(exist_ok=True)
+            for s in seeds:
+                failed[label, scenario, s] = outcome.error.strip().splitlines()[-1] if outcome.error else "failed"
+                (failures / unit_path(units, label, scenario, s).with_suffix(".txt").name).write_text(outcome.error)
+        progress.update(item, outcome)
+
     t0 = time.perf_counter()
-    res = run_unit(method, scenario, seeds, cfg["trials"], _env_kwargs(cfg), {"pretrained": cfg["pretrained"]})
-    return unit, res, time.perf_counter() - t0
+    try:
+        if todo and cfg["workers"] > 1:
+            _warm_up()
+        run_items(todo, cfg, cfg["workers"], on_done)
+    finally:
+        progress.close()
+    wall = time.perf_counter() - t0
 
-
-def _store(units: Path, unit, res: dict, wall: float) -> None:
-    method, scenario, seeds = unit
-    for s in seeds:
-        write_json_atomic(_unit_path(units, method, scenario, s),
-                          {"method": method, "scenario": scenario, "seed": s, "wall_s": wall / len(seeds),
-                           "trials": res[s]})
-
-
-def load_results(cfg: dict[str, Any], units: Path) -> Results:
-    """Every stored unit result of this configuration."""
-    import json
-
-    out: Results = {}
-    for scenario in cfg["scenarios"]:
-        for method in cfg["methods"]:
-            for s in cfg["seeds"]:
-                p = _unit_path(units, method, scenario, s)
-                if p.exists():
-                    out[method, scenario, s] = json.loads(p.read_text())["trials"]
-    return out
+    valid, _ = verify_units(cfg, units, None if allow_version_change else code)
+    summary: dict[str, Any] = {"wall_s": wall, "units_run": n_units, "failed": failed, "records": [], "table": ""}
+    if failed:
+        legend += ("\n\n**Failed units** (tracebacks in `failures/`; their rows have fewer seeds):\n"
+                   + "\n".join(f"- {label} / {scenario} / seed {s}: {why}" for (label, scenario, s), why in failed.items()))
+    if valid:
+        df = per_trial_frame(per_trial_rows(cfg, valid))
+        reference = next((label for label in cfg["methods"] if label.split("@")[0] == "rlc"), None)
+        records, table, files = write_report(df, out, meta, reference=reference, plots=plots, legend=legend)
+        summary.update(records=records, table=table, files=files)
+    meta["wall_s_last_invocation"] = wall
+    write_json_atomic(cfg_path, meta)
+    return (1 if failed else 0), summary
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; returns the process exit code."""
     ap = build_parser()
-    args = ap.parse_args(argv)
-    if args.list:
-        from dolc_gym.scenarios import SCENARIOS
-
-        print("methods:\n" + method_labels(list(METHODS)))
-        print("\nscenario components (combine with '+'): " + ", ".join(SCENARIOS))
-        return 0
-    cfg = resolve(args, ap)
-    out = Path(args.results_dir) / cfg["name"]
-    units = out / "units"
-    cfg_path = out / "config.json"
-    if out.exists() and any(out.iterdir()):
-        if args.overwrite:
-            shutil.rmtree(out)
-        elif args.resume:
-            import json
-
-            old = json.loads(cfg_path.read_text()) if cfg_path.exists() else {}
-            diff = [k for k in _IDENTITY if old.get(k) != cfg[k]]
-            if diff:
-                ap.error(f"{out} holds a run with different {diff}; use another --name or --overwrite")
-        else:
-            ap.error(f"{out} already exists; pass --resume to continue it or --overwrite to replace it")
-    units.mkdir(parents=True, exist_ok=True)
-    meta = {**cfg, "versions": _versions(), "git_commit": _git_commit(), "machine": platform.machine(),
-            "cpu_count": os.cpu_count(), "started": time.strftime("%Y-%m-%d %H:%M:%S")}
-    write_json_atomic(cfg_path, meta)
-
-    todo = plan(cfg, units)
-    t0 = time.perf_counter()
-    n_units = len(todo)
-    bar = None
-    if not args.quiet and n_units:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=n_units, unit="unit", desc="dolc-bench")
     try:
-        if cfg["workers"] == 1 or n_units <= 1:
-            for unit in todo:
-                _store(units, *_execute(unit, cfg))
-                if bar:
-                    bar.update(1)
-                    bar.set_postfix_str(f"{unit[0]} / {unit[1]}")
-        else:
-            # heaviest units first so the pool stays busy; spawn: safe with numba and torch threads
-            order = sorted(todo, key=lambda u: (METHODS[u[0]].kind != "sb3", METHODS[u[0]].kind == "vector"))
-            ctx = mp.get_context("spawn")
-            for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-                os.environ.setdefault(var, "1")  # one thread per worker process, set before it imports
-            with cf.ProcessPoolExecutor(max_workers=cfg["workers"], mp_context=ctx, initializer=_worker_init) as pool:
-                futures = [pool.submit(_execute, u, cfg) for u in order]
-                try:
-                    for fut in cf.as_completed(futures):
-                        _store(units, *fut.result())
-                        if bar:
-                            bar.update(1)
-                except BaseException:
-                    for f in futures:
-                        f.cancel()
-                    raise
-    except KeyboardInterrupt:
-        if bar:
-            bar.close()
-        print(f"\ninterrupted: finished units are kept in {units}; rerun with --resume", file=sys.stderr)
-        return 130
-    finally:
-        if bar:
-            bar.close()
-    wall = time.perf_counter() - t0
+        args = ap.parse_args(argv)
+        if args.list:
+            from dolc_gym.scenarios import SCENARIOS
 
-    results = load_results(cfg, units)
-    records = summary(results, cfg["methods"], cfg["scenarios"])
-    table = markdown_table(records)
-    (out / "table.md").write_text(table + "\n\nMethods:\n" + method_labels(cfg["methods"]) + "\n")
-    write_per_trial_csv(results, out / "per_trial.csv")
-    write_json_atomic(out / "summary.json", {"config": meta, "records": records})
-    files = ["table.md", "per_trial.csv", "summary.json", "config.json"]
-    if not args.no_plots:
-        files += plot_all(records, out)
-    meta["wall_s_this_invocation"] = wall
-    write_json_atomic(cfg_path, meta)
-    print(table)
-    print(f"\n{len(cfg['methods'])} methods x {len(cfg['scenarios'])} scenarios x {len(cfg['seeds'])} seeds x "
-          f"{cfg['trials']} trials; {n_units} units run in {wall:.1f} s with {cfg['workers']} worker(s); "
-          f"wrote {', '.join(files)} to {out}/")
-    return 0
+            print("methods (NAME or NAME@RATE):\n" + method_legend(list(METHODS)))
+            print("\nscenario components (combine with '+'): " + ", ".join(SCENARIOS))
+            return 0
+        cfg = resolve(args)
+    except UsageError as exc:
+        print(f"dolc-bench: error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.results_dir) / cfg["name"]
+    restore = install_signal_handlers()
+    lock = None
+    try:
+        prepare_folder(out, args.resume, args.overwrite)
+        lock = FolderLock(out).acquire()
+        status, summary = execute(cfg, out, resume=args.resume, allow_version_change=args.allow_version_change,
+                                  plots=not args.no_plots, quiet=args.quiet,
+                                  legend="Methods:\n" + method_legend(cfg["methods"]))
+    except FolderError as exc:
+        print(f"dolc-bench: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: finished units are kept in {out / 'units'}; rerun with --resume", file=sys.stderr)
+        return 130
+    except SystemExit as exc:
+        if exc.code == 143:
+            print(f"\nterminated: finished units are kept in {out / 'units'}; rerun with --resume", file=sys.stderr)
+            return 143
+        raise
+    finally:
+        restore()
+        if lock is not None:
+            lock.release()
+    if summary["table"]:
+        print(summary["table"])
+    n = len(cfg["methods"])
+    print(f"\n{n} method{'s' if n > 1 else ''} x {len(cfg['scenarios'])} scenario"
+          f"{'s' if len(cfg['scenarios']) > 1 else ''} x {len(cfg['seeds'])} seed{'s' if len(cfg['seeds']) > 1 else ''}"
+          f" x {cfg['trials']} trials; {summary['units_run']} units run in {summary['wall_s']:.1f} s with "
+          f"{cfg['workers']} worker(s); limits: {cfg['limits']}; wrote {', '.join(summary.get('files', []))} to {out}/")
+    if summary["failed"]:
+        print(f"{len(summary['failed'])} unit(s) FAILED (see {out / 'failures'}); exit status 1", file=sys.stderr)
+    return status
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except Exception:  # pragma: no cover - last resort: one readable line plus the traceback file
+        traceback.print_exc()
+        sys.exit(1)

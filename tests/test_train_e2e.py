@@ -32,7 +32,7 @@ TINY = {
 }
 RUN_TRIALS_COLUMNS = ["trial", "cartesian_rms_m", "cartesian_mean_m", "cartesian_max_m", "joint_rms_rad_1",
                       "joint_rms_rad_2", "torque_rms_nm_1", "torque_rms_nm_2", "torque_saturated_steps",
-                      "ff_saturated_steps", "n_samples", "diverged"]
+                      "ff_saturated_steps", "n_samples", "diverged", "memory_restored"]
 
 
 def flat(metrics):

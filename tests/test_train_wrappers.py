@@ -20,8 +20,9 @@ FS = 10  # 200 agent steps per trial
 
 
 def flat(metrics):
-    """Trial metrics as plain comparable values (exact equality)."""
-    return [flatten_metrics(m) for m in metrics]
+    """The env's trial metrics as plain comparable values (exact equality); the runner's agent entry
+    ``memory_restored`` is not part of them."""
+    return [{k: v for k, v in flatten_metrics(m).items() if k != "memory_restored"} for m in metrics]
 
 
 def base_env(**kw):

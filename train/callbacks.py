@@ -6,10 +6,11 @@ feed-forward already costs ~0.6 mm). With ``greedy=True`` the callback also play
 training trial ``k``, the *deterministic* policy on a shadow copy of that trial: the env stack
 (residual wrapper, base controller, env with its drawn realisation and random stream) is deep-copied
 right after the reset that starts trial ``k``, before any of its steps, and the copy is run to the
-trial's end with ``model.predict(..., deterministic=True)`` and no learning; the copy is then
-dropped. So the greedy trial ``k`` is the policy as learnt from trials ``1 .. k-1`` (for SAC/TD3,
-up to the last gradient step before trial ``k`` starts), on exactly the disturbance and noise of
-the online trial ``k``. Deterministic prediction draws no random numbers, so the online run is the
+trial's end with ``model.predict(..., deterministic=True)`` and no learning, as soon as the policy
+that will choose trial ``k``'s first online action exists (at the next rollout start or step, i.e.
+after PPO's update at a rollout boundary or SAC/TD3's gradient steps after trial ``k-1``'s last
+step); the copy is then dropped. So the greedy trial ``k`` is the policy as learnt from trials
+``1 .. k-1``, on exactly the disturbance and noise of the online trial ``k``. Deterministic prediction draws no random numbers, so the online run is the
 same with or without the shadow trials. The greedy metrics are stored in each trial's metric dict
 under ``greedy_<metric>`` (see :data:`GREEDY_KEYS`).
 """
@@ -48,7 +49,10 @@ def greedy_trial(model: Any, env: Any) -> dict[str, Any]:
     """Play the deterministic policy of ``model`` on a deep copy of ``env`` (a residual env that has
     just been reset) to the end of the trial; returns the copy's ``trial_metrics``. ``env`` itself
     is not touched."""
-    shadow = copy.deepcopy(_residual_stack(env))
+    return _play_greedy(model, copy.deepcopy(_residual_stack(env)))
+
+
+def _play_greedy(model: Any, shadow: Any) -> dict[str, Any]:
     obs = shadow.observation(shadow._obs)
     while True:
         action, _ = model.predict(obs, deterministic=True)
@@ -94,6 +98,7 @@ class TrialBudgetCallback(BaseCallback):
         self.extra: dict[int, dict[str, Any]] = {}
         self.greedy = bool(greedy)
         self.greedy_metrics: dict[int, dict[str, Any]] = {}
+        self._pending: dict[int, Any] = {}  # trial index -> env copy taken at the trial's start
         self._bar = None
         self._t0 = 0.0
 
@@ -114,15 +119,25 @@ class TrialBudgetCallback(BaseCallback):
                 self._shadow(i)
 
     def _shadow(self, i: int) -> None:
-        """Greedy shadow of the trial env ``i`` has just started (once per trial index)."""
+        """Copy the trial env ``i`` has just started (once per trial index), to be played greedily."""
         envs = getattr(self.training_env, "envs", None)
         if envs is None:
             raise TypeError("greedy shadow trials need a DummyVecEnv (the envs in this process)")
-        k = int(_residual_stack(envs[i])._info["trial"])
-        if k < self.n_trials and k not in self.greedy_metrics:
-            self.greedy_metrics[k] = greedy_trial(self.model, envs[i])
+        stack = _residual_stack(envs[i])
+        k = int(stack._info["trial"])
+        if k < self.n_trials and k not in self.greedy_metrics and k not in self._pending:
+            self._pending[k] = copy.deepcopy(stack)
+
+    def _flush(self) -> None:
+        """Play the pending shadow trials with the policy as it is now."""
+        for k in sorted(self._pending):
+            self.greedy_metrics[k] = _play_greedy(self.model, self._pending.pop(k))
+
+    def _on_rollout_start(self) -> None:
+        self._flush()
 
     def _on_step(self) -> bool:
+        self._flush()
         if self.done:  # a step beyond the budget: stop before SB3 stores or learns from it
             return False
         for i, info in enumerate(self.locals["infos"]):

@@ -1,0 +1,178 @@
+"""Run the benchmark's work items in this process or in a pool of worker processes, fault-tolerantly.
+
+A *work item* is ``(method label, scenario, seeds)``: the seeds of a batched (vector) method run
+together, the others one seed per item. Every item ends as an :class:`Outcome`:
+
+* ``ok``: its per-seed results;
+* ``failed``: it raised (the traceback is kept) or its worker process died twice.
+
+One item's failure never stops the others. Workers are spawned, pin their BLAS, OpenMP and numba
+threads to one (so results do not depend on the worker count or placement), ignore SIGINT (the
+main process decides), and end themselves when the main process goes away (``PR_SET_PDEATHSIG``
+on Linux, and a watchdog that notices the parent's exit elsewhere). The main process turns
+SIGTERM into ``SystemExit(143)``; on SIGINT or SIGTERM it stops the pool's processes before it
+exits.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing as mp
+import os
+import signal
+import sys
+import threading
+import time
+import traceback
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+__all__ = ["Item", "Outcome", "run_items", "execute_item", "pinned_threads", "install_signal_handlers"]
+
+#: One work item: (method label, scenario, seeds).
+Item = tuple[str, str, tuple[int, ...]]
+#: Attempts of an item whose worker process died before giving up on it.
+MAX_ATTEMPTS = 2
+
+
+@dataclass
+class Outcome:
+    """How one work item ended."""
+
+    status: str  # "ok" | "failed"
+    results: dict[int, list[dict[str, Any]]] = field(default_factory=dict)
+    error: str = ""
+    wall_s: float = 0.0
+
+
+class pinned_threads:
+    """Context: BLAS/OpenMP pools (threadpoolctl) and numba at one thread, as in every worker."""
+
+    def __enter__(self) -> "pinned_threads":
+        from threadpoolctl import threadpool_limits
+
+        self._limits = threadpool_limits(limits=1)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self._limits.restore_original_limits()
+
+
+def execute_item(item: Item, cfg: dict[str, Any]) -> Outcome:
+    """Run one item (in whatever process); exceptions become a ``failed`` outcome."""
+    from .methods import resolve_method, run_unit
+
+    label, scenario, seeds = item
+    t0 = time.perf_counter()
+    try:
+        run = resolve_method(cfg["method_specs"][label], cfg["frame_skip"])
+        with pinned_threads():
+            res = run_unit(run, scenario, list(seeds), cfg["trials"], cfg["env_kwargs"],
+                           {"pretrained": cfg.get("pretrained"), "trust_pickle": cfg.get("trust_pickle", False)})
+        return Outcome("ok", res, wall_s=time.perf_counter() - t0)
+    except Exception:  # recorded with its traceback; the run goes on
+        return Outcome("failed", error=traceback.format_exc(), wall_s=time.perf_counter() - t0)
+
+
+def _die_with_parent(parent: int) -> None:
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL("libc.so.6", use_errno=True)
+            libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except OSError:
+            pass
+
+    def watch() -> None:
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watchdog").start()
+
+
+def _worker_init(parent: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent(parent)
+    import numba
+
+    numba.set_num_threads(1)
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
+def install_signal_handlers() -> Callable[[], None]:
+    """SIGTERM -> ``SystemExit(143)`` in the main thread; returns a function that restores the old handler."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    old = signal.getsignal(signal.SIGTERM)
+
+    def on_term(signum, frame):
+        raise SystemExit(143)
+
+    signal.signal(signal.SIGTERM, on_term)
+    return lambda: signal.signal(signal.SIGTERM, old)
+
+
+def _stop_pool(pool: cf.ProcessPoolExecutor) -> None:
+    procs = list(getattr(pool, "_processes", {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(timeout=5)
+        if p.is_alive():
+            p.kill()
+
+
+def run_items(items: list[Item], cfg: dict[str, Any], workers: int, on_done: Callable[[Item, Outcome], None]) -> None:
+    """Run every item; ``on_done(item, outcome)`` is called in this process as each one ends.
+
+    ``workers == 1`` runs the items here, one after the other; otherwise in ``workers`` spawned
+    processes, heaviest (SB3) items first. KeyboardInterrupt / SystemExit propagate after the
+    workers are stopped.
+    """
+    if workers <= 1 or len(items) <= 1:
+        for item in items:
+            on_done(item, execute_item(item, cfg))
+        return
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ.setdefault(var, "1")  # inherited by the spawned workers before they import anything
+    attempts = {item: 0 for item in items}
+    pending = list(items)
+    ctx = mp.get_context("spawn")
+    while pending:
+        pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(pending)), mp_context=ctx,
+                                      initializer=_worker_init, initargs=(os.getpid(),))
+        broken = False
+        try:
+            futures = {pool.submit(execute_item, item, cfg): item for item in pending}
+            for item in pending:
+                attempts[item] += 1
+            for fut in cf.as_completed(futures):
+                item = futures[fut]
+                try:
+                    outcome = fut.result()
+                except BrokenProcessPool:
+                    broken = True
+                    continue
+                except Exception:  # e.g. a result that could not be sent back
+                    outcome = Outcome("failed", error=traceback.format_exc())
+                pending.remove(item)
+                on_done(item, outcome)
+        finally:
+            _stop_pool(pool)
+        if broken:
+            for item in list(pending):
+                if attempts[item] >= MAX_ATTEMPTS:
+                    pending.remove(item)
+                    on_done(item, Outcome("failed", error=f"its worker process died in {attempts[item]} attempts "
+                                                          "(killed, or out of memory)"))

@@ -1,0 +1,182 @@
+"""Units of work and the results folder: identity, checksums, verification, lock and marker.
+
+A **unit** is the result of one method (at one control rate) on one scenario and one seed: its
+``n_trials`` per-trial metric dicts. It is stored as ``units/<method>__<scenario>__seed<s>.json``::
+
+    {"format": "dolc-bench-unit/1",
+     "identity": {"method": "rlc@1kHz", "scenario": "nominal", "seed": 0, "n_trials": 20,
+                  "settings": <hash of the env settings of this method>, "code": <hash of the source>,
+                  "versions": {...}},
+     "wall_s": 0.41, "trials": [...], "checksum": <sha256 of the three entries above>}
+
+:func:`load_unit` accepts a file only if it parses, carries the expected identity (method,
+scenario, seed, trial count, settings) and its checksum matches; anything else is *invalid* and
+named, never mixed into a table. A results folder holds a marker (:data:`MARKER`) that says
+dolc-bench made it (``--overwrite`` deletes nothing else) and, while a run writes to it, a lock
+(:class:`FolderLock`, an OS file lock released when the process ends, even by SIGKILL).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+from pathlib import Path
+from typing import Any
+
+from dolc_gym.provenance import read_json, to_jsonable, versions, write_json_atomic
+
+__all__ = ["UNIT_FORMAT", "MARKER", "unit_path", "unit_record", "load_unit", "settings_hash", "code_hash",
+           "FolderLock", "FolderError", "prepare_folder", "check_name"]
+
+UNIT_FORMAT = "dolc-bench-unit/1"
+#: File that marks a folder as made by dolc-bench.
+MARKER = ".dolc-bench-results"
+LOCK = ".dolc-bench.lock"
+_ROOT = Path(__file__).resolve().parent.parent
+_SOURCES = ("dolc_gym", "baselines", "train", "bench")
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+
+
+class FolderError(RuntimeError):
+    """The results folder cannot be used as asked (exists, foreign, locked, other settings)."""
+
+
+def _canon(data: Any) -> bytes:
+    return json.dumps(to_jsonable(data), sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+
+
+def settings_hash(settings: dict[str, Any]) -> str:
+    """A short hash of JSON-serialisable settings (key order does not matter)."""
+    return hashlib.sha256(_canon(settings)).hexdigest()[:16]
+
+
+def code_hash() -> str:
+    """A hash of the project's source (every ``.py`` and ``.yml`` of its packages): any code change shows."""
+    h = hashlib.sha256()
+    for pkg in _SOURCES:
+        for path in sorted((_ROOT / pkg).rglob("*")):
+            if path.suffix in (".py", ".yml") and "__pycache__" not in path.parts:
+                h.update(str(path.relative_to(_ROOT)).encode())
+                h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def unit_path(units: Path, method: str, scenario: str, seed: int) -> Path:
+    """The file of one unit."""
+    safe = lambda s: re.sub(r"[^A-Za-z0-9._-]", "_", s.replace("+", "_").replace("@", "_at_"))  # noqa: E731
+    return Path(units) / f"{safe(method)}__{safe(scenario)}__seed{int(seed)}.json"
+
+
+def unit_record(identity: dict[str, Any], trials: list[dict[str, Any]], wall_s: float) -> dict[str, Any]:
+    """The stored form of a unit, with its checksum."""
+    body = {"format": UNIT_FORMAT, "identity": identity, "wall_s": float(wall_s), "trials": to_jsonable(trials)}
+    return {**body, "checksum": hashlib.sha256(_canon(body)).hexdigest()}
+
+
+def load_unit(path: Path, expected: dict[str, Any]) -> tuple[dict[str, Any] | None, str | None]:
+    """``(record, None)`` if ``path`` is a valid unit with the ``expected`` identity entries, else
+    ``(None, reason)``; a missing file is ``(None, "missing")``."""
+    if not path.exists():
+        return None, "missing"
+    try:
+        rec = read_json(path)
+    except ValueError as exc:
+        return None, f"unreadable ({exc})"
+    if not isinstance(rec, dict) or rec.get("format") != UNIT_FORMAT:
+        return None, f"not a {UNIT_FORMAT} file"
+    body = {k: rec.get(k) for k in ("format", "identity", "wall_s", "trials")}
+    try:
+        ok = hashlib.sha256(_canon(body)).hexdigest() == rec.get("checksum")
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        return None, "checksum mismatch (edited or corrupt)"
+    ident = rec["identity"] if isinstance(rec["identity"], dict) else {}
+    for key, want in expected.items():
+        if ident.get(key) != want:
+            return None, f"{key} is {ident.get(key)!r}, expected {want!r}"
+    trials = rec["trials"]
+    if not isinstance(trials, list) or len(trials) != expected.get("n_trials", len(trials or [])):
+        return None, f"holds {len(trials) if isinstance(trials, list) else 'no'} trials"
+    return rec, None
+
+
+def check_name(name: str) -> str:
+    """A results-folder name: one path component of letters, digits, ``.``, ``_``, ``-``."""
+    if not isinstance(name, str) or not _NAME.match(name) or name in (".", ".."):
+        raise FolderError(f"--name must be a plain folder name (letters, digits, '.', '_', '-'), got {name!r}")
+    return name
+
+
+class FolderLock:
+    """An exclusive OS lock on ``folder/.dolc-bench.lock`` for the lifetime of a run."""
+
+    def __init__(self, folder: Path) -> None:
+        self.path = Path(folder) / LOCK
+        self._fh = None
+
+    def acquire(self) -> "FolderLock":
+        """Take the lock or raise :class:`FolderError` if another run holds it."""
+        self._fh = open(self.path, "a+")
+        try:
+            import fcntl
+
+            fcntl.flock(self._fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except ImportError:  # no fcntl (Windows): the lock is advisory only
+            pass
+        except OSError:
+            self._fh.close()
+            self._fh = None
+            raise FolderError(f"{self.path.parent} is in use by another dolc-bench run (lock {self.path})") from None
+        self._fh.seek(0)
+        self._fh.truncate()
+        self._fh.write(f"{os.getpid()}\n")
+        self._fh.flush()
+        return self
+
+    def release(self) -> None:
+        """Release the lock (the file stays; it is harmless)."""
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+    def __enter__(self) -> "FolderLock":
+        return self.acquire()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.release()
+
+
+def prepare_folder(out: Path, resume: bool, overwrite: bool) -> str:
+    """Make ``out`` ready for a run; returns ``"new"``, ``"resume"`` or ``"overwrite"``.
+
+    An existing non-empty folder needs ``resume`` or ``overwrite``; ``overwrite`` deletes it only
+    if it carries dolc-bench's marker (a folder dolc-bench did not make is never deleted), and
+    not while another run holds its lock.
+    """
+    out = Path(out)
+    mode = "new"
+    if out.exists() and not out.is_dir():
+        raise FolderError(f"{out} exists and is not a folder")
+    if out.exists() and any(out.iterdir()):
+        marked = (out / MARKER).is_file()
+        if overwrite:
+            if not marked:
+                raise FolderError(f"{out} was not made by dolc-bench (no {MARKER} marker): refusing to delete it; "
+                                  "choose another --name or --results-dir")
+            with FolderLock(out):
+                shutil.rmtree(out)
+            mode = "overwrite"
+        elif resume:
+            if not marked:
+                raise FolderError(f"{out} was not made by dolc-bench (no {MARKER} marker): cannot resume into it")
+            mode = "resume"
+        else:
+            raise FolderError(f"{out} already exists; pass --resume to continue it or --overwrite to replace it")
+    out.mkdir(parents=True, exist_ok=True)
+    if not (out / MARKER).exists():
+        write_json_atomic(out / MARKER, {"made_by": "dolc-bench", "versions": versions()})
+    return mode

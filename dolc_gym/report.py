@@ -1,0 +1,421 @@
+"""The one report pipeline: per-trial rows -> summary (rliable IQM + CI) -> table, CSV, JSON, plots.
+
+Every comparison of the project (``dolc-bench``, the paper reproduction, ``train.evaluate
+--compare``) hands its per-trial results to :func:`write_report`, which writes one folder layout:
+
+==================  ==========================================================================
+``per_trial.csv``   one row per method, scenario, seed and trial (:func:`per_trial_frame`), no wall times
+``summary.json``    one record per method and scenario (:func:`summarise`) and the definitions
+``table.md``        the comparison table (:func:`markdown_table`) and its legend
+``config.json``     the run's settings and :func:`dolc_gym.provenance.provenance`
+``*.png``           learning curves per scenario and the final-trial bar chart
+==================  ==========================================================================
+
+Definitions (also written into ``summary.json``):
+
+* **Greedy and explored.** ``cartesian_rms_m`` is the trial as the method played it online;
+  ``greedy_cartesian_rms_m`` the same trial played by the method's deterministic policy on a
+  shadow copy (:mod:`train.callbacks`). Methods whose acting is noise-free have no shadow: their
+  greedy value *is* the online value. Tables report the greedy value; noisy methods also show
+  the explored one.
+* **Statistics.** Over seeds: the interquartile mean (IQM) with a 95 % stratified-bootstrap
+  confidence interval (:func:`rliable.library.get_interval_estimates`, percentile method,
+  :data:`BOOTSTRAP_REPS` replications, fixed random state) and the probability that the method's
+  greedy RMS is below the reference method's (:func:`rliable.metrics.probability_of_improvement`
+  on negated errors). A method whose curves are identical for every seed (deterministic on
+  identical trials) reports "one realisation" instead of an interval.
+* **Limited.** A trial is *limited* if a limit or stop touched it: the feed-forward clip
+  (``ff_saturated_steps > 0``), the actuator limit (``torque_saturated_steps > 0``), a stop of the
+  simulation (``terminated``: non-finite state, or a joint error or speed bound) or a rollback of
+  the learner's memory (``memory_restored``), in the online or the greedy trial. Cells computed
+  from a limited trial carry a dagger (†).
+* **Diverged.** Per seed, *simulation* divergence: some trial was terminated; *learning*
+  divergence: the last trial's greedy RMS exceeds :data:`LEARNING_DIVERGENCE` ``vs_best`` times
+  the seed's best trial, or ``vs_first`` times its first trial.
+* A trial that stopped before its first sample reports the error of the state it stopped in
+  (``n_samples = 0``, ``terminated = True``): metrics are never NaN.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from .provenance import write_json_atomic
+
+__all__ = ["per_trial_frame", "summarise", "markdown_table", "write_report", "plot_curves", "report_trials",
+           "LIMIT_COLUMNS", "LEARNING_DIVERGENCE", "BOOTSTRAP_REPS", "DEFINITIONS", "rate_label", "TARGET_M"]
+
+#: Columns whose non-zero value marks a trial as limited (see the module docstring).
+LIMIT_COLUMNS = ("ff_saturated_steps", "torque_saturated_steps", "terminated", "memory_restored",
+                 "greedy_ff_saturated_steps", "greedy_torque_saturated_steps", "greedy_terminated")
+#: Learning divergence: last trial above ``vs_best`` x the best trial or ``vs_first`` x the first.
+LEARNING_DIVERGENCE = {"vs_best": 10.0, "vs_first": 2.0}
+#: Wall-time columns: used for the summary's "s/trial", left out of per_trial.csv so that the same
+#: seeds give a byte-identical file whatever the machine, its load or the worker count.
+TIMING_COLUMNS = ("wall_s_per_trial",)
+#: Bootstrap replications of the confidence intervals.
+BOOTSTRAP_REPS = 2000
+#: Threshold of the "trials to 1 mm" column (m).
+TARGET_M = 1e-3
+#: Definitions written into summary.json.
+DEFINITIONS = {
+    "rms": "Cartesian RMS error |x - x_d| over the trial's samples (m), true (noise-free) positions",
+    "greedy": "deterministic policy on a shadow copy of the same trial; equal to the online value for "
+              "methods that act without noise",
+    "iqm": "interquartile mean over seeds (rliable), 95 % stratified-bootstrap CI (percentile, "
+           f"{BOOTSTRAP_REPS} reps, NumPy global seed 0)",
+    "p_beats_reference": "P(method's greedy RMS < reference's) over seed pairs (rliable probability_of_improvement)",
+    "limited": "a limit or stop touched the trial: " + ", ".join(LIMIT_COLUMNS) + " non-zero",
+    "diverged_simulation": "seeds with a terminated trial (non-finite state or a stop bound)",
+    "diverged_learning": f"seeds whose last greedy RMS > {LEARNING_DIVERGENCE['vs_best']:g} x best or > "
+                         f"{LEARNING_DIVERGENCE['vs_first']:g} x first trial",
+}
+
+_KEYS = ("method", "scenario", "time_law")
+
+
+def rate_label(control_rate_hz: float) -> str:
+    """``1000.0 -> "1kHz"``, ``100.0 -> "100Hz"``."""
+    hz = float(control_rate_hz)
+    if hz >= 1000 and (hz / 1000).is_integer():
+        return f"{hz / 1000:g}kHz"
+    return f"{hz:g}Hz"
+
+
+def per_trial_frame(rows: Iterable[dict[str, Any]]):
+    """A pandas DataFrame of per-trial rows, completed with the derived columns.
+
+    Each row needs ``method``, ``scenario``, ``seed``, ``trial`` and the flat trial metrics
+    (``cartesian_rms_m``, ...; per-joint metrics as ``name_1``, ``name_2``). Adds
+    ``greedy_cartesian_rms_m`` (the online value where absent: noise-free methods), ``terminated``
+    (from ``diverged``, the simulation's stop), ``memory_restored`` (False where absent) and
+    ``limited``; sorts by the key columns.
+    """
+    import pandas as pd
+
+    df = pd.DataFrame(list(rows))
+    if df.empty:
+        raise ValueError("no per-trial rows to report")
+    for need in ("method", "scenario", "seed", "trial", "cartesian_rms_m"):
+        if need not in df:
+            raise ValueError(f"per-trial rows need a {need!r} column")
+    if "time_law" not in df:
+        df["time_law"] = "smooth"
+    if "diverged" in df and "terminated" not in df:
+        df = df.rename(columns={"diverged": "terminated"})
+    for col in ("terminated", "memory_restored"):
+        df[col] = df[col].fillna(False).astype(bool) if col in df else False
+    if "greedy_diverged" in df:
+        df = df.rename(columns={"greedy_diverged": "greedy_terminated"})
+    if "greedy_cartesian_rms_m" not in df:
+        df["greedy_cartesian_rms_m"] = np.nan
+    df["greedy_cartesian_rms_m"] = df["greedy_cartesian_rms_m"].fillna(df["cartesian_rms_m"])
+    limited = np.zeros(len(df), dtype=bool)
+    for col in LIMIT_COLUMNS:
+        if col in df:
+            limited |= df[col].fillna(0).astype(float).to_numpy() != 0
+    df["limited"] = limited
+    first = ["method", "scenario", "time_law", "seed", "trial", "cartesian_rms_m", "greedy_cartesian_rms_m",
+             "limited", "terminated", "memory_restored"]
+    cols = first + [c for c in df.columns if c not in first]
+    df = df[cols]
+    # scenarios, laws and methods keep the order of their first appearance (the run's configuration)
+    rank = {c: {v: i for i, v in enumerate(dict.fromkeys(df[c]))} for c in ("scenario", "time_law", "method")}
+    return df.sort_values(["scenario", "time_law", "method", "seed", "trial"], kind="stable",
+                          key=lambda col: col.map(rank[col.name]) if col.name in rank else col).reset_index(drop=True)
+
+
+def report_trials(n_trials: int, marks: Iterable[int] = (1, 5, 20)) -> list[int]:
+    """The trials a table reports: ``marks`` up to ``n_trials``, and the last trial."""
+    trials = sorted({t for t in marks if t <= n_trials} | {n_trials})
+    return trials
+
+
+def _iqm_axis0(x: np.ndarray) -> np.ndarray:
+    # rliable's aggregate_iqm (scipy trim_mean, 25 % cut) applied to each column (trial)
+    from scipy.stats import trim_mean
+
+    return trim_mean(x, proportiontocut=0.25, axis=0)
+
+
+def _interval(scores: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """IQM per column of ``scores (S, T)`` and its 95 % stratified-bootstrap CI (rliable)."""
+    point = _iqm_axis0(scores)
+    if scores.shape[0] < 2 or np.all(np.ptp(scores, axis=0) == 0):
+        return point, point.copy(), point.copy()
+    import warnings
+
+    from rliable import library as rly
+
+    # rliable 1.2's StratifiedBootstrap draws its resamples from NumPy's *global* generator whatever
+    # random_state says: seed it for reproducible intervals, and give the caller's state back.
+    state = np.random.get_state()
+    try:
+        np.random.seed(seed)
+        with warnings.catch_warnings():  # arch's notice about its future default generator
+            warnings.simplefilter("ignore", FutureWarning)
+            _, ci = rly.get_interval_estimates({"m": scores}, _iqm_axis0, reps=BOOTSTRAP_REPS,
+                                               random_state=np.random.RandomState(seed))
+    finally:
+        np.random.set_state(state)
+    return point, ci["m"][0], ci["m"][1]
+
+
+def _p_beats(x: np.ndarray, y: np.ndarray) -> float:
+    """P(x < y) for errors over seed pairs (rliable's probability of improvement, negated scores)."""
+    from rliable import metrics
+
+    return float(metrics.probability_of_improvement(-x[:, None], -y[:, None]))
+
+
+def _scores(g, column: str) -> tuple[list[int], np.ndarray]:
+    wide = g.pivot(index="seed", columns="trial", values=column).sort_index()
+    n = int(wide.notna().all(axis=0).to_numpy().cumprod().sum())  # trials every seed has
+    return [int(s) for s in wide.index], wide.to_numpy(dtype=np.float64)[:, :n]
+
+
+def summarise(df, reference: str | None = None, marks: Iterable[int] = (1, 5, 20)) -> list[dict[str, Any]]:
+    """One record per method, scenario and time law (see the module docstring for the definitions).
+
+    Args:
+        df: :func:`per_trial_frame` output.
+        reference: method label the ``p_beats_reference`` entries compare against (same scenario
+            and time law); ``None`` for none.
+        marks: trials to report (plus the last).
+    """
+    out = []
+    groups = {k: g for k, g in df.groupby(list(_KEYS), sort=False)}
+    for key, g in groups.items():
+        method, scenario, law = key
+        seeds, greedy = _scores(g, "greedy_cartesian_rms_m")
+        _, online = _scores(g, "cartesian_rms_m")
+        n = greedy.shape[1]
+        if n == 0:
+            continue
+        lim = g.pivot(index="seed", columns="trial", values="limited").sort_index().to_numpy()[:, :n].astype(bool)
+        term = g.pivot(index="seed", columns="trial", values="terminated").sort_index().to_numpy()[:, :n].astype(bool)
+        stochastic = bool(not np.array_equal(greedy, online))
+        one = bool(len(seeds) > 1 and np.all(np.ptp(greedy, axis=0) == 0) and np.all(np.ptp(online, axis=0) == 0))
+        point, lo, hi = _interval(greedy)
+        curve = {"iqm": point.tolist(), "ci_low": lo.tolist(), "ci_high": hi.tolist()}
+        explored = None
+        if stochastic:
+            ep, elo, ehi = _interval(online)
+            explored = {"iqm": ep.tolist(), "ci_low": elo.tolist(), "ci_high": ehi.tolist()}
+        ref = None
+        if reference is not None and reference != method:
+            r = groups.get((reference, scenario, law))
+            if r is not None:
+                ref = _scores(r, "greedy_cartesian_rms_m")[1]
+        trials = {}
+        for t in report_trials(n, marks):
+            c = t - 1
+            cell = {"iqm": float(point[c]), "ci_low": float(lo[c]), "ci_high": float(hi[c]),
+                    "limited": bool(lim[:, c].any()), "limited_seeds": int(lim[:, c].sum())}
+            if explored is not None:
+                cell.update(explored_iqm=explored["iqm"][c], explored_ci_low=explored["ci_low"][c],
+                            explored_ci_high=explored["ci_high"][c])
+            if ref is not None and ref.shape[1] > c:
+                cell["p_beats_reference"] = _p_beats(greedy[:, c], ref[:, c])
+            trials[str(t)] = cell
+        learning = 0
+        if n >= 2:
+            last, best, first = greedy[:, -1], greedy.min(axis=1), greedy[:, 0]
+            learning = int(np.sum((last > LEARNING_DIVERGENCE["vs_best"] * best)
+                                  | (last > LEARNING_DIVERGENCE["vs_first"] * first)))
+        reach = np.flatnonzero(point <= TARGET_M)
+        last_rows = g[g["trial"] == n]
+        tq = [float(last_rows[c].mean()) for c in ("torque_rms_nm_1", "torque_rms_nm_2") if c in last_rows]
+        wall = float(g["wall_s_per_trial"].mean()) if "wall_s_per_trial" in g else None
+        rec = {
+            "method": method, "scenario": scenario, "time_law": law, "seeds": seeds, "n_seeds": len(seeds),
+            "n_trials": n, "stochastic_acting": stochastic, "one_realisation": one, "curve": curve,
+            "explored_curve": explored, "trials": trials, "reference": reference if ref is not None else None,
+            "limited_trials": int(lim.sum()), "total_trials": int(lim.size),
+            "diverged": {"simulation": int(term.any(axis=1).sum()), "learning": learning},
+            "trials_to_1mm": int(reach[0] + 1) if reach.size else None,
+            "last": {"mean_error_m": float(last_rows["cartesian_mean_m"].mean()) if "cartesian_mean_m" in g else None,
+                     "max_error_m": float(last_rows["cartesian_max_m"].mean()) if "cartesian_max_m" in g else None,
+                     "torque_rms_nm": tq},
+            "wall_s_per_trial": wall,
+        }
+        out.append(rec)
+    return out
+
+
+def _mm(x_m: float | None) -> str:
+    """A length in m as mm with a precision that suits its size."""
+    if x_m is None or not np.isfinite(x_m):
+        return "n/a"
+    mm = 1e3 * x_m
+    if mm == 0 or abs(mm) >= 0.01:
+        return f"{mm:.{3 if abs(mm) < 10 else 2 if abs(mm) < 100 else 1}f}"
+    return f"{mm:.1e}"
+
+
+def _cell(c: dict[str, Any], one: bool, prefix: str = "") -> str:
+    v = _mm(c[f"{prefix}iqm"])
+    lo, hi = c[f"{prefix}ci_low"], c[f"{prefix}ci_high"]
+    s = v if one or lo == hi else f"{v} [{_mm(lo)}, {_mm(hi)}]"
+    return s + (" †" if c["limited"] else "")
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def markdown_table(records: list[dict[str, Any]], marks: Iterable[int] = (1, 5, 20)) -> str:
+    """The comparison table (mm; see the module docstring), followed by its legend."""
+    import pandas as pd
+
+    if not records:
+        return "(no results)"
+    n_max = max(r["n_trials"] for r in records)
+    trials = report_trials(n_max, marks)
+    p_at = 20 if n_max >= 20 else n_max
+    laws = {r["time_law"] for r in records}
+    reference = next((r["reference"] for r in records if r["reference"]), None)
+    rows = []
+    for r in records:
+        row = {"method": r["method"], "scenario": r["scenario"]}
+        if len(laws) > 1:
+            row["time law"] = r["time_law"]
+        row["seeds"] = f"{r['n_seeds']}" + (" (one realisation)" if r["one_realisation"] else "")
+        for t in trials:
+            c = r["trials"].get(str(t))
+            row[f"RMS@{t}"] = _cell(c, r["one_realisation"]) if c else ""
+        last = r["trials"][str(r["n_trials"])]
+        row[f"explored@{n_max}"] = (_cell(last, r["one_realisation"], "explored_") if r["stochastic_acting"]
+                                    else "= greedy")
+        if reference:
+            c = r["trials"].get(str(p_at))
+            p = c.get("p_beats_reference") if c else None
+            row[f"P(beats {reference})@{p_at}"] = "" if p is None else f"{p:.2f}"
+        tq = r["last"]["torque_rms_nm"]
+        row[f"torque RMS@{n_max} (N m)"] = ", ".join(f"{x:.1f}" for x in tq)
+        row["trials to 1 mm"] = str(r["trials_to_1mm"]) if r["trials_to_1mm"] else "—"
+        row["limited trials"] = f"{r['limited_trials']}/{r['total_trials']}"
+        d = r["diverged"]
+        parts = [f"sim {d['simulation']}/{r['n_seeds']}"] if d["simulation"] else []
+        parts += [f"learning {d['learning']}/{r['n_seeds']}"] if d["learning"] else []
+        row["diverged"] = ", ".join(parts) or "no"
+        row["s/trial"] = "" if r["wall_s_per_trial"] is None else f"{r['wall_s_per_trial']:.3g}"
+        rows.append(row)
+    frame = pd.DataFrame(rows)
+    align = ["left"] * (3 if len(laws) > 1 else 2) + ["right"] * (frame.shape[1] - (3 if len(laws) > 1 else 2))
+    table = frame.to_markdown(index=False, colalign=align)
+    legend = [
+        "",
+        f"RMS@k: Cartesian RMS error (mm) of trial k, greedy (deterministic acting; for noise-free methods the "
+        f"online trial itself), interquartile mean over seeds with its 95 % stratified-bootstrap CI in brackets "
+        f"(rliable, {BOOTSTRAP_REPS} reps); \"one realisation\": every seed gave the same numbers. "
+        f"explored@{n_max}: the online (exploring) trial of noisy methods. † a limit, stop or memory rollback "
+        f"touched that trial for at least one seed; \"limited trials\": such trials over all seeds x trials. "
+        f"diverged: seeds with a stopped simulation (sim) or whose last trial is > "
+        f"{LEARNING_DIVERGENCE['vs_best']:g}x their best or > {LEARNING_DIVERGENCE['vs_first']:g}x their first "
+        f"(learning). trials to 1 mm: first trial whose IQM is <= 1 mm. s/trial: wall time per trial and seed.",
+    ]
+    if reference:
+        legend.append(f"P(beats {reference})@{p_at}: probability that the method's trial-{p_at} RMS is below "
+                      f"{reference}'s, over seed pairs (rliable).")
+    return table + "\n" + "\n".join(legend)
+
+
+def plot_curves(df, records: list[dict[str, Any]], out: Path) -> list[str]:
+    """Learning curves per scenario (IQM and 95 % CI; dashed: explored) and a final-trial bar chart."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    files = []
+    groups = list(dict.fromkeys((r["scenario"], r["time_law"]) for r in records))
+    multi_law = len({law for _, law in groups}) > 1
+    for scenario, law in groups:
+        fig, ax = plt.subplots(figsize=(8, 4.8))
+        for r in (r for r in records if (r["scenario"], r["time_law"]) == (scenario, law)):
+            t = np.arange(1, r["n_trials"] + 1)
+            c = r["curve"]
+            line, = ax.semilogy(t, 1e3 * np.asarray(c["iqm"]), label=r["method"])
+            ax.fill_between(t, 1e3 * np.asarray(c["ci_low"]), 1e3 * np.asarray(c["ci_high"]), color=line.get_color(),
+                            alpha=0.2, linewidth=0)
+            if r["explored_curve"] is not None:
+                ax.semilogy(t, 1e3 * np.asarray(r["explored_curve"]["iqm"]), "--", color=line.get_color(),
+                            linewidth=1, label=f"{r['method']} (explored)")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_xlabel("trial")
+        ax.set_ylabel("Cartesian RMS error (mm)")
+        ax.set_title(f"{scenario}{f', {law} law' if multi_law else ''}: greedy IQM over seeds, 95 % CI")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7, ncol=2)
+        fig.tight_layout()
+        name = f"learning_curves_{scenario.replace('+', '_')}{f'_{law}' if multi_law else ''}.png"
+        fig.savefig(out / name, dpi=120)
+        plt.close(fig)
+        files.append(name)
+    methods = list(dict.fromkeys(r["method"] for r in records))
+    fig, ax = plt.subplots(figsize=(max(7.0, 0.55 * len(methods) * len(groups)), 4.5))
+    width = 0.8 / max(1, len(groups))
+    for k, (scenario, law) in enumerate(groups):
+        vals, err = [], [[], []]
+        for m in methods:
+            r = next((r for r in records if (r["method"], r["scenario"], r["time_law"]) == (m, scenario, law)), None)
+            c = r["trials"][str(r["n_trials"])] if r else None
+            v = 1e3 * c["iqm"] if c else np.nan
+            vals.append(v)
+            err[0].append(v - 1e3 * c["ci_low"] if c else 0.0)
+            err[1].append(1e3 * c["ci_high"] - v if c else 0.0)
+        ax.bar(np.arange(len(methods)) + (k - (len(groups) - 1) / 2) * width, vals, width, yerr=err, capsize=2,
+               label=f"{scenario}{f' ({law})' if multi_law else ''}")
+    ax.set_yscale("log")
+    ax.set_xticks(np.arange(len(methods)))
+    ax.set_xticklabels(methods, rotation=30, ha="right", fontsize=8)
+    ax.set_ylabel("last-trial Cartesian RMS error (mm)")
+    ax.set_title("Last trial, greedy IQM over seeds and 95 % CI")
+    ax.legend(fontsize=8)
+    ax.grid(True, axis="y", which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "final_rms.png", dpi=120)
+    plt.close(fig)
+    files.append("final_rms.png")
+    return files
+
+
+def write_report(df, out: str | os.PathLike, config: dict[str, Any], reference: str | None = None,
+                 marks: Iterable[int] = (1, 5, 20), plots: bool = True, title: str | None = None,
+                 legend: str = "") -> tuple[list[dict[str, Any]], str, list[str]]:
+    """Write ``per_trial.csv``, ``summary.json``, ``table.md``, ``config.json`` (and plots) to ``out``.
+
+    Args:
+        df: :func:`per_trial_frame` output.
+        out: the results folder (must exist).
+        config: the run's settings and provenance, written as ``config.json`` and into ``summary.json``.
+        reference: method label of the ``P(beats ...)`` column.
+        marks: trials the table reports (plus the last).
+        plots: also draw the PNG figures (needs matplotlib).
+        title: a heading for ``table.md``.
+        legend: extra Markdown after the table (e.g. the method names).
+
+    Returns:
+        ``(records, table, files)``: the summary records, the table's Markdown and the files written.
+    """
+    out = Path(out)
+    records = summarise(df, reference, marks)
+    table = markdown_table(records, marks)
+    tmp = out / f".per_trial.csv.{os.getpid()}.tmp"
+    df.drop(columns=[c for c in TIMING_COLUMNS if c in df]).to_csv(tmp, index=False, float_format="%.17g")
+    os.replace(tmp, out / "per_trial.csv")
+    write_json_atomic(out / "summary.json", {"config": config, "reference": reference, "definitions": DEFINITIONS,
+                                             "records": records})
+    text = (f"# {title}\n\n" if title else "") + table + ("\n\n" + legend if legend else "") + "\n"
+    (out / "table.md").write_text(text)
+    write_json_atomic(out / "config.json", config)
+    files = ["per_trial.csv", "summary.json", "table.md", "config.json"]
+    if plots:
+        files += plot_curves(df, records, out)
+    return records, table, files

@@ -1,0 +1,93 @@
+"""The report pipeline's definitions against hand-computed values: IQM, CI, limits, divergence."""
+
+import json
+
+import pytest
+
+from dolc_gym.report import LEARNING_DIVERGENCE, per_trial_frame, rate_label, summarise, write_report
+
+
+def rows(method, curves, **extra):
+    """Per-trial rows from ``curves[seed] = [rms of trial 1, 2, ...]`` (m)."""
+    out = []
+    for seed, curve in enumerate(curves):
+        for t, v in enumerate(curve, start=1):
+            out.append({"method": method, "scenario": "nominal", "seed": seed, "trial": t, "cartesian_rms_m": v,
+                        "ff_saturated_steps": 0, "torque_saturated_steps": 0, "diverged": False,
+                        **{k: (f(seed, t) if callable(f) else f) for k, f in extra.items()}})
+    return out
+
+
+def test_iqm_is_the_mean_of_the_middle_half_and_the_ci_brackets_it():
+    """8 seeds 1..8 mm: IQM = mean(3, 4, 5, 6) = 4.5 mm (hand-computed); the 95 % CI contains it."""
+    vals = [1e-3 * v for v in (8, 1, 7, 2, 6, 3, 5, 4)]
+    rec = summarise(per_trial_frame(rows("m", [[v] for v in vals])))[0]
+    cell = rec["trials"]["1"]
+    assert cell["iqm"] == pytest.approx(4.5e-3, rel=1e-12)
+    assert 1e-3 < cell["ci_low"] < cell["iqm"] < cell["ci_high"] < 8e-3
+    assert not rec["one_realisation"] and rec["n_seeds"] == 8
+    again = summarise(per_trial_frame(rows("m", [[v] for v in vals])))[0]["trials"]["1"]
+    assert again == cell  # fixed bootstrap random state: same numbers
+
+
+def test_identical_seeds_are_one_realisation():
+    rec = summarise(per_trial_frame(rows("m", [[2e-3, 1e-3]] * 5)))[0]
+    assert rec["one_realisation"]
+    assert rec["trials"]["2"]["ci_low"] == rec["trials"]["2"]["ci_high"] == 1e-3
+
+
+def test_greedy_defaults_to_online_and_noisy_methods_show_both():
+    """Without greedy values a method's greedy curve is its online curve; with them both are reported."""
+    plain = summarise(per_trial_frame(rows("a", [[3e-3, 2e-3]] * 3)))[0]
+    assert not plain["stochastic_acting"] and plain["explored_curve"] is None
+    noisy = summarise(per_trial_frame(rows("b", [[3e-3, 2e-3], [4e-3, 2.5e-3], [5e-3, 3e-3]],
+                                           greedy_cartesian_rms_m=lambda s, t: 1e-3 * t)))[0]
+    assert noisy["stochastic_acting"] and noisy["trials"]["2"]["iqm"] == pytest.approx(2e-3)
+    assert noisy["trials"]["2"]["explored_iqm"] > 2e-3
+
+
+def test_limited_cells_are_flagged():
+    """A clip in seed 1's trial 2 marks trial 2 (not trial 1) and counts one limited trial of six."""
+    r = rows("m", [[3e-3, 2e-3]] * 3, ff_saturated_steps=lambda s, t: 5 if (s, t) == (1, 2) else 0)
+    rec = summarise(per_trial_frame(r))[0]
+    assert rec["trials"]["2"]["limited"] and not rec["trials"]["1"]["limited"]
+    assert (rec["limited_trials"], rec["total_trials"]) == (1, 6)
+
+
+@pytest.mark.parametrize("curve, learning", [
+    ([16.7e-3, 30e-3, 157e-3], 1),          # blows up above 2x its first trial
+    ([10e-3, 2e-6, 3.4e-3], 1),             # converged, then grew 1700x its best
+    ([10e-3, 5e-3, 4e-3], 0),               # learns
+    ([16.7e-3, 16.7e-3, 16.71e-3], 0),      # does not learn, does not diverge
+])
+def test_learning_divergence_definition(curve, learning):
+    assert LEARNING_DIVERGENCE == {"vs_best": 10.0, "vs_first": 2.0}
+    rec = summarise(per_trial_frame(rows("m", [curve])))[0]
+    assert rec["diverged"]["learning"] == learning
+
+
+def test_p_beats_reference_counts_seed_pairs():
+    """Method errors (1, 3) mm vs reference (2, 2) mm: 2 of 4 pairs below, none tied -> P = 0.5;
+    (1, 1) vs (2, 2): P = 1."""
+    df = per_trial_frame(rows("ref", [[2e-3], [2e-3]]) + rows("a", [[1e-3], [3e-3]]) + rows("b", [[1e-3], [1e-3]]))
+    recs = {r["method"]: r for r in summarise(df, reference="ref")}
+    assert recs["a"]["trials"]["1"]["p_beats_reference"] == pytest.approx(0.5)
+    assert recs["b"]["trials"]["1"]["p_beats_reference"] == pytest.approx(1.0)
+    assert "p_beats_reference" not in recs["ref"]["trials"]["1"]
+
+
+def test_write_report_layout(tmp_path):
+    df = per_trial_frame(rows("rlc@1kHz", [[3e-3, 1e-3]] * 2) + rows("x@100Hz", [[4e-3, 2e-3], [5e-3, 2e-3]]))
+    _, table, files = write_report(df, tmp_path, {"k": 1}, reference="rlc@1kHz", plots=False)
+    assert set(files) == {"per_trial.csv", "summary.json", "table.md", "config.json"}
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    for rec in summary["records"]:
+        for cell in rec["trials"].values():
+            assert {"iqm", "ci_low", "ci_high"} <= set(cell)
+    assert "rlc@1kHz" in table and "P(beats rlc@1kHz)@2" in table
+    assert (tmp_path / "per_trial.csv").read_text().splitlines()[0].startswith("method,scenario,time_law,seed,trial")
+
+
+def test_rate_labels():
+    assert (rate_label(1000.0), rate_label(100.0), rate_label(2000.0), rate_label(62.5)) == \
+        ("1kHz", "100Hz", "2kHz", "62.5Hz")
