@@ -27,7 +27,7 @@ bench: $(BIN)/.installed
 	$(BIN)/dolc-bench --overwrite
 
 reproduce: $(BIN)/.installed
-	$(BIN)/python -m baselines.reproduce
+	$(BIN)/python -m bench.reproduce
 
 demo: $(BIN)/.installed
 	$(BIN)/python -m dolc_gym.demo

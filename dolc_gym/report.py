@@ -307,7 +307,7 @@ def markdown_table(records: list[dict[str, Any]], marks: Iterable[int] = (1, 5, 
         rows.append(row)
     frame = pd.DataFrame(rows)
     align = ["left"] * (3 if len(laws) > 1 else 2) + ["right"] * (frame.shape[1] - (3 if len(laws) > 1 else 2))
-    table = frame.to_markdown(index=False, colalign=align)
+    table = frame.to_markdown(index=False, colalign=align, disable_numparse=True)
     legend = [
         "",
         f"RMS@k: Cartesian RMS error (mm) of trial k, greedy (deterministic acting; for noise-free methods the "
