@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,12 +56,10 @@ class TrialLog:
         return [{"trial": i + 1, **flatten_metrics(m)} for i, m in enumerate(self.metrics)]
 
     def to_csv(self, path: str | Path) -> None:
-        """Write :meth:`rows` as CSV."""
-        rows = self.rows()
-        with open(path, "w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
+        """Write :meth:`rows` as CSV (pandas; floats with all 17 significant digits)."""
+        import pandas as pd
+
+        pd.DataFrame(self.rows()).to_csv(path, index=False, float_format="%.17g")
 
 
 def _progress_bar(n_trials: int, desc: str):

@@ -37,7 +37,7 @@ def versions() -> dict[str, str]:
     out = {"python": platform.python_version(), "dolc_gym": __version__}
     for name in _LIBRARIES:
         try:
-            out[name] = metadata.version(name)
+            out[name.replace("-", "_")] = metadata.version(name)
         except metadata.PackageNotFoundError:
             continue
     return out

@@ -183,10 +183,11 @@ def test_compare_writes_the_learning_controller_on_the_same_trials(sac_run):
     env = env_of(d)
     ref = run_trials(env, RepetitiveLearningController(), 2, seed=3)
     assert flat(logs["rlc_train"].metrics) == flat(ref.metrics)
-    for name in ("compare_rlc_train_metrics.csv", "compare_rlc_eval_metrics.csv",
-                 "compare_zero_ff_eval_metrics.csv", "comparison.md"):
-        assert (d / name).is_file()
-    assert "learning controller" in (d / "comparison.md").read_text()
+    for name in ("per_trial.csv", "table.md", "summary.json", "config.json"):  # the benchmark's layout
+        assert (d / "compare" / name).is_file()
+    table = (d / "compare" / "table.md").read_text()
+    assert "rlc@100Hz" in table and "fb_dob@100Hz" in table and "sac_residual(feedback)@100Hz" in table
+    assert "nominal, training trials" in table and "nominal, held-out" in table
     frozen = logs["rlc_eval"].column("cartesian_rms_m")
     assert frozen[0] == frozen[1]  # frozen after 2 trials, nominal trials identical
 

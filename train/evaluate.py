@@ -18,12 +18,13 @@ the evaluation trials (``continue``).
 (:class:`baselines.rlc.RepetitiveLearningController`, settings of the config's ``rlc`` entry) and
 feedback + DOB alone (:class:`baselines.simple.ZeroFeedforward`), on the identical env settings:
 
-1. learning curve: the learning controller on the run's training trials 1..M (same seed)
-   -> ``compare_rlc_train_metrics.csv`` (beside the run's ``train_metrics.csv``);
+1. learning curve: the learning controller on the run's training trials 1..M (same seed);
 2. trained evaluation: the learning controller after those M trials, frozen as above, and
-   zero feed-forward, on the same evaluation trials -> ``compare_rlc_eval_metrics.csv``,
-   ``compare_zero_ff_eval_metrics.csv``; a summary table in ``comparison.md``, wall times in
-   ``compare_summary.json``.
+   zero feed-forward, on the same evaluation trials.
+
+Both go, with the policy's own training and evaluation trials, into ``RUN_DIR/compare/`` in the
+benchmark's results layout (:func:`dolc_gym.report.write_report`: ``per_trial.csv``, ``table.md``,
+``summary.json`` with IQM/CI entries, ``config.json`` with provenance).
 
 If the configured learning controller has no memory filter (the paper's law, which drifts after
 a few tens of trials at 100 Hz), the same is done for it with the 20 Hz zero-phase memory filter
@@ -133,8 +134,13 @@ def compare_baselines(run_dir: str | Path, n_trials: int, seed: int, freeze_base
                       write: bool = True) -> dict[str, TrialLog]:
     """The learning controller and zero feed-forward on the run's training and evaluation trials.
 
+    Writes the benchmark's results layout (:func:`dolc_gym.report.write_report`) to
+    ``RUN_DIR/compare/``: ``per_trial.csv``, ``table.md``, ``summary.json``, ``config.json``. Its
+    "scenario" column names the phase: ``<scenario>, training trials`` (seed ``seed`` of the run,
+    trials 1..M, learning) and ``<scenario>, held-out`` (the evaluation seed, frozen learners).
+
     Returns:
-        ``{"rlc_train": ..., "rlc_eval": ..., "zero_ff_eval": ...}`` logs.
+        ``{"rlc_train": ..., "rlc_eval": ..., "zero_ff_eval": ...}`` logs (and ``rlc_filtered_*``).
     """
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir)
@@ -153,46 +159,44 @@ def compare_baselines(run_dir: str | Path, n_trials: int, seed: int, freeze_base
     logs["zero_ff_eval"] = run_trials(env, ZeroFeedforward(), n_trials, seed=seed, progress=progress, desc="zero eval")
     env.close()
     if write:
-        for name, log in logs.items():
-            log.to_csv(run_dir / f"compare_{name}_metrics.csv")
-        write_json(run_dir / "compare_summary.json",
-                   {name: _summary(log, settings=variants.get(name.rsplit("_", 1)[0])) for name, log in logs.items()})
-        (run_dir / "comparison.md").write_text(comparison_table(run_dir, cfg, logs, policy_log))
+        write_comparison(run_dir, cfg, logs, policy_log, seed, freeze_base)
     return logs
 
 
-def comparison_table(run_dir: Path, cfg: dict[str, Any], logs: dict[str, TrialLog],
-                     policy_log: TrialLog | None) -> str:
-    """Markdown: Cartesian RMS (mm) of the policy and the baselines, training curve and evaluation."""
-    import csv
+def write_comparison(run_dir: Path, cfg: dict[str, Any], logs: dict[str, TrialLog], policy_log: TrialLog | None,
+                     eval_seed: int, freeze_base: bool) -> Path:
+    """The comparison in the benchmark's layout (see :func:`compare_baselines`); returns the folder."""
+    import pandas as pd
 
-    with open(run_dir / "train_metrics.csv") as fh:
-        train_rms = [1e3 * float(r["cartesian_rms_m"]) for r in csv.DictReader(fh)]
-    m = cfg["trials"]
-    marks = sorted({k for k in (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000) if k <= m} | {m})
-    own = cfg["hyperparams"].get("rlc", {}) or {}
-    names = {"rlc": "learning controller (eq. 16)" + (f", {own['memory_filter_hz']:g} Hz memory filter"
-                                                      if own.get("memory_filter_hz") is not None else ""),
-             "rlc_filtered": f"learning controller, {FILTER_HZ:g} Hz memory filter"}
-    lines = [f"# {cfg['algo']} residual over {cfg['base']}, scenario {cfg['scenario']}, seed {cfg['seed']}", "",
-             "Learning curve, Cartesian RMS (mm) on the identical training trials:", "",
-             "| method | " + " | ".join(f"trial {k}" for k in marks) + " |",
-             "|---|" + "---:|" * len(marks),
-             f"| {cfg['algo']} residual ({cfg['base']}) | " + " | ".join(f"{train_rms[k - 1]:.3f}" for k in marks) + " |"]
-    for key, label in names.items():
-        if f"{key}_train" in logs:
-            x = 1e3 * logs[f"{key}_train"].column("cartesian_rms_m")
-            lines.append(f"| {label} | " + " | ".join(f"{x[k - 1]:.3f}" for k in marks) + " |")
-    lines += ["", f"Frozen after {m} trials, Cartesian RMS (mm) over {len(logs['zero_ff_eval'].metrics)} "
-              "evaluation trials:", "", "| method | mean RMS | min | max |", "|---|---:|---:|---:|"]
-    rows = [(label, logs[f"{key}_eval"]) for key, label in names.items() if f"{key}_eval" in logs]
-    rows.append(("feedback + DOB (zero ff)", logs["zero_ff_eval"]))
+    from dolc_gym.provenance import provenance
+    from dolc_gym.report import per_trial_frame, rate_label, write_report
+
+    out = run_dir / "compare"
+    out.mkdir(exist_ok=True)
+    rate = "@" + rate_label(1.0 / float(cfg["control_dt_s"]))
+    policy = f"{cfg['algo']}_residual({cfg['base']}){rate}"
+    train, held = f"{cfg['scenario']}, training trials", f"{cfg['scenario']}, held-out"
+    rows: list[dict[str, Any]] = []
+
+    def add(method: str, phase: str, seed: int, log_rows: list[dict[str, Any]]) -> None:
+        rows.extend({"method": method, "scenario": phase, "seed": seed, **r} for r in log_rows)
+
+    train_rows = pd.read_csv(run_dir / "train_metrics.csv").to_dict("records")
+    add(policy, train, cfg["seed"], train_rows)
     if policy_log is not None:
-        rows.insert(0, (f"{cfg['algo']} residual ({cfg['base']})", policy_log))
-    for name, log in rows:
-        x = 1e3 * log.column("cartesian_rms_m")
-        lines.append(f"| {name} | {x.mean():.3f} | {x.min():.3f} | {x.max():.3f} |")
-    return "\n".join(lines) + "\n"
+        add(policy, held, eval_seed, policy_log.rows())
+    for name, log in logs.items():
+        key, phase = name.rsplit("_", 1)
+        label = {"rlc": "rlc", "rlc_filtered": "rlc_filtered", "zero_ff": "fb_dob"}[key] + rate
+        add(label, train if phase == "train" else held, cfg["seed"] if phase == "train" else eval_seed, log.rows())
+    config = {"command": "train.evaluate --compare", "run_dir": str(run_dir), "eval_seed": eval_seed,
+              "freeze_base": freeze_base, "run_config": cfg, "filter_hz": FILTER_HZ, "provenance": provenance()}
+    write_report(per_trial_frame(rows), out, config, reference="rlc" + rate, marks=(1, 2, 5, 10, 20, 50, 100, 500),
+                 plots=False, title=f"{cfg['algo']} residual over {cfg['base']}, scenario {cfg['scenario']}, "
+                                    f"seed {cfg['seed']}: same trials",
+                 legend=f"Held-out trials: seed {eval_seed}, learners frozen after the {cfg['trials']} training "
+                        f"trials ({'memory restored at every trial' if freeze_base else 'the base keeps learning'}).")
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -213,7 +217,7 @@ def main(argv: list[str] | None = None) -> None:
     rms = 1e3 * log.column("cartesian_rms_m")
     print(f"evaluation Cartesian RMS (mm): mean {rms.mean():.3f}; per trial " + ", ".join(f"{x:.3f}" for x in rms))
     if a.compare:
-        print((Path(a.run_dir) / "comparison.md").read_text())
+        print((Path(a.run_dir) / "compare" / "table.md").read_text())
 
 
 if __name__ == "__main__":

@@ -246,12 +246,9 @@ def train_run(args: TrainArgs) -> TrainResult:
 
 
 def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    import csv
+    import pandas as pd
 
-    with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    pd.DataFrame(rows).to_csv(path, index=False, float_format="%.17g")
 
 
 def train(args: TrainArgs) -> Path:

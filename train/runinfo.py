@@ -1,34 +1,16 @@
-"""Provenance written next to every result: library versions, git commit, machine."""
+"""Provenance of a training run (:mod:`dolc_gym.provenance` plus torch threads) and YAML output."""
 
 from __future__ import annotations
 
 import importlib.util
-import json
-import os
-import platform
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
+from dolc_gym.provenance import git_commit, provenance, to_jsonable, write_json_atomic
+
 __all__ = ["versions", "git_commit", "has_tensorboard", "write_json", "write_yaml", "to_jsonable"]
-
-_REPO = Path(__file__).resolve().parent.parent
-
-
-def git_commit(repo: Path = _REPO) -> dict[str, Any]:
-    """``{"commit": sha or None, "dirty": bool or None}`` from ``git rev-parse HEAD`` / ``git status``."""
-    try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True,
-                             timeout=10, check=True).stdout.strip()
-        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo,
-                                capture_output=True, text=True, timeout=10, check=True).stdout
-        return {"commit": sha, "dirty": bool(status.strip())}
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
 
 
 def has_tensorboard() -> bool:
@@ -37,45 +19,18 @@ def has_tensorboard() -> bool:
 
 
 def versions() -> dict[str, Any]:
-    """Python, NumPy, torch, SB3, Gymnasium and dolc_gym versions, git commit, machine."""
-    import gymnasium
-    import stable_baselines3
+    """:func:`dolc_gym.provenance.provenance` flattened as a training run records it: library
+    versions, ``git``, machine, plus torch's thread count and whether tensorboard is installed."""
     import torch
 
-    import dolc_gym
-
-    return {
-        "python": sys.version.split()[0],
-        "numpy": np.__version__,
-        "torch": torch.__version__,
-        "stable_baselines3": stable_baselines3.__version__,
-        "gymnasium": gymnasium.__version__,
-        "dolc_gym": dolc_gym.__version__,
-        "git": git_commit(),
-        "platform": platform.platform(),
-        "machine": platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "torch_threads": torch.get_num_threads(),
-        "tensorboard": has_tensorboard(),
-    }
-
-
-def to_jsonable(x: Any) -> Any:
-    """NumPy scalars/arrays and tuples -> plain Python, recursively."""
-    if isinstance(x, dict):
-        return {str(k): to_jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [to_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
+    p = provenance()
+    return {**p["versions"], "git": p["git"], "platform": p["platform"], "machine": p["machine"],
+            "cpu_count": p["cpus"], "torch_threads": torch.get_num_threads(), "tensorboard": has_tensorboard()}
 
 
 def write_json(path: Path, data: Any) -> None:
-    """Write ``data`` as indented JSON."""
-    Path(path).write_text(json.dumps(to_jsonable(data), indent=2) + "\n")
+    """Write ``data`` as indented JSON, atomically (:func:`dolc_gym.provenance.write_json_atomic`)."""
+    write_json_atomic(path, data)
 
 
 def write_yaml(path: Path, data: Any) -> None:
