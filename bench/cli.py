@@ -115,7 +115,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--frame-skip", type=int, default=1,
                     help="agent decimation of methods given without @RATE (default 1: 1 kHz; RL methods: 100 Hz)")
     ap.add_argument("--long", action="store_true", help="preset: 300 trials, results/long")
-    ap.add_argument("--workers", type=int, default=None, help="processes (default: the CPUs this process may use)")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="processes, or CPUs of a local Ray (default: the CPUs this process may use)")
+    ap.add_argument("--backend", choices=("process", "ray"), default="process",
+                    help="process: a local process pool; ray: Ray tasks (local, or --address of a cluster)")
+    ap.add_argument("--address", default=None,
+                    help="with --backend ray: the cluster to connect to (auto, ray://host:10001); default: start a local Ray")
     ap.add_argument("--name", default=None, help="results/<name> (default 'default', 'long' with --long)")
     ap.add_argument("--results-dir", default="results", help="parent folder of the run (default results/)")
     ap.add_argument("--resume", action="store_true", help="continue an interrupted run in the same folder")
@@ -165,6 +170,13 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
     trials = args.trials if args.trials is not None else (300 if args.long else 20)
     if trials < 1:
         raise UsageError("--trials must be >= 1")
+    if args.address and args.backend != "ray":
+        raise UsageError("--address needs --backend ray")
+    if args.backend == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise UsageError("--backend ray needs Ray: pip install 'dolc_gym[ray]'")
     if args.frame_skip < 1 or 2000 % args.frame_skip:
         raise UsageError("--frame-skip must be a positive divisor of the 2000 steps of a trial")
     workers = args.workers if args.workers is not None else usable_cpus()
@@ -181,6 +193,7 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
         "seeds": args.seeds or list(range(DEFAULT_SEEDS)), "trials": trials, "time_law": args.time_law,
         "reset_mode": args.reset_mode, "frame_skip": args.frame_skip, "limits": args.limits,
         "env_kwargs": env_kwargs, "pretrained": pretrained, "workers": workers, "name": name,
+        "backend": args.backend, "address": args.address,
     }
 
 
@@ -322,7 +335,7 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
         prov_first, code_first = old.get("provenance", prov), old.get("code_hash", code)
     else:
         prov_first, code_first = prov, code
-    meta = {k: cfg[k] for k in (*IDENTITY, "method_specs", "env_kwargs", "workers", "name")}
+    meta = {k: cfg.get(k) for k in (*IDENTITY, "method_specs", "env_kwargs", "workers", "name", "backend", "address")}
     meta.update(code_hash=code_first, provenance=prov_first,
                 invocations=history + [{"code_hash": code, "provenance": prov, "resume": resume}])
     write_json_atomic(cfg_path, meta)
@@ -363,9 +376,9 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
 
     t0 = time.perf_counter()
     try:
-        if todo and cfg["workers"] > 1:
+        if todo and (cfg["workers"] > 1 or cfg.get("backend") == "ray"):
             _warm_up()
-        run_items(todo, cfg, cfg["workers"], on_done)
+        run_items(todo, cfg, cfg["workers"], on_done, backend=cfg.get("backend", "process"), address=cfg.get("address"))
     finally:
         progress.close()
     wall = time.perf_counter() - t0

@@ -133,13 +133,22 @@ def _stop_pool(pool: cf.ProcessPoolExecutor) -> None:
             p.kill()
 
 
-def run_items(items: list[Item], cfg: dict[str, Any], workers: int, on_done: Callable[[Item, Outcome], None]) -> None:
+def run_items(items: list[Item], cfg: dict[str, Any], workers: int, on_done: Callable[[Item, Outcome], None],
+              backend: str = "process", address: str | None = None) -> None:
     """Run every item; ``on_done(item, outcome)`` is called in this process as each one ends.
 
-    ``workers == 1`` runs the items here, one after the other; otherwise in ``workers`` spawned
-    processes, heaviest (SB3) items first. KeyboardInterrupt / SystemExit propagate after the
-    workers are stopped.
+    ``backend="process"``: ``workers == 1`` runs the items here, one after the other; otherwise in
+    ``workers`` spawned processes, heaviest (SB3) items first. ``backend="ray"``: as Ray tasks
+    (:mod:`bench.ray_backend`; ``address`` of a cluster, or a local Ray with ``workers`` CPUs).
+    KeyboardInterrupt / SystemExit propagate after the workers are stopped.
     """
+    if backend == "ray":
+        from .ray_backend import run_items_ray
+
+        run_items_ray(items, cfg, workers, on_done, address=address)
+        return
+    if backend != "process":
+        raise ValueError(f"unknown backend {backend!r}; valid: process, ray")
     if workers <= 1 or len(items) <= 1:
         for item in items:
             on_done(item, execute_item(item, cfg))
