@@ -133,25 +133,29 @@ def _stop_pool(pool: cf.ProcessPoolExecutor) -> None:
             p.kill()
 
 
-def run_items(items: list[Item], cfg: dict[str, Any], workers: int, on_done: Callable[[Item, Outcome], None],
-              backend: str = "process", address: str | None = None) -> None:
+def run_items(items: list[Any], cfg: dict[str, Any], workers: int, on_done: Callable[[Any, Outcome], None],
+              backend: str = "process", address: str | None = None,
+              fn: Callable[[Any, dict[str, Any]], Outcome] = None) -> None:
     """Run every item; ``on_done(item, outcome)`` is called in this process as each one ends.
 
     ``backend="process"``: ``workers == 1`` runs the items here, one after the other; otherwise in
     ``workers`` spawned processes, heaviest (SB3) items first. ``backend="ray"``: as Ray tasks
     (:mod:`bench.ray_backend`; ``address`` of a cluster, or a local Ray with ``workers`` CPUs).
-    KeyboardInterrupt / SystemExit propagate after the workers are stopped.
+    KeyboardInterrupt / SystemExit propagate after the workers are stopped. ``fn(item, cfg)`` is
+    the work (a module-level function, picklable; default :func:`execute_item`); it must return
+    an :class:`Outcome` and never raise.
     """
+    fn = fn or execute_item
     if backend == "ray":
         from .ray_backend import run_items_ray
 
-        run_items_ray(items, cfg, workers, on_done, address=address)
+        run_items_ray(items, cfg, workers, on_done, address=address, fn=fn)
         return
     if backend != "process":
         raise ValueError(f"unknown backend {backend!r}; valid: process, ray")
     if workers <= 1 or len(items) <= 1:
         for item in items:
-            on_done(item, execute_item(item, cfg))
+            on_done(item, fn(item, cfg))
         return
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
         os.environ.setdefault(var, "1")  # inherited by the spawned workers before they import anything
@@ -163,7 +167,7 @@ def run_items(items: list[Item], cfg: dict[str, Any], workers: int, on_done: Cal
                                       initializer=_worker_init, initargs=(os.getpid(),))
         broken = False
         try:
-            futures = {pool.submit(execute_item, item, cfg): item for item in pending}
+            futures = {pool.submit(fn, item, cfg): item for item in pending}
             for item in pending:
                 attempts[item] += 1
             for fut in cf.as_completed(futures):

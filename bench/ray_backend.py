@@ -25,7 +25,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Callable
 
-from .executor import Item, Outcome, execute_item
+from .executor import Outcome, execute_item
 
 __all__ = ["run_items_ray", "THREAD_ENV"]
 
@@ -34,7 +34,7 @@ THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THRE
 _ROOT = Path(__file__).resolve().parent.parent
 
 
-def _task(item: Item, cfg: dict[str, Any]) -> Outcome:
+def _task(fn: Callable[[Any, dict[str, Any]], Outcome], item: Any, cfg: dict[str, Any]) -> Outcome:
     import numba
 
     numba.set_num_threads(1)
@@ -44,11 +44,11 @@ def _task(item: Item, cfg: dict[str, Any]) -> Outcome:
         torch.set_num_threads(1)
     except ImportError:
         pass
-    return execute_item(item, cfg)
+    return fn(item, cfg)
 
 
-def run_items_ray(items: list[Item], cfg: dict[str, Any], workers: int, on_done: Callable[[Item, Outcome], None],
-                  address: str | None = None) -> None:
+def run_items_ray(items: list[Any], cfg: dict[str, Any], workers: int, on_done: Callable[[Any, Outcome], None],
+                  address: str | None = None, fn: Callable[[Any, dict[str, Any]], Outcome] = execute_item) -> None:
     """Run every item as a Ray task; ``on_done(item, outcome)`` runs in the driver as each ends.
 
     ``address=None`` starts a local Ray with ``workers`` CPUs (and shuts it down afterwards);
@@ -68,9 +68,9 @@ def run_items_ray(items: list[Item], cfg: dict[str, Any], workers: int, on_done:
             ray.init(address=address, log_to_driver=False, runtime_env=runtime_env, logging_level="ERROR")
         started = True
     task = ray.remote(num_cpus=1, max_retries=1)(_task)
-    refs: dict[Any, Item] = {}
+    refs: dict[Any, Any] = {}
     try:
-        refs = {task.remote(item, cfg): item for item in items}
+        refs = {task.remote(fn, item, cfg): item for item in items}
         while refs:
             done, _ = ray.wait(list(refs), num_returns=1)
             for ref in done:
