@@ -114,7 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="benchmark: +-100 N m clip, 1 rad / 50 rad/s stops; paper: none (the paper's setting)")
     ap.add_argument("--frame-skip", type=int, default=1,
                     help="agent decimation of methods given without @RATE (default 1: 1 kHz; RL methods: 100 Hz)")
-    ap.add_argument("--long", action="store_true", help="preset: 300 trials, results/long")
+    ap.add_argument("--preset", default=None, help="a named configuration (see --list); explicit flags override it")
+    ap.add_argument("--long", action="store_true", help="the same as --preset long (300 trials, results/long)")
     ap.add_argument("--workers", type=int, default=None,
                     help="processes, or CPUs of a local Ray (default: the CPUs this process may use)")
     ap.add_argument("--backend", choices=("process", "ray"), default="process",
@@ -139,8 +140,32 @@ def method_legend(specs: list[str]) -> str:
     return "\n".join(f"- `{s}`: {METHODS[s.split('@')[0]].label}" for s in specs)
 
 
+def apply_preset(args: argparse.Namespace) -> argparse.Namespace:
+    """Fill the settings the command line left unset from ``--preset`` (or ``--long``)."""
+    from .presets import PRESETS
+
+    name = args.preset or ("long" if args.long else None)
+    if name is None:
+        return args
+    if name not in PRESETS:
+        raise UsageError(f"unknown preset {name!r}; valid: {', '.join(PRESETS)}")
+    p = PRESETS[name]
+    if args.methods is None and "methods" in p:
+        args.methods = _csv_list(p["methods"])
+    if args.scenarios is None and "scenarios" in p:
+        args.scenarios = _csv_list(p["scenarios"])
+    if args.seeds is None and "seeds" in p:
+        args.seeds = list(range(int(p["seeds"])))
+    if args.trials is None and "trials" in p:
+        args.trials = int(p["trials"])
+    if args.name is None:
+        args.name = p.get("name", name)
+    return args
+
+
 def resolve(args: argparse.Namespace) -> dict[str, Any]:
     """Validate the selection (raises :class:`UsageError` naming the bad value)."""
+    args = apply_preset(args)
     specs = args.methods or list(DEFAULT_METHODS)
     runs = {}
     for spec in specs:
@@ -167,7 +192,7 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
         if not (run_dir / "config.yaml").is_file():
             raise UsageError(f"--pretrained {args.pretrained}: not a run directory of train.residual (no config.yaml)")
         pretrained = str(run_dir.resolve())
-    trials = args.trials if args.trials is not None else (300 if args.long else 20)
+    trials = args.trials if args.trials is not None else 20
     if trials < 1:
         raise UsageError("--trials must be >= 1")
     if args.address and args.backend != "ray":
@@ -182,7 +207,7 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
     workers = args.workers if args.workers is not None else usable_cpus()
     if workers < 1:
         raise UsageError("--workers must be >= 1")
-    name = args.name or ("long" if args.long else "default")
+    name = args.name or "default"
     try:
         check_name(name)
     except FolderError as exc:
@@ -408,6 +433,9 @@ def main(argv: list[str] | None = None) -> int:
 
             print("methods (NAME or NAME@RATE):\n" + method_legend(list(METHODS)))
             print("\nscenario components (combine with '+'): " + ", ".join(SCENARIOS))
+            from .presets import PRESETS
+
+            print("\npresets (--preset NAME):\n" + "\n".join(f"- `{k}`: {p['doc']}" for k, p in PRESETS.items()))
             return 0
         cfg = resolve(args)
     except UsageError as exc:
