@@ -352,10 +352,13 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
         diff = [k for k in IDENTITY if old.get(k) != cfg.get(k)]
         if diff:
             raise FolderError(f"{out} holds a run with different {diff}; use another --name or --overwrite")
-        changed = old.get("code_hash") != code or old.get("provenance", {}).get("versions") != prov["versions"]
-        if changed and not allow_version_change:
-            raise FolderError(f"{out} was computed by other code or library versions (code {old.get('code_hash')} vs "
-                              f"{code}); rerun from scratch (--overwrite) or pass --allow-version-change")
+        was = old.get("provenance", {}).get("versions", {})
+        changes = [f"code {old.get('code_hash')} -> {code}"] if old.get("code_hash") != code else []
+        changes += [f"{k} {was.get(k)} -> {prov['versions'].get(k)}" for k in sorted(set(was) | set(prov["versions"]))
+                    if was.get(k) != prov["versions"].get(k)]
+        if changes and not allow_version_change:
+            raise FolderError(f"{out} was computed by other code or library versions ({'; '.join(changes)}); "
+                              "rerun from scratch (--overwrite) or pass --allow-version-change")
         history = old.get("invocations", [])
         prov_first, code_first = old.get("provenance", prov), old.get("code_hash", code)
     else:
