@@ -47,7 +47,8 @@ import numpy as np
 from .provenance import write_json_atomic
 
 __all__ = ["per_trial_frame", "summarise", "markdown_table", "write_report", "plot_curves", "report_trials",
-           "LIMIT_COLUMNS", "LEARNING_DIVERGENCE", "BOOTSTRAP_REPS", "DEFINITIONS", "rate_label", "TARGET_M"]
+           "table_parts", "LIMIT_COLUMNS", "LEARNING_DIVERGENCE", "BOOTSTRAP_REPS", "DEFINITIONS", "rate_label",
+           "TARGET_M"]
 
 #: Columns whose non-zero value marks a trial as limited (see the module docstring).
 LIMIT_COLUMNS = ("ff_saturated_steps", "torque_saturated_steps", "terminated", "memory_restored",
@@ -274,6 +275,17 @@ def markdown_table(records: list[dict[str, Any]], marks: Iterable[int] = (1, 5, 
 
     if not records:
         return "(no results)"
+    rows, align, legend = table_parts(records, marks)
+    table = pd.DataFrame(rows).to_markdown(index=False, colalign=align, disable_numparse=True)
+    return table + "\n" + "\n".join(legend)
+
+
+def table_parts(records: list[dict[str, Any]],
+                marks: Iterable[int] = (1, 5, 20)) -> tuple[list[dict[str, str]], list[str], list[str]]:
+    """The comparison table as ``(rows, alignment, legend lines)``: each row maps a column name to its
+    cell text; one formatting for :func:`markdown_table` and the HTML page (:mod:`dolc_gym.report_html`)."""
+    if not records:
+        return [], [], []
     n_max = max(r["n_trials"] for r in records)
     trials = report_trials(n_max, marks)
     p_at = 20 if n_max >= 20 else n_max
@@ -305,9 +317,8 @@ def markdown_table(records: list[dict[str, Any]], marks: Iterable[int] = (1, 5, 
         row["diverged"] = ", ".join(parts) or "no"
         row["s/trial"] = "" if r["wall_s_per_trial"] is None else f"{r['wall_s_per_trial']:.3g}"
         rows.append(row)
-    frame = pd.DataFrame(rows)
-    align = ["left"] * (3 if len(laws) > 1 else 2) + ["right"] * (frame.shape[1] - (3 if len(laws) > 1 else 2))
-    table = frame.to_markdown(index=False, colalign=align, disable_numparse=True)
+    n_keys = 3 if len(laws) > 1 else 2
+    align = ["left"] * n_keys + ["right"] * (len(rows[0]) - n_keys)
     legend = [
         "",
         f"RMS@k: Cartesian RMS error (mm) of trial k, greedy (deterministic acting; for noise-free methods the "
@@ -322,7 +333,7 @@ def markdown_table(records: list[dict[str, Any]], marks: Iterable[int] = (1, 5, 
     if reference:
         legend.append(f"P(beats {reference})@{p_at}: probability that the method's trial-{p_at} RMS is below "
                       f"{reference}'s, over seed pairs (rliable).")
-    return table + "\n" + "\n".join(legend)
+    return rows, align, legend
 
 
 def plot_curves(df, records: list[dict[str, Any]], out: Path) -> list[str]:
@@ -416,6 +427,9 @@ def write_report(df, out: str | os.PathLike, config: dict[str, Any], reference: 
     (out / "table.md").write_text(text)
     write_json_atomic(out / "config.json", config)
     files = ["per_trial.csv", "summary.json", "table.md", "config.json"]
+    from .report_html import write_html  # report.html: plotly (inlined, offline) is a dependency of the report
+
+    files.append(write_html(records, config, out / "report.html", title=title, legend=legend, marks=marks).name)
     if plots:
         files += plot_curves(df, records, out)
     return records, table, files
