@@ -24,8 +24,8 @@ __all__ = ["versions", "git_commit", "provenance", "to_jsonable", "write_json_at
 
 _REPO = Path(__file__).resolve().parent.parent
 #: Distributions whose installed versions are recorded (when installed).
-_LIBRARIES = ("numpy", "scipy", "gymnasium", "numba", "pandas", "rliable", "stable-baselines3", "sb3-contrib",
-              "torch", "ray")
+_LIBRARIES = ("numpy", "scipy", "gymnasium", "numba", "pandas", "rliable", "arch", "plotly", "stable-baselines3",
+              "sb3-contrib", "torch", "ray")
 
 
 def versions() -> dict[str, str]:

@@ -137,10 +137,15 @@ def report_trials(n_trials: int, marks: Iterable[int] = (1, 5, 20)) -> list[int]
 
 
 def _iqm_axis0(x: np.ndarray) -> np.ndarray:
-    # rliable's aggregate_iqm (scipy trim_mean, 25 % cut) applied to each column (trial)
-    from scipy.stats import trim_mean
+    """rliable's IQM (``scipy.stats.trim_mean(x, 0.25)``, its ``aggregate_iqm``) of each column (trial).
 
-    return trim_mean(x, proportiontocut=0.25, axis=0)
+    The same arithmetic as scipy's ``trim_mean`` along axis 0 (partition, then the mean of the
+    middle half), without its per-call argument handling: the bootstrap calls it thousands of times.
+    """
+    n = x.shape[0]
+    lo = int(0.25 * n)
+    hi = n - lo
+    return np.mean(np.partition(x, (lo, hi - 1), axis=0)[lo:hi], axis=0)
 
 
 def _interval(scores: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -30,6 +30,18 @@ def test_iqm_is_the_mean_of_the_middle_half_and_the_ci_brackets_it():
     assert again == cell  # fixed bootstrap random state: same numbers
 
 
+def test_iqm_equals_scipy_trim_mean():
+    """The bootstrap's fast IQM is scipy's trim_mean(x, 0.25) (rliable's aggregate_iqm), column by column."""
+    import numpy as np
+    from scipy.stats import trim_mean
+
+    from dolc_gym.report import _iqm_axis0
+
+    x = np.random.default_rng(3).lognormal(size=(10, 7))
+    for n in (1, 2, 3, 4, 5, 9, 10):
+        assert np.array_equal(_iqm_axis0(x[:n]), trim_mean(x[:n], 0.25, axis=0))
+
+
 def test_identical_seeds_are_one_realisation():
     rec = summarise(per_trial_frame(rows("m", [[2e-3, 1e-3]] * 5)))[0]
     assert rec["one_realisation"]
@@ -79,7 +91,7 @@ def test_p_beats_reference_counts_seed_pairs():
 def test_write_report_layout(tmp_path):
     df = per_trial_frame(rows("rlc@1kHz", [[3e-3, 1e-3]] * 2) + rows("x@100Hz", [[4e-3, 2e-3], [5e-3, 2e-3]]))
     _, table, files = write_report(df, tmp_path, {"k": 1}, reference="rlc@1kHz", plots=False)
-    assert set(files) == {"per_trial.csv", "summary.json", "table.md", "config.json"}
+    assert set(files) == {"per_trial.csv", "summary.json", "table.md", "config.json", "report.html"}
     summary = json.loads((tmp_path / "summary.json").read_text())
     for rec in summary["records"]:
         for cell in rec["trials"].values():
