@@ -291,9 +291,9 @@ def test_render_rgb_array(make_env):
     for _ in range(10):
         env.step(np.zeros(2))
     frame = env.render()
-    assert frame.shape == (500, 500, 3) and frame.dtype == np.uint8
-    red = (frame[..., 0] > 200) & (frame[..., 1] < 80)
-    grey = (frame[..., 0] == 150) & (frame[..., 1] == 150)
+    assert frame.shape == (432, 768, 3) and frame.dtype == np.uint8  # the default render_size
+    red = (frame[..., 0] > 200) & (frame[..., 1] < 120) & (frame[..., 2] < 100)  # traced path, tip marker
+    grey = (np.abs(frame.astype(int) - 150).max(axis=-1) <= 12)  # desired path
     assert red.sum() > 50 and grey.sum() > 200
 
 

@@ -73,6 +73,24 @@ measured ``q_meas``, ``dq_meas``; ``q_d``, ``dq_d``, ``e``, ``de``, ``r`` (measu
 memory depends on (:func:`learning_settings`: ``time_law``, ``sim_dt_s``, ``frame_skip``, ``gains``,
 ``dob``). At the last step of a trial: ``trial_metrics`` (:func:`dolc_gym.metrics.trial_metrics`).
 
+## Rendering
+
+``render_mode="rgb_array"``: ``render()`` returns the current frame, ``(H, W, 3)`` uint8 (``render_size``,
+default 768x432; :mod:`dolc_gym.render`): the arm, desired and traced paths, a zoomed inset around the
+desired tip point (+-5 mm, wider for larger errors) with the error vector, ``|x - x_d|`` over the trial,
+and the trial number, time, error (mm) and scenario. ``render_mode="rgb_array_list"``: the env keeps a
+frame at each reset and every ``render_every`` agent steps, and ``render()`` hands them over.
+``metadata["render_fps"]`` (per instance) is ``1 / (control_dt * render_every)``, so those frames play
+in real time (``render_every`` defaults to 50 frames per simulated second: 20 at 1 kHz).
+
+``gymnasium.wrappers.RecordVideo`` takes a frame after every step: use ``"rgb_array_list"`` and its
+videos play in real time (it warns, once, "Trying to capture render frame ..." on the steps without a
+new frame: harmless; it also keeps the frames in its ``render_history`` until the wrapper's
+``render()`` is called, so call that after each recorded episode in long runs). With ``"rgb_array"``,
+RecordVideo is real time only if ``render_every == 1`` (agent at 50 Hz or slower, e.g. ``frame_skip=20``).
+The renderer (``env.render_view``) is built only with a render mode; without one, ``step`` has no
+rendering cost.
+
 ## Arguments
 
 See :class:`TwoLinkDOBEnv`.
@@ -94,8 +112,6 @@ from gymnasium import spaces
 
 from .. import loop as L
 from .._checks import real_array
-from ..physics import _fk, forward_kinematics
-from ..render import draw_frame
 from ..sim import INFO_PAIRS, OBS_DIM, OBS_SLICES, RESET_MODES, BatchSim, SimSettings
 
 __all__ = ["TwoLinkDOBEnv", "OBS_SLICES", "RESET_MODES"]
@@ -140,18 +156,27 @@ class TwoLinkDOBEnv(gym.Env):
         max_joint_velocity_rad_s: divergence bound on ``|dq|`` (rad/s), default 50.
         divergence_penalty: extra negative reward on a diverging step, default 1e4.
         record: keep the trial's time series (``trial_series()``, rendering), default True.
-        render_mode: ``None`` or ``"rgb_array"``.
+        render_mode: ``None``, ``"rgb_array"`` (``render()`` returns the current frame) or
+            ``"rgb_array_list"`` (the env keeps a frame every ``render_every`` agent steps and at each
+            reset; ``render()`` returns and clears them: the mode for ``gymnasium.wrappers.RecordVideo``,
+            whose videos then play in real time).
+        render_every: agent steps per frame; default: the nearest to 50 frames per simulated second
+            (20 at ``frame_skip=1``). ``metadata["render_fps"] = 1 / (control_dt * render_every)``, so a
+            frame every ``render_every`` steps played at ``render_fps`` is real time.
+        render_size: frame ``(width, height)`` in pixels, default (768, 432).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+    metadata = {"render_modes": ["rgb_array", "rgb_array_list"], "render_fps": 50}
 
-    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
+    def __init__(self, render_mode: str | None = None, render_every: int | None = None,
+                 render_size: tuple[int, int] = (768, 432), **kwargs: Any) -> None:
         super().__init__()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}")
         self.settings = st = SimSettings.build(**kwargs)
         self.render_mode = render_mode
         self.sim = BatchSim(st, 1)
+        self._setup_render(render_every, render_size)
         self.action_space = spaces.Box(-st.action_limit_nm, st.action_limit_nm, (2,), np.float64)
         self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float64)
         self._scenario_constants: list[dict[str, Any]] | None = None
@@ -261,26 +286,47 @@ class TwoLinkDOBEnv(gym.Env):
         """The trial's reference at samples ``t_k = k sim_dt``, k = 0..N: ``q_d``, ``dq_d``, ``ddq_d``, ``x_d``, ``dx_d``."""
         return self.sim.reference()
 
+    # ----------------------------------------------------------------- render
+    def _setup_render(self, render_every: int | None, render_size: tuple[int, int]) -> None:
+        """Render settings; with ``render_mode=None`` nothing is built and ``step`` is untouched."""
+        from ..render import render_timing
+
+        self.render_every, fps = render_timing(self.control_dt, render_every)
+        self.metadata = dict(type(self).metadata, render_fps=fps)
+        self.render_view = None
+        if self.render_mode is None:
+            return
+        from ..render import SimView
+
+        self.render_view = SimView(self.sim, render_size)
+        if self.render_mode == "rgb_array_list":
+            # frames are taken by these wrappers of step/reset, set on this instance only
+            self._frames: list[np.ndarray] = []
+            self.step = self._step_and_collect
+            self.reset = self._reset_and_collect
+
+    def _reset_and_collect(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        out = TwoLinkDOBEnv.reset(self, seed=seed, options=options)
+        self._frames = [self.render_view.frame(0, self.trial_index)]
+        return out
+
+    def _step_and_collect(self, action: Any):
+        out = TwoLinkDOBEnv.step(self, action)
+        if (int(self.sim.state[0, L.S_K]) // self.frame_skip) % self.render_every == 0 or out[2]:
+            self._frames.append(self.render_view.frame(0, self.trial_index))
+        return out
+
     def render(self):
-        """Return an RGB frame (``render_mode="rgb_array"``) of arm, desired circle and traced path."""
+        """The current frame ``(H, W, 3)`` uint8 (``"rgb_array"``), or the frames kept since the last
+        call (``"rgb_array_list"``): arm, desired and traced paths, tip inset, error plot, text
+        (:mod:`dolc_gym.render`)."""
         if self.render_mode is None:
             gym.logger.warn("render() called without render_mode; pass render_mode='rgb_array'")
             return None
-        p = self.realisation.params if self.realisation is not None else self.params
-        s = self.sim.state[0]
-        q = s[L.S_Q:L.S_Q + 2]
-        elbow = np.array([p.l1 * math.cos(q[0]), p.l1 * math.sin(q[0])])
-        tip = np.array(_fk(p.to_vector(), q[0], q[1]))
-        joints = np.stack([np.zeros(2), elbow, tip])
-        k = int(s[L.S_K])
-        ref_x = self.sim.ref[:, L.REF_X:L.REF_X + 2]
-        if self.sim.record:
-            rec = self.sim.rec[0]
-            traced = rec[:k + 1, L.R_EX:L.R_EX + 2] + ref_x[:k + 1]
-            traced[0] = forward_kinematics(p, rec[0, L.R_Q:L.R_Q + 2])
-        else:
-            traced = tip[None, :]
-        return draw_frame(joints, ref_x, traced)
+        if self.render_mode == "rgb_array_list":
+            frames, self._frames = self._frames, []
+            return frames
+        return self.render_view.frame(0, self.trial_index)
 
     def config(self) -> dict[str, Any]:
         """The environment's settings as a JSON-serialisable dict."""

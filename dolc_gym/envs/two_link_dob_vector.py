@@ -19,6 +19,10 @@ scenario from its own generator ``np.random.default_rng``-compatible stream seed
 * ``info``: ``step`` and ``trial`` per sub-env every step; ``trial_metrics`` (a dict of arrays) with
   the mask ``_trial_metrics`` on steps where sub-envs end; ``diverged``. With ``full_info=True``
   also every per-joint quantity of the single env's info as ``(N, 2)`` arrays (costs a copy).
+* ``render_mode="rgb_array"``: ``render()`` returns the frame of sub-env ``render_arm`` (default 0),
+  drawn as the single env draws it (:mod:`dolc_gym.render`); ``render_every`` and ``render_size`` as
+  there. The traced path needs ``record=True``; otherwise it is made of the states seen by earlier
+  ``render()`` calls of the trial.
 """
 
 from __future__ import annotations
@@ -51,20 +55,28 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         autoreset_mode: ``"next_step"`` (default) or ``"disabled"``.
         full_info: include every per-joint info quantity in each step's info.
         record: keep every sub-env's trial series (memory ``N (T/sim_dt) 21`` floats); default False.
+        render_mode: ``None`` or ``"rgb_array"`` (the frame of sub-env ``render_arm``).
+        render_arm: the sub-env ``render()`` draws, default 0.
+        render_every: agent steps per frame (``metadata["render_fps"] = 1 / (control_dt render_every)``);
+            default as the single env (20 at ``frame_skip=1``).
+        render_size: frame ``(width, height)`` in pixels, default (768, 432).
         **kwargs: every other keyword argument of :class:`dolc_gym.envs.TwoLinkDOBEnv`.
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"], "render_fps": 50}
 
     def __init__(self, num_envs: int = 1, params: Any = None, autoreset_mode: str = "next_step",
                  full_info: bool = False, record: bool = False, render_mode: str | None = None,
+                 render_arm: int = 0, render_every: int | None = None, render_size: tuple[int, int] = (768, 432),
                  **kwargs: Any) -> None:
         if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if autoreset_mode not in _AUTORESET:
             raise ValueError(f"unknown autoreset_mode {autoreset_mode!r}; valid: {list(_AUTORESET)}")
-        if render_mode is not None:
-            raise ValueError("the vector env does not render; use the single env with render_mode='rgb_array'")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"unknown render_mode {render_mode!r}; valid: [None, 'rgb_array']")
+        if isinstance(render_arm, bool) or not isinstance(render_arm, (int, np.integer)) or not 0 <= render_arm < num_envs:
+            raise ValueError(f"render_arm must be a sub-env index in [0, {num_envs}), got {render_arm!r}")
         per_env = isinstance(params, Sequence) and not isinstance(params, (str, dict))
         self.settings = st = SimSettings.build(params=None if per_env else params, record=record, **kwargs)
         if per_env:
@@ -76,8 +88,17 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         self.num_envs = int(num_envs)
         self.sim = BatchSim(st, self.num_envs, params=plist, record=record)
         self.full_info = bool(full_info)
-        self.metadata = dict(self.metadata, autoreset_mode=_AUTORESET[autoreset_mode])
-        self.render_mode = None
+        from ..render import render_timing
+
+        self.render_every, fps = render_timing(st.control_dt, render_every)
+        self.metadata = dict(self.metadata, autoreset_mode=_AUTORESET[autoreset_mode], render_fps=fps)
+        self.render_mode = render_mode
+        self.render_arm = int(render_arm)
+        self.render_view = None
+        if render_mode is not None:
+            from ..render import SimView
+
+            self.render_view = SimView(self.sim, render_size)
         self.single_action_space = spaces.Box(-st.action_limit_nm, st.action_limit_nm, (2,), np.float64)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.single_observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float64)
@@ -218,6 +239,13 @@ class TwoLinkDOBVectorEnv(VectorEnv):
     def reference(self) -> dict[str, np.ndarray]:
         """The (shared) reference at samples k = 0..N."""
         return self.sim.reference()
+
+    def render(self) -> np.ndarray | None:
+        """The frame ``(H, W, 3)`` uint8 of sub-env ``render_arm`` now (``render_mode="rgb_array"``)."""
+        if self.render_view is None:
+            return None
+        b = self.render_arm
+        return self.render_view.frame(b, int(self.trial_index[b]))
 
     def close_extras(self, **kwargs: Any) -> None:
         """Nothing to release."""
