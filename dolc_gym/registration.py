@@ -33,7 +33,8 @@ def trial_steps(**env_kwargs: Any) -> int:
     """Agent steps per trial (one episode) of an env built with ``env_kwargs``; validates them."""
     from .sim import SimSettings
 
-    env_kwargs.pop("render_mode", None)
+    for key in ("render_mode", "render_every", "render_size", "render_arm"):  # rendering, not simulation
+        env_kwargs.pop(key, None)
     return SimSettings.build(**env_kwargs).steps_per_trial
 
 
