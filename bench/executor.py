@@ -4,7 +4,9 @@ A *work item* is ``(method label, scenario, seeds)``: the seeds of a batched (ve
 together, the others one seed per item. Every item ends as an :class:`Outcome`:
 
 * ``ok``: its per-seed results;
-* ``failed``: it raised (the traceback is kept) or its worker process died twice.
+* ``failed``: it raised (the traceback is kept) or its worker process died twice while running it
+  (a death breaks the whole pool; the items it interrupted in the other workers are retried without
+  being charged: each worker announces the item it starts, and only the dead worker's item counts).
 
 One item's failure never stops the others. Workers are spawned, pin their BLAS, OpenMP and numba
 threads to one (so results do not depend on the worker count or placement), ignore SIGINT (the
@@ -94,7 +96,21 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="parent-watchdog").start()
 
 
-def _worker_init(parent: int) -> None:
+#: In a worker: the queue on which :func:`_announced` tells the main process which item it starts.
+_STARTED: Any = None
+
+
+def _announced(fn: Callable[[Any, dict[str, Any]], Outcome], item: Any, cfg: dict[str, Any]) -> Outcome:
+    """``fn(item, cfg)`` in a worker, after telling the main process ``(pid, item)``: if the worker dies,
+    the item it was running is known (and only that one is charged an attempt)."""
+    if _STARTED is not None:
+        _STARTED.put((os.getpid(), item))
+    return fn(item, cfg)
+
+
+def _worker_init(parent: int, started: Any = None) -> None:
+    global _STARTED
+    _STARTED = started
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent(parent)
     import numba
@@ -121,8 +137,9 @@ def install_signal_handlers() -> Callable[[], None]:
     return lambda: signal.signal(signal.SIGTERM, old)
 
 
-def _stop_pool(pool: cf.ProcessPoolExecutor) -> None:
-    procs = list(getattr(pool, "_processes", {}).values())
+def _stop_pool(pool: cf.ProcessPoolExecutor) -> dict[int, int | None]:
+    """Stop the pool's processes; returns their exit codes ``{pid: exitcode}``."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
     pool.shutdown(wait=False, cancel_futures=True)
     for p in procs:
         if p.is_alive():
@@ -131,6 +148,24 @@ def _stop_pool(pool: cf.ProcessPoolExecutor) -> None:
         p.join(timeout=5)
         if p.is_alive():
             p.kill()
+            p.join(timeout=5)
+    return {p.pid: p.exitcode for p in procs}
+
+
+def _drain(started: Any, running: dict[int, Any]) -> None:
+    """Read the workers' announcements: ``running[pid]`` = the item that worker started last."""
+    while not started.empty():
+        pid, item = started.get()
+        running[pid] = item
+
+
+def _blame(pending: list[Any], running: dict[int, Any], exits: dict[int, int | None]) -> set[Any]:
+    """The unfinished items to charge an attempt after the pool broke: those whose worker died by itself
+    (any end but the SIGTERM the pool sends the others once it is broken); if that cannot be told, every
+    unfinished item that had started; if none had started, every unfinished item."""
+    live = {item for item in running.values() if item in pending}
+    dead = {running[pid] for pid, code in exits.items() if pid in running and code != -signal.SIGTERM}
+    return (dead & live) or live or set(pending)
 
 
 def run_items(items: list[Any], cfg: dict[str, Any], workers: int, on_done: Callable[[Any, Outcome], None],
@@ -163,14 +198,15 @@ def run_items(items: list[Any], cfg: dict[str, Any], workers: int, on_done: Call
     pending = list(items)
     ctx = mp.get_context("spawn")
     while pending:
+        started = ctx.SimpleQueue()  # (pid, item) as each item starts in a worker
+        running: dict[int, Any] = {}
         pool = cf.ProcessPoolExecutor(max_workers=min(workers, len(pending)), mp_context=ctx,
-                                      initializer=_worker_init, initargs=(os.getpid(),))
+                                      initializer=_worker_init, initargs=(os.getpid(), started))
         broken = False
         try:
-            futures = {pool.submit(fn, item, cfg): item for item in pending}
-            for item in pending:
-                attempts[item] += 1
+            futures = {pool.submit(_announced, fn, item, cfg): item for item in pending}
             for fut in cf.as_completed(futures):
+                _drain(started, running)  # (keeps the pipe from filling up)
                 item = futures[fut]
                 try:
                     outcome = fut.result()
@@ -182,8 +218,11 @@ def run_items(items: list[Any], cfg: dict[str, Any], workers: int, on_done: Call
                 pending.remove(item)
                 on_done(item, outcome)
         finally:
-            _stop_pool(pool)
+            exits = _stop_pool(pool)
         if broken:
+            _drain(started, running)
+            for item in _blame(pending, running, exits):
+                attempts[item] += 1
             for item in list(pending):
                 if attempts[item] >= MAX_ATTEMPTS:
                     pending.remove(item)

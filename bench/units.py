@@ -106,7 +106,7 @@ def load_unit(path: Path, expected: dict[str, Any]) -> tuple[dict[str, Any] | No
 
 def check_name(name: str) -> str:
     """A results-folder name: one path component of letters, digits, ``.``, ``_``, ``-``."""
-    if not isinstance(name, str) or not _NAME.match(name) or name in (".", ".."):
+    if not isinstance(name, str) or not _NAME.fullmatch(name) or name in (".", ".."):
         raise FolderError(f"--name must be a plain folder name (letters, digits, '.', '_', '-'), got {name!r}")
     return name
 
@@ -120,7 +120,10 @@ class FolderLock:
 
     def acquire(self) -> "FolderLock":
         """Take the lock or raise :class:`FolderError` if another run holds it."""
-        self._fh = open(self.path, "a+")
+        try:
+            self._fh = open(self.path, "a+")
+        except OSError as exc:
+            raise FolderError(f"cannot open the lock file {self.path}: {exc.strerror or exc}") from None
         try:
             import fcntl
 
@@ -176,7 +179,10 @@ def prepare_folder(out: Path, resume: bool, overwrite: bool) -> str:
             mode = "resume"
         else:
             raise FolderError(f"{out} already exists; pass --resume to continue it or --overwrite to replace it")
-    out.mkdir(parents=True, exist_ok=True)
-    if not (out / MARKER).exists():
-        write_json_atomic(out / MARKER, {"made_by": "dolc-bench", "versions": versions()})
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        if not (out / MARKER).exists():
+            write_json_atomic(out / MARKER, {"made_by": "dolc-bench", "versions": versions()})
+    except OSError as exc:  # e.g. --results-dir is a file, or not writable
+        raise FolderError(f"cannot make the results folder {out}: {exc.strerror or exc}") from None
     return mode
