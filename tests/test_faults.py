@@ -101,15 +101,17 @@ def still_alive(pids, timeout: float = 10.0) -> list[int]:
         time.sleep(0.05)
 
 
-def wait_for(cond, timeout: float = 90.0, what: str = "condition", proc=None):
-    """Poll ``cond()`` until it returns something truthy; fail after ``timeout`` s or if ``proc`` ends."""
+def wait_for(cond, timeout: float = 90.0, what: str = "condition", proc=None, err: Path | None = None):
+    """Poll ``cond()`` until it returns something truthy; fail after ``timeout`` s or if ``proc`` ends (showing
+    the end of its stderr file ``err``)."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         got = cond()
         if got:
             return got
         if proc is not None and proc.poll() is not None:
-            pytest.fail(f"the run ended (status {proc.returncode}) before {what}")
+            tail = err.read_text()[-3000:] if err is not None and err.exists() else ""
+            pytest.fail(f"the run ended (status {proc.returncode}) before {what}; its stderr ends:\n{tail}")
         time.sleep(0.02)
     pytest.fail(f"timed out waiting for {what}")
 
@@ -209,7 +211,7 @@ def test_sigkill_of_the_main_process_leaves_no_worker_alive(tmp_path, hook):
     resource tracker) end by themselves within seconds (PR_SET_PDEATHSIG / watchdog), and the folder lock is
     released (a later run can take it)."""
     proc, err = spawn_bench([*LONG, "--workers", "2"], tmp_path, "killed", env=hook.env())
-    wait_for(lambda: len(started(hook.path)) >= 2, what="both workers inside a unit", proc=proc)
+    wait_for(lambda: len(started(hook.path)) >= 2, what="both workers inside a unit", proc=proc, err=err)
     kids = children(proc.pid)
     workers = {p for p, _ in started(hook.path)}
     assert workers <= set(kids), (workers, kids)
@@ -224,8 +226,8 @@ def test_sigkill_of_a_worker_retries_its_unit_and_the_run_finishes(tmp_path, hoo
     """A worker SIGKILLed in the middle of a unit: the run retries the unit, finishes with status 0 and
     writes the whole table; the results equal an uninterrupted run's."""
     proc, err = spawn_bench([*TINY, "--workers", "2"], tmp_path, "wk", env=hook.env(DOLC_TEST_HOLD_ONCE="rlc@100Hz"))
-    victim = wait_for(lambda: started(hook.path, "rlc@100Hz"), what="the rlc unit to start", proc=proc)[0][0]
-    wait_for(lambda: (hook.path / "held.rlc@100Hz").exists(), what="the rlc unit to hold", proc=proc)
+    victim = wait_for(lambda: started(hook.path, "rlc@100Hz"), what="the rlc unit to start", proc=proc, err=err)[0][0]
+    wait_for(lambda: (hook.path / "held.rlc@100Hz").exists(), what="the rlc unit to hold", proc=proc, err=err)
     os.kill(victim, signal.SIGKILL)
     assert proc.wait(timeout=90) == 0, err.read_text()
     assert len(started(hook.path, "rlc@100Hz")) == 2  # killed once, retried once
@@ -246,7 +248,8 @@ def test_a_unit_whose_worker_always_dies_fails_alone(tmp_path, hook, monkeypatch
     out = tmp_path / "dies"
     assert len(started(hook.path, "rlc@100Hz")) == 2
     failed = sorted(p.name for p in (out / "failures").iterdir())
-    assert failed == ["rlc_at_100Hz__nominal__seed0.txt", "rlc_at_100Hz__nominal__seed1.txt"]
+    assert failed == ["rlc_at_100Hz__nominal__seed0.txt", "rlc_at_100Hz__nominal__seed1.txt"], \
+        (out / "failures" / failed[0]).read_text()
     assert "worker process died" in (out / "failures" / failed[0]).read_text()
     table = (out / "table.md").read_text()
     assert "| fb_dob@100Hz " in table and "| rlc@100Hz " not in table
@@ -265,7 +268,7 @@ def test_sigint_and_sigterm_stop_the_workers_and_exit(tmp_path, hook, sig, group
     in a terminal, ``kill -- -PGID``), while both workers compute: the main process stops the workers and
     exits 130 / 143 within seconds, saying how to resume; no worker is left."""
     proc, err = spawn_bench([*LONG, "--workers", "2"], tmp_path, "sig", env=hook.env(), new_session=group)
-    wait_for(lambda: len(started(hook.path)) >= 2, what="both workers inside a unit", proc=proc)
+    wait_for(lambda: len(started(hook.path)) >= 2, what="both workers inside a unit", proc=proc, err=err)
     kids = children(proc.pid)
     assert {p for p, _ in started(hook.path)} <= set(kids)
     t0 = time.monotonic()
@@ -413,8 +416,8 @@ def test_a_second_run_into_a_folder_in_use_is_refused(tmp_path, hook, capsys):
     env = hook.env(DOLC_TEST_HOOK_MAIN="1", DOLC_TEST_HOLD="fb_dob@100Hz:3")
     proc, err = spawn_bench([*TINY, "--workers", "1"], tmp_path, "busy", env=env)
     lock = tmp_path / "busy" / LOCK
-    wait_for(lambda: lock.exists() and lock.read_text().strip() == str(proc.pid), what="the lock", proc=proc)
-    wait_for(lambda: started(hook.path, "fb_dob@100Hz"), what="the first unit", proc=proc)
+    wait_for(lambda: lock.exists() and lock.read_text().strip() == str(proc.pid), what="the lock", proc=proc, err=err)
+    wait_for(lambda: started(hook.path, "fb_dob@100Hz"), what="the first unit", proc=proc, err=err)
     for flag in ("--resume", "--overwrite"):
         capsys.readouterr()
         assert run(tmp_path, "busy", flag) == 2
