@@ -207,7 +207,7 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
     workers = args.workers if args.workers is not None else usable_cpus()
     if workers < 1:
         raise UsageError("--workers must be >= 1")
-    name = args.name or "default"
+    name = args.name if args.name is not None else "default"
     try:
         check_name(name)
     except FolderError as exc:
@@ -222,10 +222,28 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def _run_dir_hash(run_dir: str | None) -> str | None:
+    """A hash of a pretrained run directory's policy files (retraining into it changes the units' identity)."""
+    if run_dir is None:
+        return None
+    import hashlib
+
+    h = hashlib.sha256()
+    for name in ("config.yaml", "agent.json", "policy.pt", "base_rlc.npz", "base_agent.npz", "model.zip"):
+        path = Path(run_dir) / name
+        if path.is_file():
+            h.update(name.encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def _unit_settings(cfg: dict[str, Any], label: str) -> str:
     run = resolve_method(cfg["method_specs"][label], cfg["frame_skip"])
-    return settings_hash({"env": cfg["env_kwargs"], "frame_skip": run.frame_skip,
-                          "method_env": run.method.env_kwargs, "pretrained": cfg["pretrained"]})
+    pre = cfg["pretrained"] if run.name == "pretrained" else None
+    if "_pretrained_hash" not in cfg:
+        cfg["_pretrained_hash"] = _run_dir_hash(cfg["pretrained"])
+    return settings_hash({"env": cfg["env_kwargs"], "frame_skip": run.frame_skip, "method_env": run.method.env_kwargs,
+                          "pretrained": pre, "pretrained_files": cfg["_pretrained_hash"] if pre else None})
 
 
 def _expected(cfg: dict[str, Any], label: str, scenario: str, seed: int) -> dict[str, Any]:
@@ -369,7 +387,7 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
     write_json_atomic(cfg_path, meta)
 
     valid, invalid = verify_units(cfg, units, None if allow_version_change else code)
-    if invalid and not quiet:
+    if invalid:  # a warning about discarded results, printed even with --quiet
         print(f"re-running {len(invalid)} invalid unit(s):", file=sys.stderr)
         for (label, scenario, seed), why in invalid.items():
             print(f"  {unit_path(units, label, scenario, seed).name}: {why}", file=sys.stderr)
@@ -448,8 +466,8 @@ def main(argv: list[str] | None = None) -> int:
     restore = install_signal_handlers()
     lock = None
     try:
-        prepare_folder(out, args.resume, args.overwrite)
         lock = FolderLock(out).acquire()
+        prepare_folder(out, args.resume, args.overwrite)
         status, summary = execute(cfg, out, resume=args.resume, allow_version_change=args.allow_version_change,
                                   plots=not args.no_plots, quiet=args.quiet,
                                   legend="Methods:\n" + method_legend(cfg["methods"]))

@@ -115,13 +115,7 @@ def _worker_init(parent: int, started: Any = None) -> None:
     _die_with_parent(parent)
     import numba
 
-    numba.set_num_threads(1)
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
+    numba.set_num_threads(1)  # torch is pinned where it is used (bench/rl.py), not imported here
 
 
 def install_signal_handlers() -> Callable[[], None]:

@@ -62,8 +62,8 @@ def _run(cfgs: list[dict[str, Any]], out: Path, quiet: bool) -> tuple[Any, int]:
     rows, status = [], 0
     for cfg in cfgs:
         sub = out / cfg["name"]
-        prepare_folder(sub, resume=False, overwrite=True)
         with FolderLock(sub):
+            prepare_folder(sub, resume=False, overwrite=True)
             st, _ = execute(cfg, sub, plots=False, quiet=quiet)
         status = max(status, st)
         from .cli import verify_units
@@ -186,7 +186,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     t0 = time.perf_counter()
     try:
-        prepare_folder(out, resume=False, overwrite=True)
+        with FolderLock(out):
+            prepare_folder(out, resume=False, overwrite=True)
         cfgs = [_cfg(METHODS, law, "identical", args.trials, args.seed, args.limits, args.workers, law) for law in LAWS]
         df, status = _run(cfgs, out, args.quiet)
         config = {"command": "reproduce", "trials": args.trials, "seed": args.seed, "limits": args.limits,
@@ -207,7 +208,8 @@ def main(argv: list[str] | None = None) -> int:
         print(table)
         if args.long:
             long_out = out / "long"
-            prepare_folder(long_out, resume=False, overwrite=True)
+            with FolderLock(long_out):
+                prepare_folder(long_out, resume=False, overwrite=True)
             cfgs = [_cfg(methods, law, reset, args.long, args.seed, args.limits, args.workers, f"{law}_{reset}")
                     for law in LAWS for reset, methods in LONG_VARIANTS]
             ldf, st = _run(cfgs, long_out, args.quiet)

@@ -34,7 +34,7 @@ __all__ = ["UNIT_FORMAT", "MARKER", "unit_path", "unit_record", "load_unit", "se
 UNIT_FORMAT = "dolc-bench-unit/1"
 #: File that marks a folder as made by dolc-bench.
 MARKER = ".dolc-bench-results"
-LOCK = ".dolc-bench.lock"
+LOCK = ".dolc-bench.lock"  # suffix of the sibling lock file ``.<name>.dolc-bench.lock``
 _ROOT = Path(__file__).resolve().parent.parent
 _SOURCES = ("dolc_gym", "baselines", "train", "bench")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -112,18 +112,27 @@ def check_name(name: str) -> str:
 
 
 class FolderLock:
-    """An exclusive OS lock on ``folder/.dolc-bench.lock`` for the lifetime of a run."""
+    """An exclusive OS lock for the lifetime of a run on the results folder ``parent/name``.
+
+    The lock file is the sibling ``parent/.name.dolc-bench.lock``, outside the folder, so it
+    exists before the folder is made and survives ``--overwrite`` deleting it: take the lock
+    *before* :func:`prepare_folder`.
+    """
 
     def __init__(self, folder: Path) -> None:
-        self.path = Path(folder) / LOCK
+        folder = Path(folder)
+        self.folder = folder
+        self.path = folder.parent / f".{folder.name}{LOCK}"
         self._fh = None
 
     def acquire(self) -> "FolderLock":
         """Take the lock or raise :class:`FolderError` if another run holds it."""
         try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
             self._fh = open(self.path, "a+")
-        except OSError as exc:
-            raise FolderError(f"cannot open the lock file {self.path}: {exc.strerror or exc}") from None
+        except OSError as exc:  # e.g. --results-dir is a file, or not writable
+            raise FolderError(f"cannot make the results folder {self.folder} (lock file {self.path}): "
+                              f"{exc.strerror or exc}") from None
         try:
             import fcntl
 
@@ -133,7 +142,7 @@ class FolderLock:
         except OSError:
             self._fh.close()
             self._fh = None
-            raise FolderError(f"{self.path.parent} is in use by another dolc-bench run (lock {self.path})") from None
+            raise FolderError(f"{self.folder} is in use by another dolc-bench run (lock {self.path})") from None
         self._fh.seek(0)
         self._fh.truncate()
         self._fh.write(f"{os.getpid()}\n")
@@ -157,8 +166,8 @@ def prepare_folder(out: Path, resume: bool, overwrite: bool) -> str:
     """Make ``out`` ready for a run; returns ``"new"``, ``"resume"`` or ``"overwrite"``.
 
     An existing non-empty folder needs ``resume`` or ``overwrite``; ``overwrite`` deletes it only
-    if it carries dolc-bench's marker (a folder dolc-bench did not make is never deleted), and
-    not while another run holds its lock.
+    if it carries dolc-bench's marker (a folder dolc-bench did not make is never deleted). The
+    caller holds the folder's :class:`FolderLock`.
     """
     out = Path(out)
     mode = "new"
@@ -170,8 +179,7 @@ def prepare_folder(out: Path, resume: bool, overwrite: bool) -> str:
             if not marked:
                 raise FolderError(f"{out} was not made by dolc-bench (no {MARKER} marker): refusing to delete it; "
                                   "choose another --name or --results-dir")
-            with FolderLock(out):
-                shutil.rmtree(out)
+            shutil.rmtree(out)
             mode = "overwrite"
         elif resume:
             if not marked:

@@ -415,7 +415,7 @@ def test_a_second_run_into_a_folder_in_use_is_refused(tmp_path, hook, capsys):
     --overwrite, exits 2 saying the folder is in use and touches nothing; the first run finishes normally."""
     env = hook.env(DOLC_TEST_HOOK_MAIN="1", DOLC_TEST_HOLD="fb_dob@100Hz:3")
     proc, err = spawn_bench([*TINY, "--workers", "1"], tmp_path, "busy", env=env)
-    lock = tmp_path / "busy" / LOCK
+    lock = FolderLock(tmp_path / "busy").path  # the sibling .busy.dolc-bench.lock
     wait_for(lambda: lock.exists() and lock.read_text().strip() == str(proc.pid), what="the lock", proc=proc, err=err)
     wait_for(lambda: started(hook.path, "fb_dob@100Hz"), what="the first unit", proc=proc, err=err)
     for flag in ("--resume", "--overwrite"):
