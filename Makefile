@@ -9,10 +9,16 @@ TORCH_SPEC ?= torch==2.13.0
 .PHONY: install test test-all bench reproduce demo speed clean
 
 $(BIN)/.installed: pyproject.toml
+	@echo "== make: creating $(VENV) (first use only)"
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
+	@echo "== make: installing $(TORCH_SPEC) (the CPU build; override with TORCH_SPEC=...)"
 	$(BIN)/pip install -q "$(TORCH_SPEC)"
+	@echo "== make: installing dolc_gym[dev] editable: numpy, scipy, numba, gymnasium, pandas, rliable,"
+	@echo "   plotly, pillow, stable-baselines3, matplotlib, ray, pytest, hypothesis, moviepy (about a minute)"
 	$(BIN)/pip install -q -e ".[dev]"
+	@echo "== make: compiling the simulation kernels once (cached by numba)"
+	$(BIN)/python -c "import dolc_gym.warmup as w; w.compile_kernels()"
 	touch $@
 
 install: $(BIN)/.installed

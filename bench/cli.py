@@ -335,19 +335,6 @@ class Progress:
             self.bar.close()
 
 
-def _warm_up() -> None:
-    """Compile (or load from numba's cache) the kernels once, before any worker starts."""
-    import gymnasium as gym
-    import numpy as np
-
-    import dolc_gym
-
-    env = gym.make(dolc_gym.ENV_ID)
-    env.reset(seed=0)
-    env.step(np.zeros(2))
-    env.close()
-
-
 def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_change: bool = False,
             plots: bool = True, quiet: bool = False, legend: str = "") -> tuple[int, dict[str, Any]]:
     """Run (or finish) the configuration ``cfg`` into the folder ``out`` (prepared by the caller,
@@ -423,7 +410,9 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
     t0 = time.perf_counter()
     try:
         if todo and (cfg["workers"] > 1 or cfg.get("backend") == "ray"):
-            _warm_up()
+            from dolc_gym.warmup import compile_kernels
+
+            compile_kernels(verbose=False)  # before the workers start: they load numba's cache
         run_items(todo, cfg, cfg["workers"], on_done, backend=cfg.get("backend", "process"), address=cfg.get("address"))
     finally:
         progress.close()
