@@ -96,6 +96,12 @@ METHODS: dict[str, Method] = {
                frame_skip=RL_FRAME_SKIP),
         Method("ppo_hybrid", "PPO residual on top of the learning controller, online", "sb3", rl=True, noisy=True,
                frame_skip=RL_FRAME_SKIP),
+        Method("tqc_residual", "TQC residual over feedback + DOB, online (train/hyperparams/tqc.yml)", "sb3", rl=True,
+               noisy=True, frame_skip=RL_FRAME_SKIP),
+        Method("tqc_hybrid", "TQC residual on top of the learning controller, online (tqc.yml: hybrid)", "sb3",
+               rl=True, noisy=True, frame_skip=RL_FRAME_SKIP),
+        Method("sac_hybrid", "SAC residual on top of the learning controller, online (sac.yml: hybrid)", "sb3",
+               rl=True, noisy=True, frame_skip=RL_FRAME_SKIP),
         Method("pretrained", "frozen pretrained SB3 residual (--pretrained RUN_DIR), deterministic", "sb3", rl=True,
                frame_skip=RL_FRAME_SKIP),
     )

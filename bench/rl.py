@@ -1,11 +1,13 @@
 """Stable-Baselines3 methods of the benchmark (needs the ``rl`` extra).
 
-* ``ppo_residual`` / ``sac_residual``: a residual policy over feedback + DOB trained *online on the
-  benchmark's trials*: :func:`train.residual.train_run` with the unit's seed, so trial ``k`` of the
-  learning curve is the env's trial ``k`` of that seed, exactly as for every other learner.
-* ``ppo_hybrid``: the same PPO residual on top of the learning controller (``base="rlc"``).
+* ``<algo>_residual`` (``ppo``, ``sac``, ``tqc``, ...): a residual policy over feedback + DOB trained
+  *online on the benchmark's trials*: :func:`train.residual.train_run` with the unit's seed and the
+  settings of ``train/hyperparams/<algo>.yml``, so trial ``k`` of the learning curve is the env's
+  trial ``k`` of that seed, exactly as for every other learner.
+* ``<algo>_hybrid``: the same residual on top of the learning controller (the file's ``hybrid``
+  variant: its ``base`` entry).
 * ``pretrained``: the frozen policy of ``--pretrained RUN_DIR`` run deterministically on the trials,
-  at the control rate it was trained at.
+  at the control rate it was trained at (its base, if it learns, frozen too).
 
 The RL methods act at their own control rate (:data:`bench.methods.RL_FRAME_SKIP`, 100 Hz, unless
 the method spec names another, ``ppo_residual@1kHz``) while feedback and DOB run at 1 kHz; time
@@ -25,8 +27,9 @@ from baselines import run_trials
 
 __all__ = ["run_sb3_unit", "ONLINE"]
 
-#: method -> (algorithm, base controller)
-ONLINE = {"ppo_residual": ("ppo", "feedback"), "sac_residual": ("sac", "feedback"), "ppo_hybrid": ("ppo", "rlc")}
+#: method -> (algorithm, variant of its hyperparameter file: None = the main entry, a residual over feedback + DOB)
+ONLINE = {"ppo_residual": ("ppo", None), "sac_residual": ("sac", None), "tqc_residual": ("tqc", None),
+          "ppo_hybrid": ("ppo", "hybrid"), "sac_hybrid": ("sac", "hybrid"), "tqc_hybrid": ("tqc", "hybrid")}
 
 
 #: env settings of the benchmark passed to training as ``env.<key>=<value>`` overrides.
@@ -55,10 +58,10 @@ def run_sb3_unit(method: str, env_kw: dict[str, Any], seeds: list[int], n_trials
     if method in ONLINE:
         from train.residual import TrainArgs, train_run
 
-        algo, base = ONLINE[method]
+        algo, variant = ONLINE[method]
         for s in seeds:
             with tempfile.TemporaryDirectory(prefix="dolc-bench-") as runs:
-                args = TrainArgs(algo=algo, scenario=scenario, base=base, trials=n_trials, seed=s, runs_dir=runs,
+                args = TrainArgs(algo=algo, scenario=scenario, variant=variant, trials=n_trials, seed=s, runs_dir=runs,
                                  progress=False, override=list(env_overrides), greedy=True)
                 out[s] = train_run(args).log.metrics
         return out
@@ -73,8 +76,9 @@ def run_sb3_unit(method: str, env_kw: dict[str, Any], seeds: list[int], n_trials
         kw = {**cfg["env_kwargs"], **{k: env_kw[k] for k in _ENV_KEYS if k in env_kw and k != "frame_skip"},
               "scenario": scenario}
         for s in seeds:
-            agent = ResidualPolicyAgent.load(run_dir, freeze_base=True, trust_pickle=bool(options.get("trust_pickle")))
             env = gym.make(dolc_gym.ENV_ID, **kw)
+            agent = ResidualPolicyAgent.load(run_dir, freeze_base=True, trust_pickle=bool(options.get("trust_pickle")),
+                                             env=env)
             out[s] = run_trials(env, agent, n_trials, seed=s).metrics
             env.close()
         return out

@@ -1,4 +1,5 @@
-"""train.config: YAML default + scenario override + key=value overrides, validation, SB3 conversions."""
+"""train.config: rl-baselines3-zoo-format files (env-id entry + variants) + key=value overrides, validation,
+SB3 conversions."""
 
 import pytest
 
@@ -8,16 +9,42 @@ pytest.importorskip("yaml")
 
 import torch.nn as nn
 
-from train.config import ALGOS, ConfigError, LinearSchedule, load_hyperparams, parse_override, parse_value, sb3_kwargs
+import yaml
+
+from train.config import (ALGOS, ENV_ID, START_CALLBACK, WRAPPER_CALLABLE, ConfigError, LinearSchedule, load_hyperparams,
+                          parse_override, parse_value, read_entries, sb3_kwargs)
+
+ZOO = {"n_timesteps", "policy", "normalize", "n_envs", "env_kwargs", "env_wrapper", "callback", "noise_type", "noise_std"}
 
 
 @pytest.mark.parametrize("algo", ALGOS)
 def test_default_files_load_and_convert(algo):
     cfg = load_hyperparams(algo, "nominal")
     assert cfg["env"]["frame_skip"] == 10
-    assert cfg["zero_init"] is True
+    assert cfg["start"]["zero_init"] is True
+    assert cfg["base"] == {"agent": "ZeroFeedforward", "kwargs": {}}
     kw = sb3_kwargs(algo, cfg)
-    assert not {"env", "wrapper", "rlc", "n_envs", "zero_init", "noise_type", "noise_std"} & set(kw)
+    assert not {"env", "wrapper", "base", "start", "n_envs", "n_timesteps", "scenario", "noise_type", "noise_std"} & set(kw)
+    hybrid = load_hyperparams(algo, "nominal", variant="hybrid")
+    assert hybrid["base"]["agent"] == "RepetitiveLearningController"
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_files_are_in_the_zoo_format(algo):
+    """Keyed by the env id with the zoo's keys; every other key of the entry is a keyword of the algorithm."""
+    import inspect
+
+    from train.config import algo_class
+
+    _, data = read_entries(algo)
+    entry = data[ENV_ID]
+    assert {"n_timesteps", "policy", "normalize", "env_kwargs", "env_wrapper"} <= set(entry)
+    assert entry["normalize"] is False and entry["env_kwargs"]["frame_skip"] == 10
+    assert [next(iter(w)) for w in entry["env_wrapper"]] == [WRAPPER_CALLABLE]
+    assert [next(iter(c)) for c in entry["callback"]] == [START_CALLBACK]
+    sb3 = set(inspect.signature(algo_class(algo).__init__).parameters)
+    assert set(entry) - ZOO <= sb3
+    assert isinstance(entry["n_timesteps"], int)
 
 
 @pytest.mark.parametrize("text, value", [
@@ -49,9 +76,12 @@ def test_absent_but_valid_keys_are_accepted():
     ("env.frame_skp=5", "unknown env"),
     ("env.scenario=payload", "--scenario"),
     ("wrapper.scale=3", "unknown wrapper"),
-    ("rlc.gain=3", "unknown rlc"),
+    ("rlc.gain=3", "unknown sac hyperparameter"),
+    ("start.zero=1", "unknown start"),
+    ("base.agent=Eval", "unknown base agent"),
+    ("base={agent: RepetitiveLearningController, kwargs: {gain: 1}}", "unknown RepetitiveLearningController keyword"),
     ("batch_size=12.5", "expects an int"),
-    ("zero_init=1", "expects a bool"),
+    ("start.zero_init=1", "expects a bool"),
     ("learning_rate", "key=value"),
     ("=3", "empty key"),
     ("n_envs=0", "n_envs"),
@@ -69,27 +99,49 @@ def test_ppo_keys_are_not_sac_keys():
         load_hyperparams("dqn", "nominal")
 
 
-def test_scenario_entry_merges_over_default(tmp_path):
-    f = tmp_path / "sac.yml"
-    f.write_text("default:\n  learning_rate: 1.0e-3\n  gamma: 0.9\n  wrapper: {reward_scale: 0.5, normalize_obs: true}\n"
-                 "payload+coulomb:\n  gamma: 0.99\n  wrapper: {reward_scale: 0.1}\n")
-    base = load_hyperparams("sac", "nominal", path=f)
-    assert base == {"learning_rate": 1e-3, "gamma": 0.9, "wrapper": {"reward_scale": 0.5, "normalize_obs": True}}
-    cfg = load_hyperparams("sac", "payload+coulomb", ["gamma=0.95"], path=f)
-    assert cfg["gamma"] == 0.95 and cfg["learning_rate"] == 1e-3
+def _write(path, data):
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_variant_merges_over_the_env_id_entry(tmp_path):
+    f = _write(tmp_path / "sac.yml", {
+        ENV_ID: {"learning_rate": 1e-3, "gamma": 0.9, "env_kwargs": {"frame_skip": 10, "scenario": "payload"},
+                 "env_wrapper": [{WRAPPER_CALLABLE: {"reward_scale": 0.5, "normalize_obs": True,
+                                                     "base": {"agent": "PDTypeILC", "kwargs": {"lead": 1}}}}]},
+        "hybrid": {"gamma": 0.99, "env_wrapper": [{WRAPPER_CALLABLE: {
+            "reward_scale": 0.1, "base": {"agent": "RepetitiveLearningController", "kwargs": {"kl": 5.0}}}}]}})
+    base = load_hyperparams("sac", path=f)
+    assert base == {"learning_rate": 1e-3, "gamma": 0.9, "env": {"frame_skip": 10}, "scenario": "payload",
+                    "wrapper": {"reward_scale": 0.5, "normalize_obs": True},
+                    "base": {"agent": "PDTypeILC", "kwargs": {"lead": 1}}}
+    cfg = load_hyperparams("sac", "nominal", ["gamma=0.95"], path=f, variant="hybrid")
+    assert cfg["gamma"] == 0.95 and cfg["learning_rate"] == 1e-3 and cfg["scenario"] == "nominal"
     assert cfg["wrapper"] == {"reward_scale": 0.1, "normalize_obs": True}
+    assert cfg["base"] == {"agent": "RepetitiveLearningController", "kwargs": {"kl": 5.0}}  # replaced, not merged
+    with pytest.raises(ConfigError, match="no variant 'nope'"):
+        load_hyperparams("sac", path=f, variant="nope")
 
 
 def test_malformed_files(tmp_path):
     f = tmp_path / "x.yml"
     f.write_text("nominal: {}\n")
-    with pytest.raises(ConfigError, match="default"):
+    with pytest.raises(ConfigError, match="dolc_gym/TwoLinkDOB-v0"):
         load_hyperparams("sac", "nominal", path=f)
     with pytest.raises(ConfigError, match="no hyperparameter file"):
         load_hyperparams("sac", "nominal", path=tmp_path / "missing.yml")
-    f.write_text("default:\n  foo: 1\n")
-    with pytest.raises(ConfigError, match="foo"):
-        load_hyperparams("sac", "nominal", path=f)
+    for entry, match in (({"foo": 1}, "foo"), ({"normalize": True}, "normalize must be false"),
+                         ({"env_wrapper": ["gym.wrappers.TimeAwareObservation"]}, "not supported"),
+                         ({"callback": ["rl_zoo3.callbacks.X"]}, "not supported"),
+                         ({"env_wrapper": [{WRAPPER_CALLABLE: {"base": {"agent": "Nope"}}}]}, "unknown base agent")):
+        _write(f, {ENV_ID: entry})
+        with pytest.raises(ConfigError, match=match):
+            load_hyperparams("sac", "nominal", path=f)
+
+
+def test_unknown_key_names_the_closest_valid_one():
+    with pytest.raises(ConfigError, match=r"\['learning_rat'\] \(did you mean 'learning_rate'\?\)"):
+        load_hyperparams("tqc", "nominal", ["learning_rat=3e-4"])
 
 
 def test_sb3_conversions():
@@ -113,24 +165,3 @@ def test_sb3_conversions():
 def test_parse_override_splits_path():
     assert parse_override("policy_kwargs.net_arch=[4, 4]") == (["policy_kwargs", "net_arch"], [4, 4])
     assert parse_override("a=b=c") == (["a"], "b=c")
-
-
-def test_base_rlc_sections_apply_only_to_the_hybrid(tmp_path):
-    f = tmp_path / "sac.yml"
-    f.write_text("default:\n  gamma: 0.9\n  wrapper: {reward_scale: 0.5}\n"
-                 "  base_rlc: {wrapper: {reward_scale: 0.2}, rlc: {kl: 10.0}}\n"
-                 "payload:\n  gamma: 0.8\n  base_rlc: {gamma: 0.7}\n")
-    assert load_hyperparams("sac", "payload", path=f) == {"gamma": 0.8, "wrapper": {"reward_scale": 0.5}}
-    assert load_hyperparams("sac", "payload", path=f, base="rlc") == {
-        "gamma": 0.7, "wrapper": {"reward_scale": 0.2}, "rlc": {"kl": 10.0}}
-    assert load_hyperparams("sac", "payload", ["gamma=0.5"], path=f, base="rlc")["gamma"] == 0.5
-    f.write_text("default:\n  base_rlc: {wrapper: {scale: 1.0}}\n")
-    with pytest.raises(ConfigError, match="unknown wrapper"):
-        load_hyperparams("sac", "nominal", path=f)  # checked even without --base rlc
-
-
-def test_shipped_hybrid_defaults():
-    cfg = load_hyperparams("sac", "nominal", base="rlc")
-    assert cfg["wrapper"]["residual_scale_nm"] == [10.0, 5.0]
-    assert cfg["rlc"] == {"memory_filter_hz": 20.0}
-    assert load_hyperparams("sac", "nominal")["rlc"] == {}

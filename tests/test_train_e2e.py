@@ -16,7 +16,8 @@ import yaml
 import dolc_gym
 from baselines import CheckpointError, RepetitiveLearningController, ZeroFeedforward, run_trials
 from baselines.runner import flatten_metrics
-from train.agents import FrozenLearner, ResidualPolicyAgent, last_policy_layer
+from train.agents import FrozenLearner, ResidualPolicyAgent
+from train.warmup import last_policy_layer
 from train.config import load_hyperparams
 from train.evaluate import compare_baselines, evaluate
 from train.residual import TrainArgs, make_model, make_training_env, parse_args, train_run
@@ -29,6 +30,10 @@ TINY = {
     "td3": ["policy_kwargs.net_arch=[16,16]", "learning_starts=50", "batch_size=32", "gradient_steps=1",
             "buffer_size=2000"],
     "ppo": ["policy_kwargs.net_arch=[16,16]", "n_steps=200", "batch_size=50", "n_epochs=2"],
+    "tqc": ["policy_kwargs.net_arch=[16,16]", "learning_starts=50", "batch_size=32", "gradient_steps=1",
+            "buffer_size=2000", "policy_kwargs.n_quantiles=5"],
+    "crossq": ["policy_kwargs.net_arch={pi: [16, 16], qf: [16, 16]}", "learning_starts=50", "batch_size=32",
+               "gradient_steps=1", "buffer_size=2000"],
 }
 RUN_TRIALS_COLUMNS = ["trial", "cartesian_rms_m", "cartesian_mean_m", "cartesian_max_m", "joint_rms_rad_1",
                       "joint_rms_rad_2", "torque_rms_nm_1", "torque_rms_nm_2", "torque_saturated_steps",
@@ -60,19 +65,19 @@ def sac_run(tmp_path_factory):
     return train_run(tiny_args("sac", tmp_path_factory.mktemp("runs"), seed=3))
 
 
-@pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
+@pytest.mark.parametrize("algo", ["sac", "td3", "ppo", "tqc", "crossq"])
 def test_tiny_run_writes_every_artifact(algo, tmp_path):
     res = train_run(tiny_args(algo, tmp_path, seed=1, eval_trials=2))
     d = res.run_dir
     assert d.parent == tmp_path and d.name.startswith(f"nominal__{algo}__feedback__1__")
-    for name in ("config.yaml", "versions.json", "policy.pt", "agent.json", "train_metrics.csv", "summary.json",
-                 "eval_metrics.csv", "eval_summary.json"):
+    for name in ("config.yaml", "versions.json", "policy.pt", "agent.json", "base.npz", "train_metrics.csv",
+                 "summary.json", "eval_metrics.csv", "eval_summary.json"):
         assert (d / name).is_file(), name
     assert not (d / "model.zip").exists()  # nothing in a run directory needs pickle
     cfg = yaml.safe_load((d / "config.yaml").read_text())
     assert cfg["seed"] == 1 and cfg["eval_seed"] == 10_001 and cfg["trials"] == 2
     assert cfg["steps_per_trial"] == 200 and cfg["control_dt_s"] == pytest.approx(0.01)
-    assert cfg["hyperparams"]["policy_kwargs"]["net_arch"] == [16, 16]
+    assert cfg["hyperparams"]["policy_kwargs"]["net_arch"] in ([16, 16], {"pi": [16, 16], "qf": [16, 16]})
     v = json.loads((d / "versions.json").read_text())
     assert {"python", "numpy", "torch", "stable_baselines3", "gymnasium", "dolc_gym", "git"} <= set(v)
     assert v["torch_threads"] == 1
@@ -84,7 +89,11 @@ def test_tiny_run_writes_every_artifact(algo, tmp_path):
     ev = read_csv(d / "eval_metrics.csv")
     assert list(ev[0]) == RUN_TRIALS_COLUMNS and len(ev) == 2
     s = json.loads((d / "summary.json").read_text())
-    assert s["trials"] == 2 and len(s["cartesian_rms_mm"]) == 2
+    assert s["trials"] == 2 and len(s["cartesian_rms_mm"]) == 2 and len(s["greedy_cartesian_rms_mm"]) == 2
+    assert cfg["base"] == {"agent": "ZeroFeedforward", "kwargs": {}}
+    assert json.loads((d / "agent.json").read_text())["base"] == {"agent": "ZeroFeedforward", "kwargs": {},
+                                                                    "file": "base.npz"}
+    assert ResidualPolicyAgent.load(d).name == f"{algo}_residual_feedback"
 
 
 def test_load_and_evaluate_reproduce_the_saved_policy_exactly(sac_run):
@@ -121,16 +130,16 @@ def test_same_seed_same_run(sac_run, tmp_path):
            [{k: v for k, v in r.items() if k not in drop} for r in b]
 
 
-def untrained(algo, base, tmp_path, seed=0):
-    args = tiny_args(algo, tmp_path, base=base, seed=seed)
-    cfg = load_hyperparams(algo, "nominal", args.override, base=base)
+def untrained(algo, variant, tmp_path, seed=0):
+    args = tiny_args(algo, tmp_path, variant=variant, seed=seed)
+    cfg = load_hyperparams(algo, "nominal", args.override, variant=variant)
     return make_model(args, cfg, make_training_env(args, cfg)), cfg
 
 
-@pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
+@pytest.mark.parametrize("algo", ["sac", "td3", "ppo", "tqc", "crossq"])
 def test_zero_init_policy_is_exactly_the_feedback_base(algo, tmp_path):
     """Deterministic zero-initialised policy, first trial: metrics identical to zero feed-forward."""
-    model, cfg = untrained(algo, "feedback", tmp_path)
+    model, cfg = untrained(algo, None, tmp_path)
     layer = last_policy_layer(model)
     assert not layer.weight.any() and not layer.bias.any()
     env_kw = {**cfg["env"], "scenario": "nominal"}
@@ -141,19 +150,20 @@ def test_zero_init_policy_is_exactly_the_feedback_base(algo, tmp_path):
 
 @pytest.mark.parametrize("algo", ["sac", "ppo"])
 def test_zero_init_hybrid_is_exactly_the_learning_controller(algo, tmp_path):
-    """base='rlc': trials 1 and 2 identical to the repetitive learning controller alone."""
-    model, cfg = untrained(algo, "rlc", tmp_path)
+    """The hybrid variant: trials 1 and 2 identical to its learning controller alone."""
+    model, cfg = untrained(algo, "hybrid", tmp_path)
     env_kw = {**cfg["env"], "scenario": "nominal"}
-    agent = ResidualPolicyAgent(model, "rlc", base_agent=RepetitiveLearningController(), freeze_base=False)
+    kw = cfg["base"]["kwargs"]
+    agent = ResidualPolicyAgent(model, RepetitiveLearningController(**kw), freeze_base=False)
     got = run_trials(gym.make(dolc_gym.ENV_ID, **env_kw), agent, 2, seed=0)
-    ref = run_trials(gym.make(dolc_gym.ENV_ID, **env_kw), RepetitiveLearningController(), 2, seed=0)
+    ref = run_trials(gym.make(dolc_gym.ENV_ID, **env_kw), RepetitiveLearningController(**kw), 2, seed=0)
     assert flat(got.metrics) == flat(ref.metrics)
 
 
 def test_zero_init_wrapper_path_matches_base(tmp_path):
     """Through the training wrapper too: deterministic zero-init actions give the base's first trial."""
-    model, cfg = untrained("td3", "feedback", tmp_path)
-    env = make_residual_env({**cfg["env"], "scenario": "nominal"}, **cfg["wrapper"])
+    model, cfg = untrained("td3", None, tmp_path)
+    env = make_residual_env({**cfg["env"], "scenario": "nominal"}, base=cfg["base"], **cfg["wrapper"])
     obs, _ = env.reset(seed=0)
     while True:
         obs, _, te, tr, info = env.step(model.predict(obs, deterministic=True)[0])
@@ -165,10 +175,11 @@ def test_zero_init_wrapper_path_matches_base(tmp_path):
 
 
 def test_hybrid_run_saves_the_learning_controller_and_freezes_it(tmp_path):
-    res = train_run(tiny_args("sac", tmp_path, base="rlc", trials=2, seed=0))
+    res = train_run(tiny_args("sac", tmp_path, variant="hybrid", trials=2, seed=0))
     d = res.run_dir
-    assert (d / "base_rlc.npz").is_file()
-    rlc = RepetitiveLearningController.load(d / "base_rlc.npz")
+    assert d.name.startswith("nominal__sac__rlc__0__")
+    rlc = RepetitiveLearningController.load(d / "base.npz")
+    assert rlc.memory_filter_hz == 20.0
     assert rlc.trials_seen == 2 and rlc.memory.shape == (200, 2)
     log = evaluate(d, 3)  # nominal: identical trials; frozen base -> identical metrics
     rms = log.column("cartesian_rms_m")
@@ -218,10 +229,11 @@ def test_vec_env_seeding_gives_the_single_env_trials(tmp_path):
 
 def test_rlc_base_refuses_parallel_envs(tmp_path):
     with pytest.raises(ValueError, match="n_envs=1"):
-        train_run(tiny_args("ppo", tmp_path, base="rlc", override=["n_envs=2"]))
+        train_run(tiny_args("ppo", tmp_path, variant="hybrid", override=["n_envs=2"]))
 
 
-@pytest.mark.parametrize("kw, match", [({"algo": "dqn"}, "algo"), ({"base": "pid"}, "base"), ({"trials": 0}, "trials"),
+@pytest.mark.parametrize("kw, match", [({"algo": "dqn"}, "algo"), ({"scenario": "payload+bogus"}, "bogus"),
+                                       ({"variant": "nope"}, "no variant"), ({"trials": 0}, "trials"),
                                        ({"eval_trials": -1}, "eval_trials"), ({"torch_threads": 0}, "torch_threads")])
 def test_train_args_validate(kw, match, tmp_path):
     args = TrainArgs(**{"runs_dir": str(tmp_path), **kw})
@@ -231,17 +243,15 @@ def test_train_args_validate(kw, match, tmp_path):
 
 
 def test_cli_parsing():
-    a = parse_args(["--algo", "ppo", "--scenario", "payload", "--base", "rlc", "--trials", "7", "--seed", "4",
+    a = parse_args(["--algo", "ppo", "--scenario", "payload", "--variant", "hybrid", "--trials", "7", "--seed", "4",
                     "--override", "gamma=0.9", "n_epochs=3", "--no-progress"])
-    assert (a.algo, a.scenario, a.base, a.trials, a.seed, a.progress) == ("ppo", "payload", "rlc", 7, 4, False)
+    assert (a.algo, a.scenario, a.variant, a.trials, a.seed, a.progress) == ("ppo", "payload", "hybrid", 7, 4, False)
     assert a.override == ["gamma=0.9", "n_epochs=3"]
 
 
 def test_adapter_validates_and_load_errors(sac_run, tmp_path):
-    with pytest.raises(ValueError, match="base_agent"):
+    with pytest.raises(ValueError, match="base must be a baselines Agent"):
         ResidualPolicyAgent(sac_run.model, "rlc")
-    with pytest.raises(ValueError, match="unknown base"):
-        ResidualPolicyAgent(sac_run.model, "pid")
     with pytest.raises(CheckpointError, match="agent.json"):
         ResidualPolicyAgent.load(tmp_path)
 

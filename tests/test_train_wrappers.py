@@ -80,7 +80,11 @@ def test_residual_torque_function():
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"base": "pid"}, "unknown base"),
+    ({"base": "pid"}, "unknown base agent"),
+    ({"base": {"agent": "os.system"}}, "unknown base agent"),
+    ({"base": {"agent": "RepetitiveLearningController", "kwargs": {"kl_gain": 5.0}}}, "unknown .* keyword"),
+    ({"base": {"agent": "RepetitiveLearningController", "kwargs": {"kl": -5.0}}}, "kl"),
+    ({"base": {"agent": "ZeroFeedforward", "settings": {}}}, "unknown base key"),
     ({"residual_scale_nm": 0.0}, "residual_scale_nm"),
     ({"residual_scale_nm": -1.0}, "residual_scale_nm"),
     ({"residual_scale_nm": (1.0, np.nan)}, "residual_scale_nm"),
@@ -91,9 +95,8 @@ def test_residual_torque_function():
     ({"reward_scale": float("inf")}, "reward_scale"),
     ({"include_reference": "no"}, "include_reference"),
     ({"normalize_obs": 1}, "normalize_obs"),
-    ({"base": "feedback", "rlc_kwargs": {"kl": 5.0}}, "only used with base='rlc'"),
-    ({"base": "rlc", "base_agent": ZeroFeedforward()}, "RepetitiveLearningController"),
-    ({"base": "rlc", "rlc_kwargs": {"kl": 1.0}, "base_agent": RepetitiveLearningController()}, "either"),
+    ({"base_learning": "sometimes"}, "base_learning"),
+    ({"residual_penalty": -1.0}, "residual_penalty"),
 ])
 def test_wrapper_validates_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -115,7 +118,21 @@ def test_make_residual_env_rejects_bad_frame_skip(fs):
 
 def test_bad_rlc_settings_raise():
     with pytest.raises(ValueError, match="kl"):
-        make_residual_env({"frame_skip": FS}, base="rlc", rlc_kwargs={"kl": -1.0})
+        make_residual_env({"frame_skip": FS}, base={"agent": "RepetitiveLearningController", "kwargs": {"kl": -1.0}})
+
+
+def test_make_residual_env_defaults_to_frame_skip_10():
+    """One frame_skip default everywhere: make_residual_env, the YAML files, the native adapter (10)."""
+    from train.config import ALGOS, load_hyperparams
+    from train.native_vec import NativeResidualVecEnv
+    from train.wrappers import DEFAULT_FRAME_SKIP
+
+    assert DEFAULT_FRAME_SKIP == 10
+    assert make_residual_env().unwrapped.frame_skip == 10
+    assert all(load_hyperparams(a)["env"]["frame_skip"] == 10 for a in ALGOS)
+    venv = NativeResidualVecEnv(2)
+    assert venv.venv.steps_per_trial == 200  # 2 s at 10 ms
+    venv.close()
 
 
 @pytest.mark.parametrize("include_reference, normalize", [(True, True), (False, True), (False, False)])
@@ -150,7 +167,7 @@ def test_zero_residual_over_feedback_is_zero_feedforward():
 
 def test_rlc_base_keeps_learning_across_episodes():
     """Zero residual over base='rlc' for 3 trials == the learning controller's run, exactly."""
-    env = ResidualWrapper(base_env(), base="rlc", rlc_kwargs={"kl": 20.0})
+    env = ResidualWrapper(base_env(), base={"agent": "RepetitiveLearningController", "kwargs": {"kl": 20.0}})
     got = [play(env, lambda i: np.zeros(2), seed=0 if k == 0 else None)[-1]["trial_metrics"] for k in range(3)]
     ref = run_trials(base_env(), RepetitiveLearningController(kl=20.0), 3, seed=0)
     assert flat(got) == flat(ref.metrics)
@@ -159,7 +176,7 @@ def test_rlc_base_keeps_learning_across_episodes():
 
 
 def test_rlc_base_logs_base_and_applied_torque():
-    env = ResidualWrapper(base_env(), base="rlc", residual_scale_nm=10.0)
+    env = ResidualWrapper(base_env(), base=RepetitiveLearningController(), residual_scale_nm=10.0)
     infos = play(env, lambda i: np.array([0.1, -0.1]), seed=0)
     for info in infos[:5]:
         np.testing.assert_array_equal(info["tau_applied"], info["tau_base"] + info["tau_residual"])

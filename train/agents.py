@@ -1,4 +1,4 @@
-"""Trained SB3 residual policies (and the hybrid over the learning controller) as baselines agents.
+"""Trained SB3 residual policies over any base controller (the hybrids too) as baselines agents.
 
 :class:`ResidualPolicyAgent` implements the :class:`baselines.agent.Agent` protocol, so
 :func:`baselines.runner.run_trials` and the benchmark run it beside every other controller on the
@@ -19,8 +19,9 @@ Run-directory files (nothing in them is un-pickled when loading):
   policy class (from an allow-list, :data:`POLICY_CLASSES`), its constructor keywords (``net_arch``,
   ``activation_fn`` by name from an allow-list, ...), the observation and action spaces (shapes,
   bounds, dtype), the SHA-256 of ``policy.pt``, the residual settings and the control timing;
-* ``base_rlc.npz`` (hybrid): the learning controller's memory, a pickle-free
-  :meth:`baselines.agent.Agent.save` checkpoint.
+* ``base.npz``: the base controller (its class and settings, and its learnt memory), a pickle-free
+  :meth:`baselines.agent.Agent.save` checkpoint, read back by :meth:`Agent.load` of the class
+  ``agent.json`` names (allow-list :data:`train.bases.BASE_AGENTS`).
 
 :meth:`ResidualPolicyAgent.load` cross-checks these files with each other and with the run's
 ``config.yaml`` and raises :class:`baselines.agent.CheckpointError` naming the field that disagrees.
@@ -49,8 +50,10 @@ import yaml
 from baselines.agent import Agent, CheckpointError
 from baselines.rlc import RepetitiveLearningController
 
+from .bases import BaseSpecError, base_label, base_spec, load_base, normalize_spec, save_base
 from .config import ALGOS, algo_class
-from .wrappers import BASES, DEFAULT_RESIDUAL_SCALE_NM, observation_layout, policy_observation, residual_torque, scale_pair
+from .warmup import last_policy_layer, zero_init_last_layer
+from .wrappers import DEFAULT_RESIDUAL_SCALE_NM, observation_layout, policy_observation, residual_torque, scale_pair
 
 __all__ = ["FrozenLearner", "ResidualPolicyAgent", "UnsafeCheckpointError", "zero_init_last_layer",
            "last_policy_layer", "POLICY_CLASSES"]
@@ -59,13 +62,22 @@ __all__ = ["FrozenLearner", "ResidualPolicyAgent", "UnsafeCheckpointError", "zer
 MODEL_FILE = "model.zip"
 #: The policy's ``state_dict``, tensors only (``torch.load(..., weights_only=True)``).
 POLICY_FILE = "policy.pt"
-BASE_FILE = "base_rlc.npz"
+#: The base controller's checkpoint (:meth:`baselines.agent.Agent.save` of its class).
+BASE_FILE = "base.npz"
+#: The hybrid's base checkpoint in run directories of earlier versions (``base: "rlc"``).
+LEGACY_BASE_FILE = "base_rlc.npz"
+#: ``base`` strings of earlier versions' ``agent.json`` and the spec each stands for.
+LEGACY_BASES = {"feedback": {"agent": "ZeroFeedforward", "kwargs": {}},
+                "rlc": {"agent": "RepetitiveLearningController", "kwargs": None}}
 AGENT_FILE = "agent.json"
 CONFIG_FILE = "config.yaml"
-#: ``format_version`` of ``agent.json`` with a ``policy`` description (earlier files have none).
-AGENT_FORMAT_VERSION = 2
+#: ``format_version`` of ``agent.json`` with a ``policy`` description (earlier files have none);
+#: version 3 describes the base as ``{"agent", "kwargs", "file"}`` (version 2: ``"feedback"``/``"rlc"``).
+AGENT_FORMAT_VERSION = 3
+READABLE_FORMAT_VERSIONS = (2, 3)
 #: Policy classes that may be rebuilt from ``agent.json``, per algorithm (``type(policy).__name__``).
-POLICY_CLASSES = {"sac": ("SACPolicy",), "td3": ("TD3Policy",), "ppo": ("ActorCriticPolicy",)}
+POLICY_CLASSES = {"sac": ("SACPolicy",), "td3": ("TD3Policy",), "ppo": ("ActorCriticPolicy",),
+                  "tqc": ("TQCPolicy",), "crossq": ("CrossQPolicy",)}
 #: Policy keywords whose value is a class, written by name; the names that may be read back.
 CLASS_KWARGS = {
     "activation_fn": ("ReLU", "Tanh", "ELU", "LeakyReLU", "GELU", "SiLU"),
@@ -85,6 +97,11 @@ def _policy_class(algo: str, name: str) -> type:
     from stable_baselines3.sac.policies import SACPolicy
     from stable_baselines3.td3.policies import TD3Policy
 
+    if algo in ("tqc", "crossq"):
+        from sb3_contrib.crossq.policies import CrossQPolicy
+        from sb3_contrib.tqc.policies import TQCPolicy
+
+        return {("tqc", "TQCPolicy"): TQCPolicy, ("crossq", "CrossQPolicy"): CrossQPolicy}[(algo, name)]
     return {("sac", "SACPolicy"): SACPolicy, ("td3", "TD3Policy"): TD3Policy,
             ("ppo", "ActorCriticPolicy"): ActorCriticPolicy}[(algo, name)]
 
@@ -140,31 +157,6 @@ def _write_atomic(path: Path, write) -> None:
     os.replace(tmp, path)
 
 
-def last_policy_layer(model) -> nn.Linear:
-    """The linear layer producing the policy's action mean: SAC/TD3 ``actor.mu``, PPO ``action_net``."""
-    policy = model.policy
-    module = policy.action_net if hasattr(policy, "action_net") else policy.actor.mu
-    linears = [m for m in module.modules() if isinstance(m, nn.Linear)]
-    if not linears:
-        raise ValueError(f"no linear output layer found in {type(policy).__name__}")
-    return linears[-1]
-
-
-def zero_init_last_layer(model) -> None:
-    """Zero the weights and bias of the action-mean layer, so the deterministic action is 0.
-
-    Then ``tanh(0) = 0`` (SAC, TD3) and the Gaussian mean is 0 (PPO): the residual is exactly zero
-    and the policy is exactly the base controller. TD3's target actor is synchronised. Exploration
-    (SAC's sampled actions, TD3's action noise, PPO's Gaussian, and the uniform actions of the
-    ``learning_starts`` warm-up) still perturbs the trials *during* training.
-    """
-    layer = last_policy_layer(model)
-    nn.init.zeros_(layer.weight)
-    nn.init.zeros_(layer.bias)
-    if getattr(model, "actor_target", None) is not None:
-        model.actor_target.load_state_dict(model.actor.state_dict())
-
-
 class FrozenLearner(Agent):
     """A learning agent restored to a fixed state at the start of every trial.
 
@@ -203,16 +195,16 @@ class ResidualPolicyAgent(Agent):
     """A frozen SB3 residual policy over a base controller, as a :class:`baselines.agent.Agent`.
 
     Args:
-        model: a trained SB3 model (SAC, TD3 or PPO), or its policy (``model.policy``, e.g. rebuilt
-            by :meth:`load`), whose observation is :func:`train.wrappers.policy_observation` of the
-            env observation.
-        base: ``"feedback"`` or ``"rlc"``.
+        model: a trained SB3 model (SAC, TD3, PPO, TQC or CrossQ), or its policy (``model.policy``,
+            e.g. rebuilt by :meth:`load`), whose observation is :func:`train.wrappers.policy_observation`
+            of the env observation.
+        base: the base controller, an agent of :data:`train.bases.BASE_AGENTS` (``None``:
+            :class:`baselines.simple.ZeroFeedforward`, feedback + DOB only).
         residual_scale_nm: N m per unit action, ``(2,)``; must match training.
         include_reference, normalize_obs: the observation settings of training.
-        base_agent: the base repetitive learning controller (``base="rlc"``).
         freeze_base: restore the base controller's state at every trial start (see
-            :class:`FrozenLearner`); ``False`` lets it keep learning across trials.
-        algo: ``"sac"``, ``"td3"`` or ``"ppo"``; needed only if ``model`` is a policy of a class
+            :class:`FrozenLearner`); ``False`` lets a learning base keep learning across trials.
+        algo: one of :data:`train.config.ALGOS`; needed only if ``model`` is a policy of a class
             outside :data:`POLICY_CLASSES` (otherwise inferred).
         env_timing: the training env's ``{"frame_skip", "sim_dt_s", "control_dt_s",
             "steps_per_trial"}``; if given, a trial at another control step is refused.
@@ -220,24 +212,32 @@ class ResidualPolicyAgent(Agent):
     Attributes:
         policy: the SB3 policy that acts (``model.policy``).
         model: the SB3 model if one was given (``None`` for a policy rebuilt from its weights).
+        base_agent: the base (wrapped in a :class:`FrozenLearner` when frozen).
+        base: the base's short name (``feedback``, ``rlc``, ``pd_ilc``, ...).
         clipped_steps: agent steps whose policy output was outside [-1, 1] (never for SB3's
             ``predict``, which squashes or clips; counted for safety).
     """
 
     name = "rl_residual"
 
-    def __init__(self, model, base: str = "feedback", residual_scale_nm: Any = DEFAULT_RESIDUAL_SCALE_NM,
-                 include_reference: bool = True, normalize_obs: bool = True,
-                 base_agent: RepetitiveLearningController | None = None, freeze_base: bool = True, *,
+    def __init__(self, model, base: Agent | None = None, residual_scale_nm: Any = DEFAULT_RESIDUAL_SCALE_NM,
+                 include_reference: bool = True, normalize_obs: bool = True, freeze_base: bool = True, *,
                  algo: str | None = None, env_timing: dict[str, Any] | None = None) -> None:
         from stable_baselines3.common.base_class import BaseAlgorithm
         from stable_baselines3.common.policies import BasePolicy
 
+        from baselines.simple import ZeroFeedforward
+
         super().__init__()
-        if base not in BASES:
-            raise ValueError(f"unknown base {base!r}; valid: {list(BASES)}")
-        if (base == "rlc") != (base_agent is not None):
-            raise ValueError("base='rlc' needs a base_agent, base='feedback' takes none")
+        if base is None:
+            base = ZeroFeedforward()
+        if not isinstance(base, Agent):
+            raise ValueError(f"base must be a baselines Agent (train.bases.make_base builds one from a spec), "
+                             f"got {base!r}")
+        try:
+            base_spec(base)
+        except BaseSpecError as exc:
+            raise ValueError(str(exc)) from None
         if isinstance(model, BaseAlgorithm):
             self.model, self.policy, own = model, model.policy, type(model).__name__.lower()
         elif isinstance(model, BasePolicy):
@@ -250,17 +250,20 @@ class ResidualPolicyAgent(Agent):
         if algo is not None and algo != own:
             raise ValueError(f"algo {algo!r} does not match the {type(model).__name__} given")
         self.algo = own
-        self.base = base
+        self.base = base_label(base)
         self.residual_scale_nm = scale_pair(residual_scale_nm, "residual_scale_nm")
         self.include_reference = bool(include_reference)
         self.normalize_obs = bool(normalize_obs)
         self.freeze_base = bool(freeze_base)
         self.env_timing = None if env_timing is None else _checked_timing(env_timing, "env_timing")
-        self.base_agent: Agent | None = None
-        if base_agent is not None:
-            self.base_agent = FrozenLearner(base_agent) if freeze_base else base_agent
-        self.name = f"{self.algo}_residual_{base}"
+        self.base_agent: Agent = FrozenLearner(base) if freeze_base else base
+        self.name = f"{self.algo}_residual_{self.base}"
         self.clipped_steps = 0
+
+    @property
+    def base_controller(self) -> Agent:
+        """The base agent itself (inside the :class:`FrozenLearner` when frozen)."""
+        return self.base_agent.agent if isinstance(self.base_agent, FrozenLearner) else self.base_agent
 
     def begin_trial(self, info: dict[str, Any]) -> None:
         """Start a trial (and the base controller's).
@@ -274,8 +277,7 @@ class ResidualPolicyAgent(Agent):
             raise CheckpointError(f"{self.name} was trained at a control step of {t['control_dt_s']:g} s "
                                   f"(frame_skip {t['frame_skip']}), the env steps {self.timing.control_dt_s:g} s; "
                                   f"make the env with frame_skip={t['frame_skip']}")
-        if self.base_agent is not None:
-            self.base_agent.begin_trial(info)
+        self.base_agent.begin_trial(info)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         """``tau_base + residual_scale_nm * clip(pi(obs))`` (N m, ``(2,)``), ``pi`` deterministic."""
@@ -284,18 +286,17 @@ class ResidualPolicyAgent(Agent):
                                    deterministic=True)
         tau_res, _, clipped = residual_torque(a, self.residual_scale_nm)
         self.clipped_steps += int(clipped.any())
-        tau_base = self.base_agent.act(obs, info) if self.base_agent is not None else np.zeros(2)
-        return tau_base + tau_res
+        return self.base_agent.act(obs, info) + tau_res
 
     def end_trial(self, obs: np.ndarray, info: dict[str, Any]) -> None:
-        """Close the trial (the base controller updates its memory unless frozen)."""
+        """Close the trial (a learning base updates its memory unless frozen)."""
         super().end_trial(obs, info)
-        if self.base_agent is not None:
-            self.base_agent.end_trial(obs, info)
+        self.base_agent.end_trial(obs, info)
+        self.memory_restored = self.base_agent.memory_restored
 
     def config(self) -> dict[str, Any]:
         """The adapter settings written to ``agent.json`` (the weights and base live in their own files)."""
-        return {"algo": self.algo, "base": self.base,
+        return {"algo": self.algo, "base": {**base_spec(self.base_controller), "file": BASE_FILE},
                 "residual_scale_nm": self.residual_scale_nm.tolist(), "include_reference": self.include_reference,
                 "normalize_obs": self.normalize_obs}
 
@@ -325,7 +326,7 @@ class ResidualPolicyAgent(Agent):
 
     # -- files: a run directory ----------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> Path:
-        """Write ``policy.pt``, ``agent.json`` and (hybrid) ``base_rlc.npz`` into directory ``path``.
+        """Write ``policy.pt``, ``agent.json`` and ``base.npz`` (the base's Agent checkpoint) into directory ``path``.
 
         No pickle: ``policy.pt`` holds tensors only, ``agent.json`` the description the policy is
         rebuilt from. An SB3 ``model.zip`` already in ``path`` is left alone (and never read by
@@ -337,12 +338,11 @@ class ResidualPolicyAgent(Agent):
         weights = {k: v.detach().to("cpu").clone() for k, v in self.policy.state_dict().items()}
         _write_atomic(path / POLICY_FILE, lambda p: torch.save(weights, p))
         description["sha256"] = _sha256(path / POLICY_FILE)
-        if self.base_agent is not None:
-            inner = self.base_agent.agent if isinstance(self.base_agent, FrozenLearner) else self.base_agent
-            if isinstance(self.base_agent, FrozenLearner):  # save the frozen state, not the last trial's
-                inner = copy.deepcopy(inner)
-                inner.load_state_dict(copy.deepcopy(self.base_agent._state))
-            inner.save(path / BASE_FILE)
+        inner = self.base_controller
+        if isinstance(self.base_agent, FrozenLearner):  # save the frozen state, not the last trial's
+            inner = copy.deepcopy(inner)
+            inner.load_state_dict(copy.deepcopy(self.base_agent._state))
+        save_base(inner, path / BASE_FILE)
         doc = {"format_version": AGENT_FORMAT_VERSION, **self.config(),
                "obs_scale": observation_layout(self.include_reference, self.normalize_obs)[1].tolist(),
                "env_timing": self.env_timing, "policy": description}
@@ -350,20 +350,26 @@ class ResidualPolicyAgent(Agent):
         return path
 
     @classmethod
-    def load(cls, path: str | os.PathLike, freeze_base: bool = True, trust_pickle: bool = False) -> "ResidualPolicyAgent":
+    def load(cls, path: str | os.PathLike, freeze_base: bool = True, trust_pickle: bool = False,
+             env: Any = None) -> "ResidualPolicyAgent":
         """Rebuild from a run directory written by :func:`train.residual.train` or :meth:`save`.
 
         The policy is rebuilt from ``agent.json`` and its weights read from ``policy.pt`` with
         ``torch.load(weights_only=True)``: nothing is un-pickled. ``agent.json`` is checked against
-        ``policy.pt`` (hash, tensor names and shapes), ``base_rlc.npz`` and the run's ``config.yaml``
-        (algo, base, residual and observation settings, frame_skip and control step).
+        ``policy.pt`` (hash, tensor names and shapes), the base's checkpoint ``base.npz`` (read with
+        :meth:`baselines.agent.Agent.load` of the class ``agent.json`` names, from the allow-list
+        :data:`train.bases.BASE_AGENTS`) and the run's ``config.yaml`` (algo, base, residual and
+        observation settings, frame_skip and control step). Earlier versions' ``base: "feedback"`` /
+        ``"rlc"`` (with ``base_rlc.npz``) are read too.
 
         Args:
             path: the run directory.
-            freeze_base: ``base="rlc"``: restore the learning controller at every trial start.
+            freeze_base: restore a learning base at every trial start.
             trust_pickle: allow a directory of an earlier version that holds the policy only in
                 SB3's ``model.zip``, which SB3 un-pickles: **this runs code from the file**; pass it
                 only for files you trust. Ignored when the directory has a ``policy.pt`` description.
+            env: the env the agent will act in; needed only by env-bound bases (the oracle, the
+                nominal feed-forward: :data:`train.bases.ENV_BOUND`).
 
         Raises:
             UnsafeCheckpointError: only a ``model.zip`` and ``trust_pickle`` is false.
@@ -387,16 +393,16 @@ class ResidualPolicyAgent(Agent):
                 raise CheckpointError(f"{path}: no {POLICY_FILE} description in {AGENT_FILE} and no {MODEL_FILE}") from None
             policy, timing = model, _timing_from_run_config(run_cfg)
         else:
-            if cfg.get("format_version") != AGENT_FORMAT_VERSION:
+            if cfg.get("format_version") not in READABLE_FORMAT_VERSIONS:
                 raise CheckpointError(f"{path / AGENT_FILE}: format_version {cfg.get('format_version')!r}, "
-                                      f"expected {AGENT_FORMAT_VERSION}")
+                                      f"expected one of {list(READABLE_FORMAT_VERSIONS)}")
             policy = _rebuild_policy(path, cfg)
             timing = cfg.get("env_timing")
             if timing is not None:
                 timing = _checked_timing(timing, f"{path / AGENT_FILE} env_timing")
         where = path / AGENT_FILE
         algo = _field(cfg, "algo", str, where, choices=ALGOS)
-        base = _field(cfg, "base", str, where, choices=BASES)
+        base_entry, base_file = _base_entry(cfg, where)
         include_reference = _field(cfg, "include_reference", bool, where)
         normalize_obs = _field(cfg, "normalize_obs", bool, where)
         try:
@@ -412,22 +418,62 @@ class ResidualPolicyAgent(Agent):
             if cfg.get("obs_scale") != want:
                 raise CheckpointError(f"{where}: normalize_obs={normalize_obs} (include_reference={include_reference}) "
                                       f"means obs_scale {want}, but the file's obs_scale is {cfg.get('obs_scale')!r}")
-        _check_run_config(path, run_cfg, algo=algo, base=base, include_reference=include_reference,
+        _check_run_config(path, run_cfg, algo=algo, base=base_entry, include_reference=include_reference,
                           normalize_obs=normalize_obs, residual_scale_nm=scale, timing=timing)
-        base_agent = None
-        if base == "rlc":
-            if not (path / BASE_FILE).exists():
-                raise CheckpointError(f"{path}: base='rlc' but no {BASE_FILE}")
-            base_agent = RepetitiveLearningController.load(path / BASE_FILE)
-            rows = None if base_agent.memory is None else base_agent.memory.shape[-2]
-            if timing is not None and rows is not None and rows != timing["steps_per_trial"]:
-                raise CheckpointError(f"{path}: {BASE_FILE} holds a memory of {rows} steps, {AGENT_FILE} "
-                                      f"env_timing.steps_per_trial is {timing['steps_per_trial']}")
-        return cls(policy, base, scale, include_reference, normalize_obs, base_agent=base_agent,
-                   freeze_base=freeze_base, algo=algo, env_timing=timing)
+        base_agent = _load_base(path, base_entry, base_file, env)
+        mem = getattr(base_agent, "memory", None)
+        rows = mem.shape[-2] if isinstance(mem, np.ndarray) and mem.ndim >= 2 else None
+        if timing is not None and rows is not None and rows != timing["steps_per_trial"]:
+            raise CheckpointError(f"{path}: {base_file} holds a memory of {rows} steps, {AGENT_FILE} "
+                                  f"env_timing.steps_per_trial is {timing['steps_per_trial']}")
+        return cls(policy, base_agent, scale, include_reference, normalize_obs, freeze_base=freeze_base, algo=algo,
+                   env_timing=timing)
 
 
 # -- loading helpers ------------------------------------------------------------------------------
+def _base_entry(cfg: dict[str, Any], where: Any) -> tuple[dict[str, Any], str]:
+    """``(base spec, checkpoint file name)`` of ``agent.json`` (a legacy ``"feedback"``/``"rlc"`` string too).
+
+    A legacy ``"rlc"`` has ``kwargs`` ``None``: its settings are the checkpoint's own."""
+    value = cfg.get("base")
+    if isinstance(value, str):
+        if value not in LEGACY_BASES:
+            raise CheckpointError(f"{where}: field 'base' is {value!r}; valid: a base spec "
+                                  f"{{agent, kwargs, file}} or {list(LEGACY_BASES)}")
+        return copy.deepcopy(LEGACY_BASES[value]), (LEGACY_BASE_FILE if value == "rlc" else "")
+    if not isinstance(value, dict):
+        raise CheckpointError(f"{where}: field 'base' must be a base spec {{agent, kwargs, file}}, got {value!r}")
+    file = value.get("file")
+    if file != BASE_FILE:
+        raise CheckpointError(f"{where}: base.file must be {BASE_FILE!r}, got {file!r}")
+    try:
+        spec = normalize_spec({k: v for k, v in value.items() if k != "file"})
+    except BaseSpecError as exc:
+        raise CheckpointError(f"{where}: base: {exc}") from None
+    return spec, file
+
+
+def _load_base(path: Path, spec: dict[str, Any], file: str, env: Any) -> Agent:
+    """The base agent of a run directory, through the Agent protocol (checked against its spec)."""
+    from baselines.agent import _same
+
+    if not file:  # legacy base "feedback": nothing was saved
+        from baselines.simple import ZeroFeedforward
+
+        return ZeroFeedforward()
+    if spec["kwargs"] is None:  # legacy base "rlc"
+        if not (path / file).exists():
+            raise CheckpointError(f"{path}: base='rlc' but no {file}")
+        return RepetitiveLearningController.load(path / file)
+    agent = load_base(path / file, spec, env)
+    mine = base_spec(agent)["kwargs"]
+    for key, value in spec["kwargs"].items():
+        if not _same(json.loads(json.dumps(mine.get(key))), json.loads(json.dumps(value))):
+            raise CheckpointError(f"{path}: {file} holds a {spec['agent']} with {key}={mine.get(key)!r}, "
+                                  f"{AGENT_FILE} base.kwargs.{key}={value!r}")
+    return agent
+
+
 def _field(cfg: dict[str, Any], key: str, typ: type, where: Any, choices: tuple[str, ...] | None = None) -> Any:
     """``cfg[key]``, checked to be a ``typ`` (and one of ``choices``), else ``CheckpointError`` naming it."""
     value = cfg.get(key)
@@ -499,7 +545,7 @@ def _wrapper_default(key: str) -> Any:
     return inspect.signature(ResidualWrapper.__init__).parameters[key].default
 
 
-def _check_run_config(path: Path, run_cfg: dict[str, Any] | None, *, algo: str, base: str, include_reference: bool,
+def _check_run_config(path: Path, run_cfg: dict[str, Any] | None, *, algo: str, base: dict[str, Any], include_reference: bool,
                       normalize_obs: bool, residual_scale_nm: np.ndarray, timing: dict[str, Any] | None) -> None:
     """Raise ``CheckpointError`` where ``agent.json`` and ``config.yaml`` disagree (both named)."""
     if run_cfg is None:
@@ -509,9 +555,17 @@ def _check_run_config(path: Path, run_cfg: dict[str, Any] | None, *, algo: str, 
         return CheckpointError(f"{path}: {AGENT_FILE} {field}={mine!r} disagrees with {CONFIG_FILE} "
                                f"{other_field}={other!r}; the files are not from the same run (or were edited)")
 
-    for key, mine in (("algo", algo), ("base", base)):
-        if key in run_cfg and run_cfg[key] != mine:
-            raise differ(key, mine, key, run_cfg[key])
+    if "algo" in run_cfg and run_cfg["algo"] != algo:
+        raise differ("algo", algo, "algo", run_cfg["algo"])
+    if "base" in run_cfg:
+        other = run_cfg["base"]
+        other_spec = LEGACY_BASES.get(other) if isinstance(other, str) else other
+        try:
+            other_name = normalize_spec(other_spec)["agent"] if isinstance(other_spec, (dict, type(None))) else other
+        except BaseSpecError:
+            other_name = other
+        if other_name != base["agent"]:
+            raise differ("base.agent", base["agent"], "base", other)
     hp = run_cfg.get("hyperparams") or {}
     wrapper = (hp.get("wrapper") if isinstance(hp, dict) else None) or {}
     if not isinstance(wrapper, dict):

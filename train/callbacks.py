@@ -53,6 +53,8 @@ def greedy_trial(model: Any, env: Any) -> dict[str, Any]:
 
 
 def _play_greedy(model: Any, shadow: Any) -> dict[str, Any]:
+    if getattr(shadow, "base_learning", None) == "greedy":  # the shadow is noise-free: no replay of it
+        shadow.base_learning, shadow._replay = "online", None
     obs = shadow.observation(shadow._obs)
     while True:
         action, _ = model.predict(obs, deterministic=True)
@@ -154,11 +156,20 @@ class TrialBudgetCallback(BaseCallback):
             res = flatten_metrics(info.get("residual_metrics", {}))
             self.metrics[k] = m
             self.extras[k] = {**res, "env_steps": int(self.num_timesteps), "wall_s": round(wall, 4)}
+            self._log_trial(k, m)
             if self._bar is not None:
                 self._bar.update(1)
                 self._bar.set_postfix(rms_mm=f"{1e3 * m['cartesian_rms_m']:.3f}",
                                       steps_s=f"{self.num_timesteps / max(wall, 1e-9):.0f}")
         return True
+
+    def _log_trial(self, k: int, m: dict[str, Any]) -> None:
+        """Per-trial RMS (online and greedy, mm) to SB3's logger (TensorBoard when configured), at the trial's end."""
+        self.logger.record("trial/index", k + 1)
+        self.logger.record("trial/cartesian_rms_mm", 1e3 * float(m["cartesian_rms_m"]))
+        if k in self.greedy_metrics:
+            self.logger.record("trial/greedy_cartesian_rms_mm", 1e3 * float(self.greedy_metrics[k]["cartesian_rms_m"]))
+        self.logger.dump(step=self.num_timesteps)
 
     def close(self) -> None:
         """Close the progress bar."""

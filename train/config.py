@@ -1,37 +1,52 @@
-"""Hyperparameters: one YAML file per algorithm, ``default`` + per-scenario overrides + ``--override``.
+"""Hyperparameters: one YAML file per algorithm in rl-baselines3-zoo's format, read by the zoo and by us.
 
-File layout (``train/hyperparams/{sac,td3,ppo}.yml``, in the rl-baselines3-zoo manner)::
+File layout (``train/hyperparams/{sac,td3,ppo,tqc,crossq}.yml``)::
 
-    default:                      # applies to every scenario
-      env: {frame_skip: 10}       # TwoLinkDOBEnv settings (not `scenario`: that is --scenario)
-      wrapper: {...}              # ResidualWrapper settings (residual_scale_nm, reward_scale, ...)
-      rlc: {}                     # RepetitiveLearningController settings (base="rlc" only)
-      n_envs: 1                   # envs of SB3's make_vec_env, sharing one trial sequence
-      zero_init: true             # last policy layer zero: training starts at the base controller
-      policy: MlpPolicy           # ... and every other key is a keyword of the SB3 algorithm
-      learning_rate: 1.0e-3
-      policy_kwargs: {net_arch: [64, 64], activation_fn: relu}
-      base_rlc:                   # merged over its entry when --base rlc (the hybrid)
-        wrapper: {residual_scale_nm: [10.0, 5.0]}
-    payload+coulomb:              # a scenario spec, exactly as passed to --scenario
-      learning_rate: 5.0e-4       # overrides `default` key by key (nested dicts merge)
+    dolc_gym/TwoLinkDOB-v0:               # the env id: what `python -m rl_zoo3.train --env ...` reads
+      n_timesteps: 4000                   # zoo keys ...
+      policy: MlpPolicy
+      normalize: false                    # fixed observation scales (train.wrappers.OBS_SCALE)
+      n_envs: 1
+      env_kwargs: {frame_skip: 10, scenario: nominal}
+      env_wrapper:
+        - train.wrappers.zoo_residual_wrapper:        # ResidualWrapper settings, incl. the base
+            residual_scale_nm: [50.0, 15.0]
+            base: {agent: ZeroFeedforward, kwargs: {}}
+      callback:
+        - train.warmup.ResidualStart: {initial_std: 0.05}   # zero-init, small std, policy warm-up
+      learning_rate: 1.0e-3               # ... and every other key is a keyword of the SB3 algorithm
+      policy_kwargs: {net_arch: [256, 256]}
+    hybrid:                               # a variant: merged over the env-id entry (`--variant hybrid`)
+      env_wrapper:
+        - train.wrappers.zoo_residual_wrapper:
+            base: {agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20.0}}
 
-Resolution order: ``default``, its ``base_rlc`` (with ``--base rlc``), the scenario's entry, its
-``base_rlc``, then each ``--override key=value`` (dotted keys reach into nested dicts:
-``policy_kwargs.net_arch=[16,16]``, ``env.frame_skip=20``).
-Values are parsed as YAML, with ``1e-3``-style floats accepted; a value for an existing float key
-may be written as an int. Every key is checked: unknown keys raise ``ConfigError`` listing the
-valid ones (SB3 keywords are read from the algorithm's signature, env/wrapper/rlc keys from theirs).
+The zoo reads only the env-id entry. This module reads it too and turns it into the *resolved*
+form the training script works with (and writes to ``config.yaml``)::
+
+    {"env": env_kwargs without scenario, "scenario": ..., "wrapper": wrapper settings,
+     "base": {"agent": ..., "kwargs": ...}, "start": ResidualStart settings, "n_envs": 1,
+     "n_timesteps": ..., "noise_type"/"noise_std", "native_arms": arms of the native vector env
+     (0: SB3's make_vec_env; project variants only), and the SB3 keywords}
+
+Resolution order: the env-id entry, then the ``--variant`` entry (deep merge; a ``base`` replaces
+the base as a whole), then each ``--override key=value`` on the resolved form (dotted keys reach into
+nested dicts: ``policy_kwargs.net_arch=[16,16]``, ``env.frame_skip=20``, ``wrapper.reward_scale=0.1``,
+``base={agent: PDTypeILC, kwargs: {lead: 1}}``). Values are parsed as YAML, with ``1e-3``-style
+floats accepted; a value for an existing float key may be written as an int. Every key is checked:
+unknown keys raise :class:`ConfigError` naming them (with the closest valid key); SB3 keywords are
+read from the algorithm's signature, env/wrapper/start/base keys from theirs.
 
 SB3 values written as strings are converted by :func:`sb3_kwargs`: ``activation_fn`` (``relu``,
 ``tanh``, ...), ``lin_<x>`` linear schedules for ``learning_rate`` / ``clip_range``, list
 ``train_freq`` -> tuple, and ``noise_type`` (``normal`` / ``ornstein-uhlenbeck``) with
-``noise_std`` -> ``action_noise``.
+``noise_std`` -> ``action_noise`` (as the zoo does).
 """
 
 from __future__ import annotations
 
 import copy
+import difflib
 import inspect
 import re
 from pathlib import Path
@@ -43,25 +58,39 @@ import yaml
 __all__ = [
     "ALGOS",
     "ConfigError",
+    "ENV_ID",
     "HYPERPARAMS_DIR",
     "LinearSchedule",
+    "START_CALLBACK",
+    "WRAPPER_CALLABLE",
     "algo_class",
     "apply_override",
+    "from_zoo",
     "load_hyperparams",
     "parse_override",
     "parse_value",
+    "read_entries",
     "sb3_kwargs",
     "validate_config",
 ]
 
-#: Algorithms with a hyperparameter file.
-ALGOS = ("sac", "td3", "ppo")
+#: Algorithms with a hyperparameter file (SAC, TD3, PPO from SB3; TQC, CrossQ from sb3-contrib).
+ALGOS = ("sac", "td3", "ppo", "tqc", "crossq")
+#: The env id the files are keyed by (``python -m rl_zoo3.train --env dolc_gym/TwoLinkDOB-v0``).
+ENV_ID = "dolc_gym/TwoLinkDOB-v0"
+#: The zoo's ``env_wrapper`` entry (and the only wrapper the files may name).
+WRAPPER_CALLABLE = "train.wrappers.zoo_residual_wrapper"
+#: The zoo's ``callback`` entry (and the only callback the files may name).
+START_CALLBACK = "train.warmup.ResidualStart"
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
-#: Keys of a config entry that are not SB3 keywords, with their expected types.
+#: Keys of the resolved form that are not SB3 keywords, with their expected types.
 RUN_KEYS: dict[str, type | tuple[type, ...]] = {
-    "env": dict, "wrapper": dict, "rlc": dict, "n_envs": int, "zero_init": bool,
-    "noise_type": (str, type(None)), "noise_std": (float, int, list),
+    "env": dict, "scenario": str, "wrapper": dict, "base": (dict, type(None)), "start": dict, "n_envs": int,
+    "n_timesteps": int, "noise_type": (str, type(None)), "noise_std": (float, int, list), "native_arms": int,
 }
+#: Zoo keys of an entry that map onto the resolved form (everything else is an SB3 keyword).
+ZOO_KEYS = ("n_timesteps", "policy", "normalize", "n_envs", "env_kwargs", "env_wrapper", "callback", "noise_type",
+            "noise_std")
 #: SB3 keywords set by the training script, never by a config.
 _RESERVED = {"self", "env", "seed", "verbose", "device", "tensorboard_log", "_init_setup_model"}
 #: Env settings fixed by the script (`scenario` comes from --scenario; metrics need `record`).
@@ -88,13 +117,18 @@ class LinearSchedule:
 
 
 def algo_class(algo: str):
-    """The SB3 class of ``algo`` (``"sac"``, ``"td3"``, ``"ppo"``)."""
+    """The SB3 / sb3-contrib class of ``algo`` (``"sac"``, ``"td3"``, ``"ppo"``, ``"tqc"``, ``"crossq"``)."""
+    if algo not in ALGOS:
+        raise ConfigError(f"unknown algo {algo!r}; valid: {list(ALGOS)}")
+    if algo in ("tqc", "crossq"):
+        try:
+            import sb3_contrib
+        except ImportError:
+            raise ConfigError(f"algo {algo!r} needs sb3-contrib: pip install sb3-contrib") from None
+        return {"tqc": sb3_contrib.TQC, "crossq": sb3_contrib.CrossQ}[algo]
     from stable_baselines3 import PPO, SAC, TD3
 
-    classes = {"sac": SAC, "td3": TD3, "ppo": PPO}
-    if algo not in classes:
-        raise ConfigError(f"unknown algo {algo!r}; valid: {list(ALGOS)}")
-    return classes[algo]
+    return {"sac": SAC, "td3": TD3, "ppo": PPO}[algo]
 
 
 def _params(fn) -> set[str]:
@@ -117,10 +151,15 @@ def _env_keys() -> set[str] | None:
         return None  # unknown: the env validates its settings when the run builds it
 
 
+def _unknown(kind: str, bad: list[str], valid: set[str], hint: str = "") -> ConfigError:
+    close = [m for b in bad for m in difflib.get_close_matches(b, sorted(valid), n=1)]
+    did = f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
+    return ConfigError(f"unknown {kind} {bad}{did}{hint}; valid: {', '.join(sorted(valid))}")
+
+
 def _valid_keys(algo: str, cfg: dict[str, Any]) -> dict[str, set[str] | None]:
     """Valid keys per section (``None``: free-form)."""
-    from baselines.rlc import RepetitiveLearningController
-
+    from .warmup import ResidualStart
     from .wrappers import ResidualWrapper
 
     cls = algo_class(algo)
@@ -132,22 +171,24 @@ def _valid_keys(algo: str, cfg: dict[str, Any]) -> dict[str, set[str] | None]:
     return {
         "": top,
         "env": _env_keys(),
-        "wrapper": _params(ResidualWrapper.__init__) - {"self", "env", "base", "rlc_kwargs", "base_agent"},
-        "rlc": _params(RepetitiveLearningController.__init__) - {"self"},
+        "wrapper": _params(ResidualWrapper.__init__) - {"self", "env", "base"},
+        "start": _params(ResidualStart.__init__) - {"self", "verbose"},
         "policy_kwargs": _params(pcls.__init__) - {"self", "observation_space", "action_space", "lr_schedule"},
     }
 
 
 def validate_config(algo: str, cfg: dict[str, Any]) -> None:
-    """Raise :class:`ConfigError` on unknown keys or wrongly typed run-level keys."""
+    """Raise :class:`ConfigError` on unknown keys, wrongly typed run-level keys or a bad base."""
+    from .bases import BaseSpecError, normalize_spec
+
     valid = _valid_keys(algo, cfg)
     unknown = sorted(set(cfg) - valid[""])
     if unknown:
-        raise ConfigError(f"unknown {algo} hyperparameter(s) {unknown}; valid: {sorted(valid[''])}")
+        raise _unknown(f"{algo} hyperparameter(s)", unknown, valid[""])
     for key, typ in RUN_KEYS.items():
         if key in cfg and (not isinstance(cfg[key], typ) or (typ is int and isinstance(cfg[key], bool))):
             raise ConfigError(f"{key} must be of type {typ}, got {cfg[key]!r}")
-    for section in ("env", "wrapper", "rlc", "policy_kwargs"):
+    for section in ("env", "wrapper", "start", "policy_kwargs"):
         sub = cfg.get(section)
         if sub is None:
             continue
@@ -158,7 +199,11 @@ def validate_config(algo: str, cfg: dict[str, Any]) -> None:
             bad = sorted(set(bad) | {"scenario"})
         if bad:
             hint = " (the scenario is set with --scenario)" if "scenario" in bad else ""
-            raise ConfigError(f"unknown {section} key(s) {bad}{hint}; valid: {sorted(valid[section])}")
+            raise _unknown(f"{section} key(s)", bad, valid[section] or set(), hint)
+    try:
+        normalize_spec(cfg.get("base"))
+    except BaseSpecError as exc:
+        raise ConfigError(str(exc)) from None
     if "n_envs" in cfg and cfg["n_envs"] < 1:
         raise ConfigError(f"n_envs must be >= 1, got {cfg['n_envs']}")
 
@@ -174,6 +219,65 @@ def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _named_entries(value: Any, key: str, where: str) -> list[tuple[str, dict[str, Any]]]:
+    """The zoo's ``env_wrapper`` / ``callback`` value as ``[(dotted name, kwargs)]``."""
+    if value is None:
+        return []
+    items = value if isinstance(value, list) else [value]
+    out = []
+    for item in items:
+        if isinstance(item, str):
+            out.append((item, {}))
+        elif isinstance(item, dict) and len(item) == 1:
+            (name, kwargs), = item.items()
+            if kwargs is not None and not isinstance(kwargs, dict):
+                raise ConfigError(f"{where}: {key} entry {name!r} must map to keyword arguments, got {kwargs!r}")
+            out.append((name, dict(kwargs or {})))
+        else:
+            raise ConfigError(f"{where}: {key} entries must be a name or {{name: {{kwargs}}}}, got {item!r}")
+    return out
+
+
+def from_zoo(entry: dict[str, Any], where: str = "entry") -> dict[str, Any]:
+    """The resolved form (module docstring) of one zoo-format entry (a full one or a variant)."""
+    if not isinstance(entry, dict):
+        raise ConfigError(f"{where}: must be a mapping, got {entry!r}")
+    out: dict[str, Any] = {k: copy.deepcopy(v) for k, v in entry.items() if k not in ZOO_KEYS}
+    for key in ("n_timesteps", "policy", "n_envs", "noise_type", "noise_std"):
+        if key in entry:
+            out[key] = copy.deepcopy(entry[key])
+    if entry.get("normalize", False) not in (False, None):
+        raise ConfigError(f"{where}: normalize must be false: the residual's observations are divided by fixed, "
+                          "documented scales (train.wrappers.OBS_SCALE), which the checkpoints rely on")
+    if "env_kwargs" in entry:
+        env = entry["env_kwargs"]
+        if not isinstance(env, dict):
+            raise ConfigError(f"{where}: env_kwargs must be a mapping, got {env!r}")
+        env = dict(env)
+        if "scenario" in env:
+            out["scenario"] = env.pop("scenario")
+        out["env"] = env
+    for name, kwargs in _named_entries(entry.get("env_wrapper"), "env_wrapper", where):
+        if name != WRAPPER_CALLABLE:
+            raise ConfigError(f"{where}: env_wrapper {name!r} is not supported; the residual task is {WRAPPER_CALLABLE}")
+        if "base" in kwargs:
+            out["base"] = kwargs.pop("base")
+        out["wrapper"] = kwargs
+    for name, kwargs in _named_entries(entry.get("callback"), "callback", where):
+        if name != START_CALLBACK:
+            raise ConfigError(f"{where}: callback {name!r} is not supported; the files name {START_CALLBACK}")
+        out["start"] = kwargs
+    return out
+
+
+def _merge_variant(cfg: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = deep_merge({k: v for k, v in cfg.items() if k != "base"}, {k: v for k, v in over.items() if k != "base"})
+    out["base"] = copy.deepcopy(over["base"] if "base" in over else cfg.get("base"))
+    if out["base"] is None:
+        del out["base"]
+    return out
+
+
 def parse_value(text: str) -> Any:
     """Parse an override value: YAML (``16``, ``true``, ``[64, 64]``, ``null``) plus ``1e-3`` floats."""
     t = text.strip()
@@ -182,7 +286,7 @@ def parse_value(text: str) -> Any:
     try:
         v = yaml.safe_load(t)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"cannot parse value {text!r}: {exc}") from None
+        raise ConfigError(f"cannot parse value {text!r}: {str(exc).splitlines()[0]}") from None
     if isinstance(v, list):  # YAML leaves "1e-3" inside lists as a string too
         v = [float(x) if isinstance(x, str) and _FLOAT_RE.match(x) else x for x in v]
     return v
@@ -226,46 +330,49 @@ def apply_override(cfg: dict[str, Any], path: list[str], value: Any) -> None:
     node[key] = _coerce_like(node.get(key), value, ".".join(path))
 
 
-def load_hyperparams(algo: str, scenario: str, overrides: list[str] | tuple[str, ...] = (),
-                     path: str | Path | None = None, base: str = "feedback") -> dict[str, Any]:
-    """Resolved hyperparameters of ``algo`` for ``scenario``: default, scenario entry, overrides.
-
-    Args:
-        algo: ``"sac"``, ``"td3"`` or ``"ppo"``.
-        scenario: the scenario spec (``"nominal"``, ``"payload+coulomb"``, ...).
-        overrides: ``"key=value"`` strings, applied in order.
-        path: the YAML file; default ``train/hyperparams/<algo>.yml``.
-        base: ``"feedback"`` or ``"rlc"``; with ``"rlc"`` the entries' ``base_rlc`` sections apply.
-
-    Raises:
-        ConfigError: missing file or ``default`` entry, malformed override, unknown key.
-    """
+def read_entries(algo: str, path: str | Path | None = None) -> tuple[Path, dict[str, Any]]:
+    """``(file, its top-level mapping)`` of ``algo``'s hyperparameter file (default ``train/hyperparams/<algo>.yml``)."""
     algo_class(algo)
     path = Path(path) if path is not None else HYPERPARAMS_DIR / f"{algo}.yml"
     try:
         data = yaml.safe_load(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"no hyperparameter file {path}") from None
-    if not isinstance(data, dict) or not isinstance(data.get("default"), dict):
-        raise ConfigError(f"{path} must be a mapping with a 'default' entry")
-    if base not in ("feedback", "rlc"):
-        raise ConfigError(f"unknown base {base!r}; valid: ['feedback', 'rlc']")
-    cfg: dict[str, Any] = {}
-    for name in ("default", scenario):
-        entry = data.get(name) or {}
-        if not isinstance(entry, dict):
-            raise ConfigError(f"{path}: entry {name!r} must be a mapping")
-        entry = dict(entry)
-        hybrid = entry.pop("base_rlc", None) or {}
-        if not isinstance(hybrid, dict) or "base_rlc" in hybrid:
-            raise ConfigError(f"{path}: {name}.base_rlc must be a mapping without its own base_rlc")
-        if name == "default":
-            validate_config(algo, deep_merge(entry, hybrid))  # keys of base_rlc are checked even when unused
-        cfg = deep_merge(cfg, entry)
-        if base == "rlc":
-            cfg = deep_merge(cfg, hybrid)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(data, dict) or not isinstance(data.get(ENV_ID), dict):
+        raise ConfigError(f"{path} must be a mapping with an entry {ENV_ID!r} (rl-baselines3-zoo's format)")
+    return path, data
+
+
+def load_hyperparams(algo: str, scenario: str | None = None, overrides: list[str] | tuple[str, ...] = (),
+                     path: str | Path | None = None, variant: str | None = None) -> dict[str, Any]:
+    """Resolved hyperparameters of ``algo``: the env-id entry, the variant, the overrides (module docstring).
+
+    Args:
+        algo: one of :data:`ALGOS`.
+        scenario: the scenario spec; replaces the file's ``env_kwargs.scenario`` (default ``nominal``).
+        overrides: ``"key=value"`` strings on the resolved form, applied in order.
+        path: the YAML file; default ``train/hyperparams/<algo>.yml``.
+        variant: a top-level entry of the file merged over the env-id entry (e.g. ``"hybrid"``).
+
+    Raises:
+        ConfigError: missing file or entry, a zoo key this project does not support, a malformed
+            override, an unknown key.
+    """
+    path, data = read_entries(algo, path)
+    cfg = from_zoo(data[ENV_ID], f"{path}: {ENV_ID}")
+    validate_config(algo, cfg)
+    if variant is not None:
+        if variant == ENV_ID or variant not in data:
+            options = sorted(k for k in data if k != ENV_ID)
+            raise ConfigError(f"{path}: no variant {variant!r}; valid: {options}")
+        cfg = _merge_variant(cfg, from_zoo(data[variant] or {}, f"{path}: {variant}"))
     for item in overrides:
         apply_override(cfg, *parse_override(item))
+    if scenario is not None:
+        cfg["scenario"] = scenario
+    cfg.setdefault("scenario", "nominal")
     validate_config(algo, cfg)
     return cfg
 

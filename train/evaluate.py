@@ -4,18 +4,22 @@ Usage::
 
     python -m train.evaluate RUN_DIR [--trials K] [--seed S] [--base-learning {frozen,continue}] [--compare]
 
+(or ``dolc-evaluate RUN_DIR ...``; a missing or broken run directory ends it with one line naming
+it, exit 2).
+
 The policy is rebuilt from the run directory as a :class:`train.agents.ResidualPolicyAgent` and
 run by :func:`baselines.runner.run_trials` on the bare env of the run's config, seeded with the
 evaluation seed (default ``seed + 10_000``, :data:`train.residual.EVAL_SEED_OFFSET`: trials no
 learner saw in training). Writes ``eval_metrics.csv`` (the metrics of ``run_trials``) and
 ``eval_summary.json`` into ``RUN_DIR``.
 
-With ``base="rlc"`` the learning controller's memory is restored to its post-training state at the
-start of every evaluation trial (``--base-learning frozen``, default) or keeps learning across
-the evaluation trials (``continue``).
+A learning base (the hybrids) is restored to its post-training state at the start of every
+evaluation trial (``--base-learning frozen``, default) or keeps learning across the evaluation
+trials (``continue``).
 
 ``--compare`` adds the two "same trials" comparisons with the paper's learning controller
-(:class:`baselines.rlc.RepetitiveLearningController`, settings of the config's ``rlc`` entry) and
+(:class:`baselines.rlc.RepetitiveLearningController`, with the settings of the run's base if that
+is the learning controller, else the paper's) and
 feedback + DOB alone (:class:`baselines.simple.ZeroFeedforward`), on the identical env settings:
 
 1. learning curve: the learning controller on the run's training trials 1..M (same seed);
@@ -66,6 +70,8 @@ def load_run_config(run_dir: str | Path) -> dict[str, Any]:
     from baselines.agent import CheckpointError
 
     path = Path(run_dir) / "config.yaml"
+    if not Path(run_dir).is_dir():
+        raise FileNotFoundError(f"{run_dir}: no such run directory")
     if not path.exists():
         raise FileNotFoundError(f"{run_dir}: no config.yaml; not a run directory of train.residual")
     try:
@@ -114,8 +120,8 @@ def evaluate(run_dir: str | Path, n_trials: int = 10, seed: int | None = None, f
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir)
     seed = cfg["eval_seed"] if seed is None else int(seed)
-    agent = ResidualPolicyAgent.load(run_dir, freeze_base=freeze_base, trust_pickle=trust_pickle)
     env = make_eval_env(cfg)
+    agent = ResidualPolicyAgent.load(run_dir, freeze_base=freeze_base, trust_pickle=trust_pickle, env=env)
     log = run_trials(env, agent, n_trials, seed=seed, record_series=record_series, progress=progress,
                      desc=f"eval {agent.name}")
     env.close()
@@ -144,7 +150,9 @@ def compare_baselines(run_dir: str | Path, n_trials: int, seed: int, freeze_base
     """
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir)
-    rlc_kwargs = dict(cfg["hyperparams"].get("rlc", {}) or {})
+    base = cfg.get("base")
+    is_rlc = base == "rlc" or (isinstance(base, dict) and base.get("agent") == "RepetitiveLearningController")
+    rlc_kwargs = dict((base.get("kwargs") or {}) if isinstance(base, dict) and is_rlc else {})
     variants = {"rlc": rlc_kwargs}
     if rlc_kwargs.get("memory_filter_hz") is None:
         variants["rlc_filtered"] = {**rlc_kwargs, "memory_filter_hz": FILTER_HZ}
@@ -174,7 +182,8 @@ def write_comparison(run_dir: Path, cfg: dict[str, Any], logs: dict[str, TrialLo
     out = run_dir / "compare"
     out.mkdir(exist_ok=True)
     rate = "@" + rate_label(1.0 / float(cfg["control_dt_s"]))
-    policy = f"{cfg['algo']}_residual({cfg['base']}){rate}"
+    label = _base_label(cfg.get("base"))
+    policy = f"{cfg['algo']}_residual({label}){rate}"
     train, held = f"{cfg['scenario']}, training trials", f"{cfg['scenario']}, held-out"
     rows: list[dict[str, Any]] = []
 
@@ -192,16 +201,33 @@ def write_comparison(run_dir: Path, cfg: dict[str, Any], logs: dict[str, TrialLo
     config = {"command": "train.evaluate --compare", "run_dir": str(run_dir), "eval_seed": eval_seed,
               "freeze_base": freeze_base, "run_config": cfg, "filter_hz": FILTER_HZ, "provenance": provenance()}
     write_report(per_trial_frame(rows), out, config, reference="rlc" + rate, marks=(1, 2, 5, 10, 20, 50, 100, 500),
-                 plots=False, title=f"{cfg['algo']} residual over {cfg['base']}, scenario {cfg['scenario']}, "
+                 plots=False, title=f"{cfg['algo']} residual over {label}, scenario {cfg['scenario']}, "
                                     f"seed {cfg['seed']}: same trials",
                  legend=f"Held-out trials: seed {eval_seed}, learners frozen after the {cfg['trials']} training "
                         f"trials ({'memory restored at every trial' if freeze_base else 'the base keeps learning'}).")
     return out
 
 
+def _base_label(base: Any) -> str:
+    """Short name of a run's base (a spec, or an earlier version's ``"feedback"``/``"rlc"``)."""
+    from .bases import BaseSpecError, spec_label
+
+    if isinstance(base, str):
+        return base
+    try:
+        return spec_label(base)
+    except BaseSpecError:
+        return str(base)
+
+
 def main(argv: list[str] | None = None) -> None:
-    """CLI entry point."""
-    p = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__.split("\n\n")[0])
+    """CLI entry point. A missing or broken run directory ends it with one line naming it (exit 2);
+    refusing to un-pickle an old ``model.zip`` raises :class:`train.agents.UnsafeCheckpointError`."""
+    from baselines.agent import CheckpointError
+
+    from .agents import UnsafeCheckpointError
+
+    p = argparse.ArgumentParser(prog="dolc-evaluate", description=__doc__.split("\n\n")[0])
     p.add_argument("run_dir")
     p.add_argument("--trials", type=int, default=10, help="evaluation trials K")
     p.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the run's seed + 10000)")
@@ -212,8 +238,14 @@ def main(argv: list[str] | None = None) -> None:
                    help="UNSAFE: also load an old run directory that has only SB3's model.zip, which is un-pickled "
                         "and so runs code from the file; only for files you trust")
     a = p.parse_args(argv)
-    log = evaluate(a.run_dir, a.trials, a.seed, freeze_base=a.base_learning == "frozen", compare=a.compare,
-                   progress=a.progress, trust_pickle=a.trust_pickle)
+    try:
+        load_run_config(a.run_dir)
+        log = evaluate(a.run_dir, a.trials, a.seed, freeze_base=a.base_learning == "frozen", compare=a.compare,
+                       progress=a.progress, trust_pickle=a.trust_pickle)
+    except UnsafeCheckpointError:
+        raise
+    except (FileNotFoundError, CheckpointError) as exc:
+        p.exit(2, f"{p.prog}: error: {exc}\n")
     rms = 1e3 * log.column("cartesian_rms_m")
     print(f"evaluation Cartesian RMS (mm): mean {rms.mean():.3f}; per trial " + ", ".join(f"{x:.3f}" for x in rms))
     if a.compare:

@@ -9,9 +9,12 @@ env's 14 values (optionally without the reference) divided by :data:`train.wrapp
 rewards are the env's times ``reward_scale``.
 
 SB3 semantics: when an arm's trial ends, its final observation goes to
-``infos[i]["terminal_observation"]`` (with ``TimeLimit.truncated`` and the ``trial_metrics``) and
-the arm is reset at once, the returned observation being the new trial's first. Arm ``i`` plays
-the trial sequence of a single env reset with ``seed + i``.
+``infos[i]["terminal_observation"]`` (with ``TimeLimit.truncated``, the ``trial_metrics`` and
+``trial``, a run-wide trial index: the arm's ``j``-th trial is ``j * num_envs + i``, so
+:class:`train.callbacks.TrialBudgetCallback` counts a budget of trials over all arms) and the arm
+is reset at once, the returned observation being the new trial's first. Arm ``i`` plays the trial
+sequence of a single env reset with ``seed + i``. ``python -m train.residual --algo ppo
+--native-arms 64`` trains on it (``train.residual.TrainArgs.native_arms``).
 
 Example::
 
@@ -30,7 +33,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from dolc_gym.envs import TwoLinkDOBVectorEnv
 
-from .wrappers import observation_layout, scale_pair
+from .wrappers import DEFAULT_FRAME_SKIP, observation_layout, scale_pair
 
 __all__ = ["NativeResidualVecEnv"]
 
@@ -51,7 +54,7 @@ class NativeResidualVecEnv(VecEnv):
     def __init__(self, num_envs: int, seed: int | None = 0, residual_scale_nm: Any = (50.0, 15.0),
                  include_reference: bool = True, normalize_obs: bool = True, reward_scale: float = 0.01,
                  **env_kwargs: Any) -> None:
-        env_kwargs.setdefault("frame_skip", 10)
+        env_kwargs.setdefault("frame_skip", DEFAULT_FRAME_SKIP)
         if "autoreset_mode" in env_kwargs:
             raise ValueError("NativeResidualVecEnv manages resets itself; do not pass autoreset_mode")
         if not (np.isfinite(reward_scale) and reward_scale > 0):
@@ -59,13 +62,15 @@ class NativeResidualVecEnv(VecEnv):
         self.venv = TwoLinkDOBVectorEnv(num_envs, autoreset_mode="disabled", **env_kwargs)
         self.residual_scale_nm = scale_pair(residual_scale_nm, "residual_scale_nm")
         self.reward_scale = float(reward_scale)
-        self._idx, self._scale = observation_layout(bool(include_reference), bool(normalize_obs))
+        self.include_reference, self.normalize_obs = bool(include_reference), bool(normalize_obs)
+        self._idx, self._scale = observation_layout(self.include_reference, self.normalize_obs)
         obs_space = spaces.Box(-np.inf, np.inf, (len(self._idx),), np.float32)
         act_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         super().__init__(int(num_envs), obs_space, act_space)
         self._seed = seed
         self._first_reset = True
         self._actions: np.ndarray | None = None
+        self._trials = np.zeros(int(num_envs), dtype=np.int64)  # trials ended per arm
         self.clipped_actions = 0  #: number of (arm, step) actions clipped to [-1, 1]
 
     def _obs(self, obs: np.ndarray) -> np.ndarray:
@@ -74,6 +79,8 @@ class NativeResidualVecEnv(VecEnv):
     def reset(self) -> np.ndarray:
         """Start a trial in every arm (seeded on the first call); returns ``(N, obs_dim)`` float32."""
         obs, _ = self.venv.reset(seed=self._seed if self._first_reset else None)
+        if self._first_reset:
+            self._trials[:] = 0
         self._first_reset = False
         return self._obs(obs)
 
@@ -96,6 +103,8 @@ class NativeResidualVecEnv(VecEnv):
                 infos[i]["terminal_observation"] = self._obs(obs[i])
                 infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
                 infos[i]["trial_metrics"] = {k: (v[i] if np.ndim(v) else v) for k, v in metrics.items()}
+                infos[i]["trial"] = int(self._trials[i] * self.num_envs + i)
+                self._trials[i] += 1
             fresh, _ = self.venv.reset(options={"reset_mask": done})
             obs = np.where(done[:, None], fresh, obs)
         return self._obs(obs), (reward * self.reward_scale).astype(np.float32), done, infos
@@ -110,9 +119,21 @@ class NativeResidualVecEnv(VecEnv):
         self._first_reset = True
         return [None if seed is None else seed + i for i in range(self.num_envs)]
 
+    @property
+    def control_dt(self) -> float:
+        """Agent step (s)."""
+        return float(self.venv.settings.control_dt)
+
+    @property
+    def steps_per_trial(self) -> int:
+        """Agent steps per trial."""
+        return int(self.venv.steps_per_trial)
+
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        """Attributes of the native env (shared by all arms)."""
-        return [getattr(self.venv, attr_name)] * len(self._get_indices(indices))
+        """Attributes of the adapter (residual settings, timing) or else of the native env (shared by all arms)."""
+        own = ("residual_scale_nm", "reward_scale", "control_dt", "steps_per_trial")
+        obj = self if attr_name in own else self.venv
+        return [getattr(obj, attr_name)] * len(self._get_indices(indices))
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
         """Set an attribute of the native env."""

@@ -1,35 +1,41 @@
-"""Train an SB3 residual policy over feedback + DOB (or over the learning controller), in trials.
+"""Train an SB3 residual policy over any base controller (feedback + DOB, the learning controller, ILC, ...), in trials.
 
 Usage::
 
-    python -m train.residual --algo {sac,td3,ppo} --scenario nominal --base {feedback,rlc} \\
-        --trials 20 --seed 0 [--override key=value ...] [--eval-trials K] [--runs-dir runs]
+    python -m train.residual --algo {sac,td3,ppo,tqc,crossq} --scenario nominal [--variant hybrid] \\
+        [--trials 20] --seed 0 [--override key=value ...] [--eval-trials K] [--runs-dir runs]
 
-Hyperparameters come from ``train/hyperparams/<algo>.yml`` (``default`` + the scenario's entry,
-see :mod:`train.config`), then ``--override``. The budget is a number of *trials* (episodes of
-one period T), so it compares directly with the learning controller's iterations: the env is
-seeded once at the first reset with ``--seed`` and later resets are unseeded, exactly as
-:func:`baselines.runner.run_trials` does, so trial ``k`` here is trial ``k`` of every other
-learner run with that seed (with ``n_envs > 1`` the envs share that one sequence, see
-:class:`train.wrappers.TrialSequenceWrapper`). SAC/TD3 update online during the trials
-(``train_freq``, ``gradient_steps``), PPO at its rollout boundaries (``n_steps`` per env).
+(or ``dolc-train ...``). Hyperparameters come from ``train/hyperparams/<algo>.yml``, the files
+rl-baselines3-zoo reads (the ``dolc_gym/TwoLinkDOB-v0`` entry, then the ``--variant`` entry, then
+``--override``; see :mod:`train.config`). The base controller is the config's ``base`` entry
+(``{agent: NAME, kwargs: {...}}``, :mod:`train.bases`), e.g. ``--variant hybrid`` or
+``--override "base={agent: PDTypeILC, kwargs: {lead: 1}}"``. The budget is a number of *trials*
+(episodes of one period T; default the file's ``n_timesteps`` / steps per trial), so it compares
+directly with the learning controller's iterations: the env is seeded once at the first reset with
+``--seed`` and later resets are unseeded, exactly as :func:`baselines.runner.run_trials` does, so
+trial ``k`` here is trial ``k`` of every other learner run with that seed (with ``n_envs > 1`` the
+envs share that one sequence, see :class:`train.wrappers.TrialSequenceWrapper`). Off-policy
+algorithms update online during the trials (``train_freq``, ``gradient_steps``), PPO at its
+rollout boundaries (``n_steps`` per env).
 
 Each run writes ``<runs-dir>/<scenario>__<algo>__<base>__<seed>__<YYYYmmdd-HHMMSS>/``:
 
 ==========================  ======================================================================
 ``config.yaml``             the resolved config: CLI arguments, seed, evaluation seed, hyperparameters,
-                            env settings, control rate
+                            base, env settings, control rate
 ``versions.json``           python, numpy, torch, SB3, gymnasium, dolc_gym, git commit, machine
 ``policy.pt``               the policy's weights after the last trial (a ``state_dict`` of tensors,
                             read with ``torch.load(weights_only=True)``: no pickle)
-``agent.json``              the adapter settings (:class:`train.agents.ResidualPolicyAgent`) and the
-                            description the policy is rebuilt from (class, keywords, spaces, hash)
-``base_rlc.npz``            ``--base rlc``: the learning controller's memory after the last trial
+``agent.json``              the adapter settings (:class:`train.agents.ResidualPolicyAgent`), the base
+                            (class, settings) and the description the policy is rebuilt from
+``base.npz``                the base controller after the last trial (its memory, for a learning
+                            base), an :meth:`baselines.agent.Agent.save` checkpoint
 ``train_metrics.csv``       per training trial: the metrics of ``run_trials`` (``trial`` from 1),
-                            then ``residual_clipped_steps``, ``residual_rms_nm_1/2``, ``env_steps``,
-                            ``wall_s`` (since the start of learning)
-``summary.json``            wall time, env steps, steps/s, per-trial Cartesian RMS (mm)
-``tb/``                     tensorboard logs (only if tensorboard is installed)
+                            the greedy shadow's (``greedy_*``), then ``residual_clipped_steps``,
+                            ``residual_rms_nm_1/2``, ``env_steps``, ``wall_s`` (since the start of learning)
+``summary.json``            wall time, env steps, steps/s, per-trial Cartesian RMS (mm), online and greedy
+``tb/``                     TensorBoard logs (only if tensorboard is installed): SB3's, and per trial
+                            ``trial/cartesian_rms_mm`` and ``trial/greedy_cartesian_rms_mm``
 ==========================  ======================================================================
 
 ``--eval-trials K`` then runs :func:`train.evaluate.evaluate` on the held-out evaluation trials.
@@ -51,16 +57,21 @@ import torch
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import set_random_seed
 
-from .agents import AGENT_FILE, BASE_FILE, POLICY_FILE, ResidualPolicyAgent, zero_init_last_layer
+from .agents import AGENT_FILE, BASE_FILE, POLICY_FILE, ResidualPolicyAgent
+from .bases import normalize_spec, spec_label
 from .callbacks import TrialBudgetCallback
-from .config import ALGOS, algo_class, load_hyperparams, sb3_kwargs
+from .config import ALGOS, ConfigError, algo_class, load_hyperparams, sb3_kwargs
 from .runinfo import has_tensorboard, versions, write_json, write_yaml
-from .wrappers import BASES, make_residual_env
+from .warmup import ResidualStart, start_residual
+from .wrappers import DEFAULT_FRAME_SKIP, make_residual_env
 
-__all__ = ["TrainArgs", "TrainResult", "train", "train_run", "make_training_env", "make_model", "EVAL_SEED_OFFSET", "eval_seed", "main"]
+__all__ = ["TrainArgs", "TrainResult", "train", "train_run", "resolve_config", "make_training_env", "make_model",
+           "make_callbacks", "EVAL_SEED_OFFSET", "eval_seed", "main", "LEARNING_BASES"]
 
 #: Evaluation trials are seeded with ``seed + EVAL_SEED_OFFSET`` (held out from training).
 EVAL_SEED_OFFSET = 10_000
+#: Bases with a learning memory (they learn from consecutive trials: one env only).
+LEARNING_BASES = ("RepetitiveLearningController", "PDTypeILC", "DTypeILC", "NormOptimalILC")
 
 
 def eval_seed(seed: int) -> int:
@@ -73,13 +84,13 @@ class TrainArgs:
     """Arguments of a training run (the CLI flags, one to one)."""
 
     algo: str = "sac"
-    """``sac``, ``td3`` or ``ppo``."""
-    scenario: str = "nominal"
-    """Scenario spec of the env (``nominal``, ``payload+coulomb``, ...)."""
-    base: str = "feedback"
-    """Base controller: ``feedback`` (feedback + DOB only) or ``rlc`` (plus the learning controller)."""
-    trials: int = 20
-    """Training budget in trials."""
+    """One of :data:`train.config.ALGOS`: ``sac``, ``td3``, ``ppo``, ``tqc``, ``crossq``."""
+    scenario: str | None = None
+    """Scenario spec of the env (``nominal``, ``payload+coulomb``, ...); default the file's (nominal)."""
+    variant: str | None = None
+    """A variant entry of the hyperparameter file merged over the main one (e.g. ``hybrid``)."""
+    trials: int | None = None
+    """Training budget in trials; default the file's ``n_timesteps`` / steps per trial."""
     seed: int = 0
     """Seed of SB3 (python, numpy, torch, action space) and of the env's first reset."""
     override: list[str] = field(default_factory=list)
@@ -91,9 +102,16 @@ class TrainArgs:
     eval_trials: int = 0
     """If > 0, evaluate the frozen policy on this many held-out trials after training."""
     torch_threads: int = 1
-    """``torch.set_num_threads``; 1 keeps SAC/TD3 step rates steady on this 2-core machine."""
+    """``torch.set_num_threads``; 1 keeps the step rates steady on this 2-core machine."""
     progress: bool = True
-    """Show a progress bar (trials, latest RMS error)."""
+    """Show the trial progress bar (trials, latest RMS error)."""
+    native_arms: int = 0
+    """Train on this many arms of the native vector env (:class:`train.native_vec.NativeResidualVecEnv`,
+    one compiled batch; a pure residual over feedback + DOB, no greedy shadows; the budget counts the
+    trials of all arms and must be a multiple of the arms); 0: the config's ``native_arms`` or SB3's
+    ``make_vec_env`` of ``n_envs`` envs."""
+    progress_bar: bool = False
+    """SB3's own progress bar (``learn(progress_bar=True)``, in steps; needs ``rich`` and ``tqdm``)."""
     greedy: bool = True
     """Also play each training trial's greedy shadow (deterministic policy, no learning; see
     :mod:`train.callbacks`): ``greedy_*`` columns in ``train_metrics.csv``."""
@@ -104,16 +122,23 @@ class TrainArgs:
         """Raise ``ValueError`` naming the first bad argument."""
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algo {self.algo!r}; valid: {list(ALGOS)}")
-        if self.base not in BASES:
-            raise ValueError(f"unknown base {self.base!r}; valid: {list(BASES)}")
-        for name in ("trials", "torch_threads"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and v >= 1):
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if self.trials is not None and not (isinstance(self.trials, int) and self.trials >= 1):
+            raise ValueError(f"trials must be a positive integer, got {self.trials!r}")
+        if not (isinstance(self.torch_threads, int) and self.torch_threads >= 1):
+            raise ValueError(f"torch_threads must be a positive integer, got {self.torch_threads!r}")
+        if not (isinstance(self.native_arms, int) and self.native_arms >= 0):
+            raise ValueError(f"native_arms must be a non-negative integer, got {self.native_arms!r}")
         if not (isinstance(self.eval_trials, int) and self.eval_trials >= 0):
             raise ValueError(f"eval_trials must be a non-negative integer, got {self.eval_trials!r}")
         if not isinstance(self.seed, int):
             raise ValueError(f"seed must be an integer, got {self.seed!r}")
+        if self.scenario is not None:
+            from dolc_gym.scenarios import make_scenario
+
+            try:
+                make_scenario(self.scenario)
+            except (ValueError, TypeError, KeyError) as exc:
+                raise ValueError(f"--scenario {self.scenario!r}: {exc}") from None
 
 
 @dataclass
@@ -126,53 +151,102 @@ class TrainResult:
     wall_s: float
 
 
-def _run_dir(args: TrainArgs) -> Path:
-    scen = re.sub(r"[^A-Za-z0-9+._-]", "_", args.scenario)
+def resolve_config(args: TrainArgs) -> dict[str, Any]:
+    """Validate ``args`` and return the resolved hyperparameters (raises ``ValueError``/:class:`ConfigError`)."""
+    args.validate()
+    cfg = load_hyperparams(args.algo, args.scenario, args.override, args.hyperparams, variant=args.variant)
+    from dolc_gym.scenarios import make_scenario
+
+    try:
+        make_scenario(cfg["scenario"])
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ConfigError(f"scenario {cfg['scenario']!r}: {exc}") from None
+    return cfg
+
+
+def _run_dir(args: TrainArgs, cfg: dict[str, Any]) -> Path:
+    scen = re.sub(r"[^A-Za-z0-9+._-]", "_", cfg["scenario"])
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    base = Path(args.runs_dir) / f"{scen}__{args.algo}__{args.base}__{args.seed}__{stamp}"
+    base = Path(args.runs_dir) / f"{scen}__{args.algo}__{spec_label(cfg.get('base'))}__{args.seed}__{stamp}"
     path, i = base, 1
     while path.exists():
         path, i = base.with_name(f"{base.name}-{i}"), i + 1
     return path
 
 
+def env_kwargs_of(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The env settings of a resolved config (``frame_skip`` explicit, default 10; the scenario)."""
+    return {"frame_skip": DEFAULT_FRAME_SKIP, **cfg.get("env", {}), "scenario": cfg["scenario"]}
+
+
 def make_training_env(args: TrainArgs, cfg: dict[str, Any]):
     """SB3 ``VecEnv`` of ``n_envs`` residual envs (``make_vec_env``) sharing one trial sequence.
 
     Raises:
-        ValueError: ``base="rlc"`` with ``n_envs > 1`` (the learning controller learns from
+        ValueError: a learning base (:data:`LEARNING_BASES`) with ``n_envs > 1`` (it learns from
             consecutive trials, which parallel envs would split), or bad env/wrapper settings.
     """
-    env_kwargs = {**cfg.get("env", {}), "scenario": args.scenario}
-    wrapper_kwargs = dict(cfg.get("wrapper", {}))
-    if args.base == "rlc":
-        wrapper_kwargs["rlc_kwargs"] = dict(cfg.get("rlc", {}))
+    spec = normalize_spec(cfg.get("base"))
+    wrapper_kwargs = {**cfg.get("wrapper", {}), "base": spec}
     n_envs = int(cfg.get("n_envs", 1))
-    if args.base == "rlc" and n_envs > 1:
-        raise ValueError("base='rlc' needs n_envs=1: the learning controller learns from consecutive trials, "
-                         "which parallel envs would split")
+    if spec["agent"] in LEARNING_BASES and n_envs > 1:
+        raise ValueError(f"base {spec['agent']} needs n_envs=1: it learns from consecutive trials, which parallel "
+                         "envs would split")
     vec_env = make_vec_env(make_residual_env, n_envs=n_envs,
-                           env_kwargs={"env_kwargs": env_kwargs, "base": args.base, **wrapper_kwargs})
+                           env_kwargs={"env_kwargs": env_kwargs_of(cfg), **wrapper_kwargs})
     for rank in range(n_envs):
         vec_env.env_method("set_sequence_rank", rank, n_envs, indices=[rank])
     return vec_env
 
 
+def make_native_env(args: TrainArgs, cfg: dict[str, Any], arms: int):
+    """The native vector env of ``arms`` arms as an SB3 ``VecEnv`` (a pure residual over feedback + DOB).
+
+    Raises:
+        ValueError: a base other than ``ZeroFeedforward`` or wrapper settings the adapter does not have.
+    """
+    from .native_vec import NativeResidualVecEnv
+
+    spec = normalize_spec(cfg.get("base"))
+    if spec["agent"] != "ZeroFeedforward":
+        raise ValueError(f"native_arms: the native adapter runs a pure residual over feedback + DOB, not over "
+                         f"{spec['agent']}")
+    wrapper = dict(cfg.get("wrapper", {}))
+    extra = sorted(k for k, v in wrapper.items() if k not in ("residual_scale_nm", "include_reference", "normalize_obs",
+                                                               "reward_scale")
+                   and v not in ("online", 0, 0.0))
+    if extra:
+        raise ValueError(f"native_arms: the native adapter has no wrapper setting(s) {extra}")
+    keep = {k: wrapper[k] for k in ("residual_scale_nm", "include_reference", "normalize_obs", "reward_scale")
+            if k in wrapper}
+    return NativeResidualVecEnv(arms, seed=args.seed, **keep, **env_kwargs_of(cfg))
+
+
 def make_model(args: TrainArgs, cfg: dict[str, Any], vec_env, tensorboard_log: str | None = None):
-    """The SB3 model of ``args.algo`` on ``vec_env``, seeded; last policy layer zeroed if ``zero_init``."""
+    """The SB3 model of ``args.algo`` on ``vec_env``, seeded, started at its base (:func:`train.warmup.start_residual`:
+    zero action layer, the configured initial std)."""
     model = algo_class(args.algo)(env=vec_env, seed=args.seed, verbose=args.verbose, device="cpu",
                                   tensorboard_log=tensorboard_log, **sb3_kwargs(args.algo, cfg))
-    if cfg.get("zero_init", True):
-        zero_init_last_layer(model)
+    start = ResidualStart(**cfg.get("start", {}))
+    from .warmup import _has_std
+
+    start_residual(model, start.zero_init, start.initial_std if _has_std(model) else None)
     return model
+
+
+def make_callbacks(args: TrainArgs, cfg: dict[str, Any], n_trials: int,
+                   greedy: bool | None = None) -> tuple[ResidualStart, TrialBudgetCallback]:
+    """The run's callbacks: the residual start (policy warm-up) and the trial budget (metrics, greedy shadows)."""
+    label = f"{args.algo}/{spec_label(cfg.get('base'))}/{cfg['scenario']}"
+    return (ResidualStart(**cfg.get("start", {})),
+            TrialBudgetCallback(n_trials, progress=args.progress, greedy=args.greedy if greedy is None else greedy,
+                                desc=label))
 
 
 def train_run(args: TrainArgs) -> TrainResult:
     """Train one residual policy; write the run directory (see the module docstring)."""
-    args.validate()
-
     # -- 1. configuration ----------------------------------------------------------------------
-    cfg = load_hyperparams(args.algo, args.scenario, args.override, args.hyperparams, base=args.base)
+    cfg = resolve_config(args)
 
     # -- 2. seeding (everything below is a function of args.seed) -------------------------------
     torch.set_num_threads(args.torch_threads)
@@ -182,52 +256,65 @@ def train_run(args: TrainArgs) -> TrainResult:
     # all later resets are unseeded (the run_trials convention: the same trials for every learner).
 
     # -- 3. environments -------------------------------------------------------------------------
-    vec_env = make_training_env(args, cfg)
+    arms = args.native_arms or int(cfg.get("native_arms", 0))
+    vec_env = make_native_env(args, cfg, arms) if arms else make_training_env(args, cfg)
     steps_per_trial = int(vec_env.get_attr("steps_per_trial")[0])
     control_dt_s = float(vec_env.get_attr("control_dt")[0])
+    n_trials = args.trials if args.trials is not None else max(1, int(cfg.get("n_timesteps", 0)) // steps_per_trial)
+    if arms and n_trials % arms:
+        vec_env.close()
+        raise ValueError(f"native_arms={arms}: the budget of {n_trials} trials is not a whole number of trials per arm")
+    greedy = args.greedy and not arms  # shadows need the envs in this process (a DummyVecEnv)
 
     # -- 4. model (last policy layer zeroed: it starts as the base controller) --------------------
-    run_dir = _run_dir(args)
+    run_dir = _run_dir(args, cfg)
     tb_dir = str(run_dir / "tb") if has_tensorboard() else None
     model = make_model(args, cfg, vec_env, tensorboard_log=tb_dir)
 
     # -- 5. run directory: config and versions ----------------------------------------------------
     run_dir.mkdir(parents=True)
     resolved = {
-        "args": asdict(args), "algo": args.algo, "scenario": args.scenario, "base": args.base,
-        "trials": args.trials, "seed": args.seed, "eval_seed": eval_seed(args.seed),
+        "args": asdict(args), "algo": args.algo, "scenario": cfg["scenario"], "variant": args.variant,
+        "base": normalize_spec(cfg.get("base")), "trials": n_trials, "native_arms": arms,
+        "seed": args.seed, "eval_seed": eval_seed(args.seed),
         "steps_per_trial": steps_per_trial, "control_dt_s": control_dt_s,
-        "env_kwargs": {**cfg.get("env", {}), "scenario": args.scenario}, "hyperparams": cfg, "argv": sys.argv,
+        "env_kwargs": env_kwargs_of(cfg), "hyperparams": cfg, "argv": sys.argv,
     }
     write_yaml(run_dir / "config.yaml", resolved)
     write_json(run_dir / "versions.json", versions())
 
     # -- 6. learning, budget counted in trials ----------------------------------------------------
-    callback = TrialBudgetCallback(args.trials, progress=args.progress, greedy=args.greedy,
-                                   desc=f"{args.algo}/{args.base}/{args.scenario}")
+    start, callback = make_callbacks(args, cfg, n_trials, greedy)
     t0 = time.perf_counter()
     first = True
     try:
         while not callback.done:  # one call unless trials diverged (shorter than T)
-            remaining = args.trials - len(callback.metrics)
-            model.learn(total_timesteps=remaining * steps_per_trial, callback=callback,
-                        reset_num_timesteps=first, tb_log_name="tb", progress_bar=False)
+            remaining = n_trials - len(callback.metrics)
+            model.learn(total_timesteps=remaining * steps_per_trial, callback=[start, callback],
+                        reset_num_timesteps=first, tb_log_name="tb", progress_bar=args.progress_bar)
             first = False
     finally:
         callback.close()
     wall = time.perf_counter() - t0
 
-    # -- 7. artifacts (pickle-free: weights in policy.pt, their description in agent.json; no SB3
-    #       model.zip, whose loader un-pickles and which nothing here resumes from) --------------------
-    w = {k: vec_env.get_attr(k, indices=[0])[0]
-         for k in ("residual_scale_nm", "include_reference", "normalize_obs", "base_agent", "frame_skip", "sim_dt")}
+    # -- 7. artifacts (pickle-free: weights in policy.pt, their description in agent.json, the base
+    #       through the Agent protocol in base.npz; no SB3 model.zip, whose loader un-pickles) ------
+    if arms:
+        from baselines.simple import ZeroFeedforward
+
+        st = vec_env.venv.settings
+        w = {"residual_scale_nm": vec_env.residual_scale_nm, "include_reference": vec_env.include_reference,
+             "normalize_obs": vec_env.normalize_obs, "base_agent": ZeroFeedforward(), "frame_skip": st.frame_skip,
+             "sim_dt": st.sim_dt}
+    else:
+        w = {k: vec_env.get_attr(k, indices=[0])[0]
+             for k in ("residual_scale_nm", "include_reference", "normalize_obs", "base_agent", "frame_skip", "sim_dt")}
     timing = {"frame_skip": int(w["frame_skip"]), "sim_dt_s": float(w["sim_dt"]), "control_dt_s": control_dt_s,
               "steps_per_trial": steps_per_trial}
-    agent = ResidualPolicyAgent(model, args.base, w["residual_scale_nm"], w["include_reference"], w["normalize_obs"],
-                                base_agent=copy.deepcopy(w["base_agent"]), freeze_base=False, env_timing=timing)
+    agent = ResidualPolicyAgent(model, copy.deepcopy(w["base_agent"]), w["residual_scale_nm"], w["include_reference"],
+                                w["normalize_obs"], freeze_base=False, env_timing=timing)
     agent.save(run_dir)
-    assert (run_dir / POLICY_FILE).exists() and (run_dir / AGENT_FILE).exists()
-    assert args.base != "rlc" or (run_dir / BASE_FILE).exists()
+    assert (run_dir / POLICY_FILE).exists() and (run_dir / AGENT_FILE).exists() and (run_dir / BASE_FILE).exists()
     rows = callback.rows()
     _write_csv(run_dir / "train_metrics.csv", rows)
     log = callback.trial_log(args.seed)
@@ -235,6 +322,8 @@ def train_run(args: TrainArgs) -> TrainResult:
         "wall_s": round(wall, 3), "env_steps": int(model.num_timesteps), "trials": len(rows),
         "extra_trials_discarded": len(callback.extra), "steps_per_s": round(model.num_timesteps / wall, 1),
         "cartesian_rms_mm": [round(1e3 * r["cartesian_rms_m"], 4) for r in rows],
+        "greedy_cartesian_rms_mm": [round(1e3 * r["greedy_cartesian_rms_m"], 4) for r in rows
+                                    if "greedy_cartesian_rms_m" in r],
         "diverged_trials": [r["trial"] for r in rows if r["diverged"]],
     })
     vec_env.close()
@@ -256,41 +345,62 @@ def train(args: TrainArgs) -> Path:
     return train_run(args).run_dir
 
 
-def parse_args(argv: list[str] | None = None) -> TrainArgs:
-    """CLI flags -> :class:`TrainArgs`."""
+def build_parser() -> argparse.ArgumentParser:
+    """The CLI's argument parser."""
     d = TrainArgs()
-    p = argparse.ArgumentParser(prog="python -m train.residual", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="dolc-train", description=__doc__.split("\n\n")[0])
     p.add_argument("--algo", choices=ALGOS, default=d.algo)
-    p.add_argument("--scenario", default=d.scenario)
-    p.add_argument("--base", choices=BASES, default=d.base)
-    p.add_argument("--trials", type=int, default=d.trials, help="training budget in trials")
+    p.add_argument("--scenario", default=None, help="scenario spec (default: the file's env_kwargs.scenario, nominal)")
+    p.add_argument("--variant", default=None, help="variant entry of the hyperparameter file, e.g. hybrid")
+    p.add_argument("--trials", type=int, default=None, help="training budget in trials (default: n_timesteps / T)")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--override", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="hyperparameter overrides, e.g. learning_rate=1e-3 policy_kwargs.net_arch=[64,64]")
+                   help="hyperparameter overrides, e.g. learning_rate=1e-3 policy_kwargs.net_arch=[64,64] "
+                        "'base={agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20}}'")
     p.add_argument("--runs-dir", default=d.runs_dir)
     p.add_argument("--hyperparams", default=None, help="YAML file (default train/hyperparams/<algo>.yml)")
     p.add_argument("--eval-trials", type=int, default=d.eval_trials)
     p.add_argument("--torch-threads", type=int, default=d.torch_threads)
     p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--native-arms", type=int, default=0,
+                   help="train on N arms of the native vector env (pure residual; the budget counts all arms' trials)")
+    p.add_argument("--progress-bar", action="store_true", help="SB3's own progress bar (in env steps)")
     p.add_argument("--no-greedy", dest="greedy", action="store_false",
                    help="skip the greedy shadow trials (deterministic policy on a copy of each training trial)")
     p.add_argument("--verbose", type=int, default=d.verbose)
-    ns = p.parse_args(argv)
-    return TrainArgs(**vars(ns))
+    return p
+
+
+def parse_args(argv: list[str] | None = None) -> TrainArgs:
+    """CLI flags -> :class:`TrainArgs`."""
+    return TrainArgs(**vars(build_parser().parse_args(argv)))
 
 
 def main(argv: list[str] | None = None) -> None:
-    """CLI entry point: train, then print the run directory and the per-trial RMS errors."""
-    res = train_run(parse_args(argv))
+    """CLI entry point: train, then print the run directory and the per-trial RMS errors.
+
+    A bad argument, hyperparameter or scenario ends the program with one line naming it (exit 2).
+    """
+    parser = build_parser()
+    args = TrainArgs(**vars(parser.parse_args(argv)))
+    try:
+        resolve_config(args)
+    except (ConfigError, ValueError) as exc:
+        parser.exit(2, f"{parser.prog}: error: {exc}\n")
+    res = train_run(args)
     rms = 1e3 * res.log.column("cartesian_rms_m")
     print(f"run dir: {res.run_dir}")
     print(f"wall time: {res.wall_s:.1f} s, {res.model.num_timesteps} env steps")
-    if len(rms) <= 30:
-        print("Cartesian RMS per trial (mm): " + ", ".join(f"{x:.3f}" for x in rms))
-    else:
-        marks = sorted({k for k in (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 2000) if k <= len(rms)} | {len(rms)})
-        print("Cartesian RMS (mm) at trial " + ", ".join(f"{k}: {rms[k - 1]:.3f}" for k in marks)
-              + " (all trials: train_metrics.csv)")
+    cols = [("online", rms)]
+    if "greedy_cartesian_rms_m" in res.log.metrics[0]:
+        cols.append(("greedy", 1e3 * res.log.column("greedy_cartesian_rms_m")))
+    for name, x in cols:
+        if len(x) <= 30:
+            print(f"Cartesian RMS per trial, {name} (mm): " + ", ".join(f"{v:.3f}" for v in x))
+        else:
+            marks = sorted({k for k in (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 2000) if k <= len(x)} | {len(x)})
+            print(f"Cartesian RMS (mm), {name}, at trial " + ", ".join(f"{k}: {x[k - 1]:.3f}" for k in marks)
+                  + " (all trials: train_metrics.csv)")
 
 
 if __name__ == "__main__":

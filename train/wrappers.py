@@ -12,10 +12,11 @@ outside) and ``s = residual_scale_nm``::
 
     tau_ff = tau_base + s * a                                                  (N m, shape (2,))
 
-``base="feedback"``: ``tau_base = 0``, the residual is the only feed-forward (pure residual over
-feedback + DOB). ``base="rlc"``: ``tau_base`` is the paper's repetitive learning controller
-(:class:`baselines.rlc.RepetitiveLearningController`), driven through its ``begin_trial`` /
-``act`` / ``end_trial`` inside ``reset`` / ``step`` so it keeps learning across episodes.
+``tau_base`` is the feed-forward of any base controller, a :class:`baselines.Agent` named by a spec
+``{"agent": NAME, "kwargs": {...}}`` (:mod:`train.bases`): ``ZeroFeedforward`` (``tau_base = 0``,
+the pure residual over feedback + DOB, the default), the paper's repetitive learning controller,
+the ILC baselines, the oracle. It is driven through its ``begin_trial`` / ``act`` / ``end_trial``
+inside ``reset`` / ``step``, so a learning base keeps learning across episodes (the hybrid).
 
 **Default scale (50, 15) N m.** The feed-forward that removes most of the feedback + DOB error on
 the default circle is the nominal inverse dynamics ``Mn ddq_d + Bn dq_d``, peak (45.4, 12.2) N m
@@ -32,6 +33,7 @@ needs nothing but its weights and these documented constants.
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any
 
@@ -39,22 +41,30 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from baselines.rlc import RepetitiveLearningController
+from baselines.agent import Agent
 from dolc_gym.envs import OBS_SLICES, TwoLinkDOBEnv
 
+from .bases import base_label, base_spec, make_base
+
 __all__ = [
-    "BASES",
+    "BASE_LEARNING",
+    "DEFAULT_FRAME_SKIP",
     "OBS_SCALE",
     "DEFAULT_RESIDUAL_SCALE_NM",
     "ResidualWrapper",
     "TrialSequenceWrapper",
     "make_residual_env",
+    "zoo_residual_wrapper",
     "policy_observation",
     "residual_torque",
 ]
 
-#: Base controllers a residual can sit on.
-BASES = ("feedback", "rlc")
+#: What a learning base learns from (see :class:`ResidualWrapper`).
+BASE_LEARNING = ("online", "greedy")
+#: Simulation steps per agent step of every residual (100 Hz at sim_dt = 1 ms): the env's
+#: ``frame_skip`` in every file of train/hyperparams/, of :func:`make_residual_env` and of
+#: :class:`train.native_vec.NativeResidualVecEnv`.
+DEFAULT_FRAME_SKIP = 10
 #: Residual torque per unit of normalised action (N m), per joint. See the module docstring.
 DEFAULT_RESIDUAL_SCALE_NM = (50.0, 15.0)
 #: Fixed divisor of each observation slice when ``normalize_obs=True`` (units of the slice).
@@ -147,52 +157,76 @@ def _dob_env(env: gym.Env) -> TwoLinkDOBEnv:
     return u
 
 
+class _Shared:
+    """A reference that deep copies share (the policy a replay acts with is never copied)."""
+
+    def __init__(self, value: Any = None) -> None:
+        self.value = value
+
+    def __deepcopy__(self, memo: dict) -> "_Shared":
+        return self
+
+
 class ResidualWrapper(gym.Wrapper):
-    """Residual policy on top of a base controller that is always in the loop.
+    """Residual policy on top of a base controller (any :class:`baselines.Agent`) that is always in the loop.
 
     ``action_space = Box(-1, 1, (2,), float32)``; ``observation_space = Box(-inf, inf, (d,), float32)``
     with ``d = 14`` (``10`` without the reference). The applied feed-forward is
     ``tau_applied = tau_base + residual_scale_nm * clip(a, -1, 1)`` (N m); the env then clips it to
-    its own action limit and reports that (``info["ff_saturated"]``).
+    its own action limit and reports that (``info["ff_saturated"]``). The base is driven through its
+    ``begin_trial`` / ``act`` / ``end_trial`` inside ``reset`` / ``step``, so a learning base keeps
+    learning across episodes while the policy learns (the hybrid).
 
     ``info`` gains, every step: ``tau_base``, ``tau_residual``, ``tau_applied`` (N m, ``(2,)``),
     ``residual_action`` (the clipped normalised action) and ``residual_clipped`` (per joint, bool;
     out-of-range actions are never clipped silently). At the end of a trial: ``residual_metrics`` =
-    ``{"residual_clipped_steps": int, "residual_rms_nm": (2,)}``. The reward is
-    ``reward_scale * env reward`` (the env's reward is ``-(|x - x_d| / 1 mm)^2``).
+    ``{"residual_clipped_steps": int, "residual_rms_nm": (2,)}`` and, with ``base_learning="greedy"``,
+    ``replay_trial_metrics`` (the noise-free replay the base learnt from). The reward is
+    ``reward_scale * env reward - residual_penalty * |a|^2`` (the env's reward is
+    ``-(|x - x_d| / 1 mm)^2``).
+
+    **What a learning base learns from** (``base_learning``):
+
+    * ``"online"``: the trials as played, exploration noise included (a learning controller then
+      integrates the residual's exploration into its memory);
+    * ``"greedy"``: a noise-free replay of each trial: at the trial's end the trial is played again
+      from its start (a copy of the env and the base taken at the reset: same realisation and noise)
+      with the *deterministic* policy (:meth:`attach_policy`), and the base's update is the one the
+      replay makes. The base's memory then evolves exactly as in the deployed, deterministic
+      hybrid; the policy still learns from the explored trials. One extra (simulated) trial per
+      trial; needs a policy attached (:class:`train.warmup.ResidualStart` does it).
 
     Args:
         env: a ``dolc_gym/TwoLinkDOB-v0`` env, possibly wrapped.
-        base: ``"feedback"`` (no base feed-forward) or ``"rlc"`` (repetitive learning controller).
+        base: the base controller: an :class:`baselines.Agent` of :data:`train.bases.BASE_AGENTS`,
+            a spec ``{"agent": NAME, "kwargs": {...}}`` (built here, env-bound bases from ``env``),
+            or ``None``: :class:`baselines.simple.ZeroFeedforward` (feedback + DOB only).
         residual_scale_nm: N m per unit action, scalar or per joint; default (50, 15), see the module
             docstring. Must be positive and at most the env's ``action_limit_nm``.
         include_reference: keep ``q_d``, ``dq_d`` in the observation.
         normalize_obs: divide the observation by :data:`OBS_SCALE`.
         reward_scale: positive factor on the env reward.
-        rlc_kwargs: settings of the base :class:`RepetitiveLearningController` (``base="rlc"`` only).
-        base_agent: a ready base controller for ``base="rlc"`` (e.g. a loaded checkpoint) instead of
-            ``rlc_kwargs``.
+        base_learning: ``"online"`` or ``"greedy"`` (see above).
+        residual_penalty: non-negative weight of ``|a|^2`` (the normalised residual) in the reward.
 
     Raises:
-        ValueError: unknown base, bad scale or reward scale, base settings given for
-            ``base="feedback"``, or an env that is not a ``TwoLinkDOBEnv``.
+        ValueError: a bad base, scale, reward scale, learning mode or penalty, or an env that is not a
+            ``TwoLinkDOBEnv``.
     """
 
     def __init__(
         self,
         env: gym.Env,
-        base: str = "feedback",
+        base: Any = None,
         residual_scale_nm: Any = DEFAULT_RESIDUAL_SCALE_NM,
         include_reference: bool = True,
         normalize_obs: bool = True,
         reward_scale: float = 1.0,
-        rlc_kwargs: dict[str, Any] | None = None,
-        base_agent: RepetitiveLearningController | None = None,
+        base_learning: str = "online",
+        residual_penalty: float = 0.0,
     ) -> None:
         super().__init__(env)
         u = _dob_env(env)
-        if base not in BASES:
-            raise ValueError(f"unknown base {base!r}; valid: {list(BASES)}")
         scale = scale_pair(residual_scale_nm, "residual_scale_nm")
         limit = np.asarray(u.action_space.high, dtype=np.float64)  # the env's action_limit_nm
         if np.any(scale > limit):
@@ -204,21 +238,24 @@ class ResidualWrapper(gym.Wrapper):
             raise ValueError(f"normalize_obs must be a bool, got {normalize_obs!r}")
         if not (isinstance(reward_scale, (int, float)) and math.isfinite(reward_scale) and reward_scale > 0):
             raise ValueError(f"reward_scale must be a positive finite number, got {reward_scale!r}")
-        if base == "feedback" and (rlc_kwargs or base_agent is not None):
-            raise ValueError("rlc_kwargs/base_agent are only used with base='rlc'")
-        if base_agent is not None and rlc_kwargs:
-            raise ValueError("give either base_agent or rlc_kwargs, not both")
-        if base_agent is not None and not isinstance(base_agent, RepetitiveLearningController):
-            raise ValueError(f"base_agent must be a RepetitiveLearningController, got {type(base_agent).__name__}")
-        self.base = base
+        if base_learning not in BASE_LEARNING:
+            raise ValueError(f"base_learning must be one of {list(BASE_LEARNING)}, got {base_learning!r}")
+        if isinstance(residual_penalty, bool) or not (isinstance(residual_penalty, (int, float))
+                                                      and math.isfinite(residual_penalty) and residual_penalty >= 0):
+            raise ValueError(f"residual_penalty must be a non-negative number, got {residual_penalty!r}")
+        if isinstance(base, Agent):
+            base_spec(base)  # allow-listed class
+            self.base_agent: Agent = base
+        else:
+            self.base_agent = make_base(base, env)
         self.residual_scale_nm = scale
         self.include_reference = bool(include_reference)
         self.normalize_obs = bool(normalize_obs)
         self.reward_scale = float(reward_scale)
-        self.base_agent: RepetitiveLearningController | None = None
-        if base == "rlc":
-            self.base_agent = (base_agent if base_agent is not None
-                               else RepetitiveLearningController(**(rlc_kwargs or {})))
+        self.base_learning = base_learning
+        self.residual_penalty = float(residual_penalty)
+        self._policy = _Shared()
+        self._replay: tuple | None = None
         self._idx, self._scale = observation_layout(self.include_reference, self.normalize_obs)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, (len(self._idx),), np.float32)
@@ -228,6 +265,15 @@ class ResidualWrapper(gym.Wrapper):
         self._residual_sq = np.zeros(2)
         self._steps = 0
 
+    @property
+    def base(self) -> str:
+        """Short name of the base (``feedback``, ``rlc``, ...)."""
+        return base_label(self.base_agent)
+
+    def attach_policy(self, predict: Any) -> None:
+        """The deterministic policy ``predict(policy_obs) -> action`` the greedy replays act with."""
+        self._policy.value = predict
+
     def observation(self, obs: np.ndarray) -> np.ndarray:
         """Policy input from a raw env observation (see :func:`policy_observation`)."""
         return (obs[self._idx] / self._scale).astype(np.float32)
@@ -235,19 +281,38 @@ class ResidualWrapper(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Reset the env and start the base controller's trial."""
         obs, info = self.env.reset(seed=seed, options=options)
-        if self.base_agent is not None:
-            self.base_agent.begin_trial(info)
+        self.base_agent.begin_trial(info)
         self._obs, self._info = obs, info
         self._clipped_steps, self._steps = 0, 0
         self._residual_sq = np.zeros(2)
+        self._replay = None
+        if self.base_learning == "greedy":  # the trial's start, to be replayed without noise
+            self._replay = copy.deepcopy((self.env, self.base_agent, obs, info))
         return self.observation(obs), info
+
+    def _play_replay(self) -> dict[str, Any]:
+        """Play the trial again from its start with the deterministic policy; the base learns from it."""
+        predict = self._policy.value
+        if predict is None:
+            raise RuntimeError("base_learning='greedy' needs the deterministic policy: call attach_policy() "
+                               "(train.warmup.ResidualStart does it at the start of training)")
+        env, base, obs, info = self._replay
+        self._replay = None
+        while True:
+            tau_res, _, _ = residual_torque(predict(self.observation(obs)), self.residual_scale_nm)
+            obs, _, terminated, truncated, info = env.step(base.act(obs, info) + tau_res)
+            if terminated or truncated:
+                break
+        base.end_trial(obs, info)
+        self.base_agent = base
+        return info["trial_metrics"]
 
     def step(self, action: Any):
         """Apply ``tau_base + residual_scale_nm * clip(action)`` for one agent step."""
         if self._obs is None:
             raise RuntimeError("step() called before reset()")
         tau_res, a, clipped = residual_torque(action, self.residual_scale_nm)
-        tau_base = self.base_agent.act(self._obs, self._info) if self.base_agent is not None else np.zeros(2)
+        tau_base = self.base_agent.act(self._obs, self._info)
         tau = tau_base + tau_res
         obs, reward, terminated, truncated, info = self.env.step(tau)
         self._steps += 1
@@ -259,14 +324,19 @@ class ResidualWrapper(gym.Wrapper):
         info["residual_action"] = a
         info["residual_clipped"] = clipped
         if terminated or truncated:
-            if self.base_agent is not None:
+            if self._replay is not None:
+                info["replay_trial_metrics"] = self._play_replay()
+            else:
                 self.base_agent.end_trial(obs, info)
-            info["trial_metrics"] = {**info["trial_metrics"], "memory_restored": bool(
-                self.base_agent is not None and np.all(self.base_agent.memory_restored))}
+            info["trial_metrics"] = {**info["trial_metrics"],
+                                     "memory_restored": bool(np.all(self.base_agent.memory_restored))}
             info["residual_metrics"] = {"residual_clipped_steps": self._clipped_steps,
                                         "residual_rms_nm": np.sqrt(self._residual_sq / self._steps)}
         self._obs, self._info = obs, info
-        return self.observation(obs), self.reward_scale * float(reward), terminated, truncated, info
+        reward = self.reward_scale * float(reward)
+        if self.residual_penalty:
+            reward -= self.residual_penalty * float(a @ a)
+        return self.observation(obs), reward, terminated, truncated, info
 
 
 class TrialSequenceWrapper(gym.Wrapper):
@@ -325,7 +395,6 @@ class TrialSequenceWrapper(gym.Wrapper):
 
 def make_residual_env(
     env_kwargs: dict[str, Any] | None = None,
-    base: str = "feedback",
     rank: int = 0,
     n_envs: int = 1,
     **wrapper_kwargs: Any,
@@ -334,17 +403,34 @@ def make_residual_env(
 
     Args:
         env_kwargs: :class:`dolc_gym.envs.TwoLinkDOBEnv` settings (``frame_skip`` sets the RL
-            control rate; the DOB and feedback always run at ``1 / sim_dt``).
-        base: ``"feedback"`` or ``"rlc"``.
+            control rate, default :data:`DEFAULT_FRAME_SKIP` = 10, i.e. 100 Hz; the DOB and feedback
+            always run at ``1 / sim_dt``).
         rank, n_envs: see :class:`TrialSequenceWrapper`.
-        **wrapper_kwargs: :class:`ResidualWrapper` settings.
+        **wrapper_kwargs: :class:`ResidualWrapper` settings (``base``, ``residual_scale_nm``, ...).
 
     Raises:
         ValueError: bad env or wrapper settings (e.g. a ``frame_skip`` that does not divide the trial).
     """
-    env_kwargs = dict(env_kwargs or {})
-    fs = env_kwargs.get("frame_skip", 1)
+    env_kwargs = {"frame_skip": DEFAULT_FRAME_SKIP, **(env_kwargs or {})}
+    fs = env_kwargs["frame_skip"]
     if not (isinstance(fs, (int, np.integer)) and not isinstance(fs, bool) and fs >= 1):
         raise ValueError(f"frame_skip must be a positive integer (simulation steps per RL step), got {fs!r}")
     env = gym.make("dolc_gym/TwoLinkDOB-v0", disable_env_checker=True, **env_kwargs)
-    return ResidualWrapper(TrialSequenceWrapper(env, rank, n_envs), base=base, **wrapper_kwargs)
+    return ResidualWrapper(TrialSequenceWrapper(env, rank, n_envs), **wrapper_kwargs)
+
+
+def zoo_residual_wrapper(env: gym.Env, **wrapper_kwargs: Any) -> ResidualWrapper:
+    """``env_wrapper`` of rl-baselines3-zoo: ``ResidualWrapper(TrialSequenceWrapper(env), **wrapper_kwargs)``.
+
+    The zoo builds ``env`` itself (``gym.make(env_id, **env_kwargs)`` inside a ``Monitor``), one per
+    ``n_envs``; the hyperparameter files name this callable with the wrapper's settings::
+
+        env_wrapper:
+          - train.wrappers.zoo_residual_wrapper:
+              residual_scale_nm: [50.0, 15.0]
+              base: {agent: ZeroFeedforward}
+
+    With one env the trial sequence is the seeded one of ``train.residual`` (``n_envs > 1`` in the
+    zoo gives every env its own seed, ``seed + rank``).
+    """
+    return ResidualWrapper(TrialSequenceWrapper(env), **wrapper_kwargs)

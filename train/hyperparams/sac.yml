@@ -1,17 +1,27 @@
-# SAC residual policy. `default` applies to every scenario; a scenario entry (the exact
-# --scenario spec) overrides it key by key. See train/config.py for the format.
-default:
-  env:
-    frame_skip: 10            # RL at 100 Hz (10 ms); feedback + DOB stay at 1 kHz
-  wrapper:
-    residual_scale_nm: [50.0, 15.0]
-    include_reference: true
-    normalize_obs: true
-    reward_scale: 0.01
-  rlc: {}
-  n_envs: 1
-  zero_init: true
+# SAC residual policy over feedback + DOB, in rl-baselines3-zoo's format (see train/config.py):
+#   python -m rl_zoo3.train --algo sac --env dolc_gym/TwoLinkDOB-v0 --gym-packages dolc_gym \
+#       --conf-file train/hyperparams/sac.yml
+#   python -m train.residual --algo sac [--variant hybrid] [--override key=value ...]
+dolc_gym/TwoLinkDOB-v0:
+  n_timesteps: 4000           # 20 trials of 200 agent steps (T = 2 s at 100 Hz)
   policy: MlpPolicy
+  normalize: false            # fixed, documented observation scales (train.wrappers.OBS_SCALE)
+  n_envs: 1
+  env_kwargs:
+    frame_skip: 10            # RL at 100 Hz (10 ms); feedback + DOB stay at 1 kHz
+    scenario: nominal
+  env_wrapper:
+    - train.wrappers.zoo_residual_wrapper:
+        residual_scale_nm: [50.0, 15.0]
+        include_reference: true
+        normalize_obs: true
+        reward_scale: 0.01
+        base: {agent: ZeroFeedforward, kwargs: {}}
+  callback:
+    - train.warmup.ResidualStart:
+        zero_init: true
+        initial_std: 0.05
+        warmup: policy
   learning_rate: 1.0e-3
   buffer_size: 1000000
   learning_starts: 200
@@ -19,17 +29,14 @@ default:
   tau: 0.005
   gamma: 0.95
   train_freq: 1
-  gradient_steps: 2           # 2 updates per 10 ms step: ~55 s for 20 trials on 2 cores
+  gradient_steps: 2
   ent_coef: auto
-  # --base rlc (the hybrid): the learning controller supplies the inverse dynamics (peaks
-  # ~(45, 12) N m), the residual only corrects what it has not learnt yet, and the memory filter
-  # keeps the controller from integrating the residual's exploration noise into its memory
-  # (unfiltered, it drifts after ~20 trials at 100 Hz: 7 mm at trial 100, filtered 0.08 mm).
-  base_rlc:
-    wrapper:
-      residual_scale_nm: [10.0, 5.0]
-    rlc:
-      memory_filter_hz: 20.0
   policy_kwargs:
-    net_arch: [128, 128]
-nominal: {}
+    net_arch: [256, 256]
+# The hybrid: the residual on top of the paper's learning controller (`--variant hybrid`).
+hybrid:
+  env_wrapper:
+    - train.wrappers.zoo_residual_wrapper:
+        residual_scale_nm: [10.0, 5.0]
+        base_learning: greedy
+        base: {agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20.0}}

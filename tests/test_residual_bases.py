@@ -1,0 +1,204 @@
+"""A residual on any base agent: zero residual == the base bit for bit (every base), base checkpoints through
+the Agent protocol, the policy warm-up (never uniform torques), greedy base learning, and the hybrid not worse
+than its base on a short run (slow)."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")  # the rl extra
+pytest.importorskip("torch")
+pytest.importorskip("yaml")
+
+import dolc_gym
+from baselines import CheckpointError, RepetitiveLearningController, ZeroFeedforward, run_trials
+from baselines.runner import flatten_metrics
+from train.agents import ResidualPolicyAgent
+from train.bases import BASE_AGENTS, BaseSpecError, load_base, make_base, normalize_spec, save_base
+from train.config import load_hyperparams
+from train.evaluate import evaluate
+from train.residual import TrainArgs, make_model, make_training_env, train_run
+from train.wrappers import ResidualWrapper, make_residual_env
+
+FS = 10
+SCEN = "payload+coulomb"  # drawn per seed: the oracle must read the realisation
+#: every base of the allow-list (and the two learning-controller variants); ILC at 100 Hz: lead 1 step
+BASES = {
+    "feedback": None,
+    "rlc": {"agent": "RepetitiveLearningController", "kwargs": {}},
+    "rlc_filtered": {"agent": "RepetitiveLearningController", "kwargs": {"memory_filter_hz": 20.0}},
+    "pd_ilc": {"agent": "PDTypeILC", "kwargs": {"lead": 1}},
+    "d_ilc": {"agent": "DTypeILC", "kwargs": {}},
+    "no_ilc": {"agent": "NormOptimalILC", "kwargs": {}},
+    "oracle": {"agent": "OracleFeedforward", "kwargs": {}},
+    "nominal_ff": {"agent": "NominalFeedforward", "kwargs": {}},
+}
+TINY_PPO = ["policy_kwargs.net_arch=[16,16]", "n_steps=200", "batch_size=50", "n_epochs=1"]
+
+
+def env_(**kw):
+    return gym.make(dolc_gym.ENV_ID, frame_skip=FS, scenario=kw.pop("scenario", SCEN), **kw)
+
+
+def flat(metrics):
+    return [{k: v for k, v in flatten_metrics(m).items() if k != "memory_restored"} for m in metrics]
+
+
+def base_alone(name, n, seed=3):
+    env = env_()
+    return run_trials(env, make_base(BASES[name], env), n, seed=seed).metrics
+
+
+def test_every_allow_listed_base_is_covered():
+    assert {normalize_spec(s)["agent"] for s in BASES.values()} == set(BASE_AGENTS)
+
+
+@pytest.mark.parametrize("name", list(BASES))
+def test_zero_residual_through_the_wrapper_is_the_base_bit_for_bit(name):
+    """Three trials of the wrapper with a zero action == run_trials of the base alone (learning bases keep learning)."""
+    env = ResidualWrapper(env_(), base=BASES[name])
+    got = []
+    for k in range(3):
+        env.reset(seed=3 if k == 0 else None)
+        while True:
+            *_, te, tr, info = env.step(np.zeros(2))
+            if te or tr:
+                got.append(info["trial_metrics"])
+                break
+    assert flat(got) == flat(base_alone(name, 3))
+    assert env.base == (name if name not in ("rlc_filtered",) else "rlc")
+
+
+@pytest.mark.parametrize("name", list(BASES))
+def test_untrained_residual_policy_is_its_base_bit_for_bit(name, tmp_path):
+    """A zero-initialised TQC policy over each base, as an Agent on the bare env, == the base alone."""
+    args = TrainArgs(algo="tqc", runs_dir=str(tmp_path), progress=False,
+                     override=["policy_kwargs.net_arch=[16,16]", "policy_kwargs.n_quantiles=5",
+                               f"base={json.dumps(BASES[name])}"])
+    cfg = load_hyperparams("tqc", SCEN, args.override)
+    model = make_model(args, cfg, make_training_env(args, cfg))
+    env = env_()
+    agent = ResidualPolicyAgent(model, make_base(BASES[name], env), freeze_base=False)
+    assert flat(run_trials(env, agent, 2, seed=3).metrics) == flat(base_alone(name, 2))
+
+
+@pytest.mark.parametrize("name", list(BASES))
+def test_residual_on_each_base_trains_and_checkpoints_the_base(name, tmp_path):
+    """A (tiny) PPO residual over each base: base.npz is the base's Agent checkpoint, reloaded by its class."""
+    res = train_run(TrainArgs(algo="ppo", scenario=SCEN, trials=2, seed=1, runs_dir=str(tmp_path), progress=False,
+                              override=TINY_PPO + [f"base={json.dumps(BASES[name])}"]))
+    d = res.run_dir
+    spec = normalize_spec(BASES[name])
+    doc = json.loads((d / "agent.json").read_text())
+    assert doc["base"]["agent"] == spec["agent"] and doc["base"]["file"] == "base.npz"
+    env = env_()
+    base = load_base(d / "base.npz", {k: v for k, v in doc["base"].items() if k != "file"}, env)
+    assert type(base).__name__ == spec["agent"] and base.trials_seen == 2
+    if hasattr(base, "memory"):
+        assert base.memory.shape == (200, 2)
+    agent = ResidualPolicyAgent.load(d, env=env)
+    assert type(agent.base_controller).__name__ == spec["agent"]
+    log = evaluate(d, 2, write=False)  # builds the env and hands it to env-bound bases
+    assert len(log.metrics) == 2 and not log.diverged
+
+
+def test_base_checkpoint_errors():
+    with pytest.raises(BaseSpecError, match="with the env"):
+        make_base({"agent": "OracleFeedforward"})
+    with pytest.raises(BaseSpecError, match="must be one of"):
+        save_base(type("Mine", (ZeroFeedforward,), {})(), "x.npz")
+
+
+def test_env_bound_base_needs_the_env_to_load(tmp_path):
+    res = train_run(TrainArgs(algo="ppo", scenario=SCEN, trials=1, seed=1, runs_dir=str(tmp_path), progress=False,
+                              override=TINY_PPO + ['base={"agent": "OracleFeedforward"}']))
+    with pytest.raises(CheckpointError, match="env="):
+        ResidualPolicyAgent.load(res.run_dir)
+    assert ResidualPolicyAgent.load(res.run_dir, env=env_()).base == "oracle"
+
+
+def test_base_spec_in_agent_json_must_match_the_checkpoint(tmp_path):
+    res = train_run(TrainArgs(algo="ppo", trials=1, seed=1, runs_dir=str(tmp_path), progress=False, variant="hybrid",
+                              override=TINY_PPO))
+    d = res.run_dir
+    doc = json.loads((d / "agent.json").read_text())
+    doc["base"]["kwargs"]["memory_filter_hz"] = 5.0
+    (d / "agent.json").write_text(json.dumps(doc))
+    with pytest.raises(CheckpointError, match="memory_filter_hz"):
+        ResidualPolicyAgent.load(d)
+    doc["base"]["agent"] = "PDTypeILC"
+    (d / "agent.json").write_text(json.dumps(doc))
+    with pytest.raises(CheckpointError, match="PDTypeILC"):
+        ResidualPolicyAgent.load(d)
+
+
+# -- the warm-up acts with the base policy -------------------------------------------------------------
+def _run(algo, tmp_path, trials, override, variant=None, scenario="nominal"):
+    tiny = {"td3": ["policy_kwargs.net_arch=[16,16]", "batch_size=32", "gradient_steps=1", "buffer_size=5000"],
+            "sac": ["policy_kwargs.net_arch=[16,16]", "batch_size=32", "gradient_steps=1", "buffer_size=5000"]}[algo]
+    return train_run(TrainArgs(algo=algo, scenario=scenario, trials=trials, seed=0, runs_dir=str(tmp_path),
+                               progress=False, variant=variant, override=tiny + list(override))).log.metrics
+
+
+@pytest.mark.parametrize("variant", [None, "hybrid"])
+def test_warmup_trial_1_is_the_base_trial_1(variant, tmp_path):
+    """Noise-free warm-up (TD3 without action noise, learning_starts = the first trial): online trial 1 == the
+    base's trial 1 bit for bit; its greedy shadow too."""
+    m = _run("td3", tmp_path, 2, ["noise_type=null", "learning_starts=200"], variant)
+    cfg = load_hyperparams("td3", "nominal", variant=variant)
+    env = gym.make(dolc_gym.ENV_ID, frame_skip=FS)
+    ref = run_trials(env, make_base(cfg["base"], env), 1, seed=0).metrics[0]
+    assert m[0]["cartesian_rms_m"] == ref["cartesian_rms_m"]
+    assert m[0]["greedy_cartesian_rms_m"] == ref["cartesian_rms_m"]
+
+
+def test_warmup_explores_with_small_gaussian_noise_not_uniform_torques(tmp_path):
+    """SAC's warm-up trial 1 with the policy (std 0.05 of the scale) stays within a few % of feedback + DOB;
+    SB3's uniform warm-up (full-scale random residuals) is far worse."""
+    ref = run_trials(gym.make(dolc_gym.ENV_ID, frame_skip=FS), ZeroFeedforward(), 1, seed=0).metrics[0]["cartesian_rms_m"]
+    policy = _run("sac", tmp_path / "p", 1, ["learning_starts=200", "start.initial_std=0.05"])[0]
+    uniform = _run("sac", tmp_path / "u", 1, ["learning_starts=200", "start.warmup=uniform"])[0]
+    assert policy["greedy_cartesian_rms_m"] == ref
+    assert abs(policy["cartesian_rms_m"] / ref - 1) < 0.05
+    assert uniform["cartesian_rms_m"] > 1.15 * ref
+
+
+def test_greedy_base_learning_ignores_the_exploration(tmp_path):
+    """base_learning=greedy: with a policy that never updates (learning_starts beyond the run) the base's
+    memory evolves exactly as the learning controller alone, although the trials are explored;
+    base_learning=online integrates the exploration noise."""
+    over = ["noise_type=normal", "noise_std=0.2", "learning_starts=100000"]
+    greedy = _run("td3", tmp_path / "g", 3, over + ["wrapper.base_learning=greedy"], "hybrid")
+    online = _run("td3", tmp_path / "o", 3, over + ["wrapper.base_learning=online"], "hybrid")
+    cfg = load_hyperparams("td3", "nominal", variant="hybrid")
+    ref = run_trials(gym.make(dolc_gym.ENV_ID, frame_skip=FS), RepetitiveLearningController(**cfg["base"]["kwargs"]),
+                     3, seed=0).metrics
+    assert [m["greedy_cartesian_rms_m"] for m in greedy] == [m["cartesian_rms_m"] for m in ref]
+    assert [m["greedy_cartesian_rms_m"] for m in online][:1] == [ref[0]["cartesian_rms_m"]]
+    assert [m["greedy_cartesian_rms_m"] for m in online][1:] != [m["cartesian_rms_m"] for m in ref][1:]
+    assert greedy[1]["cartesian_rms_m"] != ref[1]["cartesian_rms_m"]  # the online trials do explore
+
+
+def test_greedy_base_learning_needs_a_policy():
+    env = make_residual_env(base=BASES["rlc"], base_learning="greedy")
+    env.reset(seed=0)
+    with pytest.raises(RuntimeError, match="attach_policy"):
+        for _ in range(200):
+            env.step(np.zeros(2))
+
+
+# -- the hybrid is not worse than its base --------------------------------------------------------------
+@pytest.mark.slow
+def test_hybrid_is_not_worse_than_its_base_on_a_short_run(tmp_path):
+    """20 trials on nominal (~2 min): the TQC hybrid's greedy RMS is at or below its learning controller's alone at
+    trials 5, 10, 15 and 20 (trial 1 is the base's exactly)."""
+    cfg = load_hyperparams("tqc", "nominal", variant="hybrid")
+    res = train_run(TrainArgs(algo="tqc", variant="hybrid", trials=20, seed=0, runs_dir=str(tmp_path), progress=False))
+    env = gym.make(dolc_gym.ENV_ID, frame_skip=FS)
+    ref = run_trials(env, make_base(cfg["base"], env), 20, seed=0).metrics
+    g = [m["greedy_cartesian_rms_m"] for m in res.log.metrics]
+    assert g[0] == ref[0]["cartesian_rms_m"]
+    for k in (5, 10, 15, 20):
+        assert g[k - 1] <= ref[k - 1]["cartesian_rms_m"], (k, g[k - 1], ref[k - 1]["cartesian_rms_m"])
