@@ -40,7 +40,8 @@ class RepetitiveLearningController(Agent):
     """Repetitive learning feed-forward ``tau_l`` of eq. (16); memory persists across trials.
 
     Args:
-        kl: learning gain ``Kl`` per joint (N m per unit of ``r``); default eq. (50): (20, 20).
+        kl: learning gain ``Kl`` per joint (N m per unit of ``r``); default eq. (50): (20, 20). With a
+            vector env also ``(B, 2)``: one pair per arm (``B`` must equal the env's ``num_envs``).
         mode: ``"repetitive"`` (eq. 16 literally, default) or ``"ilc"`` (previous-trial update).
         memory_filter_hz: cutoff (Hz) of the zero-phase memory filter, ``None`` for none (default).
         forgetting: forgetting factor in ``[0, 1)``, default 0.
@@ -54,8 +55,9 @@ class RepetitiveLearningController(Agent):
         kl = np.asarray(kl, dtype=np.float64)
         if kl.shape == ():
             kl = np.array([kl, kl])
-        if kl.shape != (2,) or not np.all(np.isfinite(kl)) or np.any(kl < 0):
-            raise ValueError(f"kl must be a non-negative scalar or pair, got {kl.tolist()}")
+        per_arm = kl.ndim == 2 and kl.shape[0] >= 1 and kl.shape[1] == 2
+        if (kl.shape != (2,) and not per_arm) or not np.all(np.isfinite(kl)) or np.any(kl < 0):
+            raise ValueError(f"kl must be a non-negative scalar, pair or (B, 2) array of pairs, got {kl.tolist()}")
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; valid: {list(MODES)}")
         if memory_filter_hz is not None and not (np.isfinite(memory_filter_hz) and memory_filter_hz > 0):
@@ -86,6 +88,9 @@ class RepetitiveLearningController(Agent):
         """
         super().begin_trial(info)
         self.memory = trial_memory(self.memory, info, self.timing.steps_per_trial)
+        if self.kl.ndim == 2 and self.memory.shape[:-2] != self.kl.shape[:1]:
+            arms = f"{self.memory.shape[0]} arms" if self.memory.ndim == 3 else "a single arm"
+            raise ValueError(f"kl has one pair for each of {self.kl.shape[0]} arms, the env has {arms}")
         shape = self.memory.shape
         self._r = np.zeros(shape)
         self._memory_at_start = self.memory.copy()
@@ -125,7 +130,7 @@ class RepetitiveLearningController(Agent):
                                "the memory would be indexed inconsistently")
         new = self.memory
         if self.mode == "ilc":
-            new = new + self.kl * self._r
+            new = new + (self.kl if self.kl.ndim == 1 else self.kl[:, None, :]) * self._r
         if self.forgetting:
             new = (1.0 - self.forgetting) * new
         if self.memory_filter_hz is not None:

@@ -1,0 +1,169 @@
+"""dolc-atlas (bench.atlas) and the convergence prediction (baselines.convergence)."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import pytest
+
+import dolc_gym
+from baselines import RepetitiveLearningController
+from baselines.convergence import (
+    frozen_loops,
+    memory_filter_gain,
+    predict_rlc,
+    sampled_loop,
+    theorem1_margin,
+    trial_frequencies,
+)
+from baselines.runner import run_trials_vector
+from bench import atlas
+from dolc_gym.control import DOBConfig, FeedbackGains
+from dolc_gym.physics import ArmParams
+from dolc_gym.sim import PAPER_LITERAL_LIMITS
+from dolc_gym.task import CircleTask
+
+ATLAS_COLUMNS = {
+    "config", "learner", "kl", "dob_cutoff_hz", "memory_filter_hz", "payload_kg", "sensor_noise", "sim_dt",
+    "reset_mode", "time_law", "rms_first_mm", "rms_final_mm", "best_mm", "best_trial", "first_diverging_trial",
+    "first_terminated_trial", "growth", "growth_window", "n_terminated", "n_memory_restored", "ff_saturated_steps",
+    "observed", "pred_growth", "pred_growth_mean", "pred_peak_hz", "pred_loop_radius", "predicted", "agree",
+    "decidable", "dominant_hz", "pred_growth_at_dominant",
+}
+
+
+def _vec(num, **kw):
+    return gym.make_vec(dolc_gym.ENV_ID, num_envs=num, vectorization_mode="vector_entry_point",
+                        autoreset_mode="disabled", **PAPER_LITERAL_LIMITS, **kw)
+
+
+def test_tiny_preset_writes_the_atlas(tmp_path):
+    out = tmp_path / "tiny"
+    assert atlas.main(["--preset", "tiny", "--out", str(out), "--quiet"]) == 0
+    for name in ("atlas.csv", "per_trial.csv", "heatmap_rlc.png", "growth.png", "summary.md", "config.json"):
+        assert (out / name).is_file(), name
+    df = pd.read_csv(out / "atlas.csv")
+    assert len(df) == 4 and ATLAS_COLUMNS <= set(df.columns)
+    assert sorted(zip(df["kl"], df["dob_cutoff_hz"])) == [(20, 50), (20, 100), (500, 50), (500, 100)]
+    assert (df["trials"] == 5).all() and (df["ff_saturated_steps"] == 0).all()
+    assert len(pd.read_csv(out / "per_trial.csv")) == 4 * 5
+    big = df[(df["kl"] == 500) & (df["dob_cutoff_hz"] == 100)].iloc[0]  # the loop with Kl r: unstable in a trial
+    assert big["pred_loop_radius"] > 1 and big["observed"] == "diverges" and big["n_terminated"] > 0
+    assert df["agree"].all()
+    summary = (out / "summary.md").read_text()
+    assert "agreement of the prediction with the simulation" in summary and "wall time" in summary
+    meta = json.loads((out / "config.json").read_text())
+    assert meta["tool"] == "dolc-atlas" and meta["trials"] == 5 and meta["configurations"] == 4
+    assert "versions" in meta["provenance"] and meta["grid"]["blocks"][0]["kl"] == [20.0, 500.0]
+    # a second run may replace an atlas folder, but not a foreign one
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    assert atlas.main(["--preset", "tiny", "--out", str(tmp_path / "other"), "--quiet"]) == 2
+
+
+def test_prediction_agrees_with_simulation(tmp_path):
+    """The paper's law with a 20 Hz memory filter converges; Kl = 100 and 200 diverge (paper-literal)."""
+    grid = tmp_path / "g.yml"
+    grid.write_text("trials: 100\nblocks:\n  - kl: [20]\n    memory_filter_hz: [20]\n  - kl: [100, 200]\n")
+    out = tmp_path / "run"
+    assert atlas.main(["--grid", str(grid), "--out", str(out), "--workers", "1", "--no-plots", "--no-estimate",
+                       "--quiet"]) == 0
+    df = pd.read_csv(out / "atlas.csv").set_index("kl")
+    conv, div100, div200 = df.loc[20], df.loc[100], df.loc[200]
+    assert conv["predicted"] == conv["observed"] == "converges" and conv["pred_growth"] < 1.0
+    assert conv["rms_final_mm"] < 0.01 and np.isnan(conv["first_diverging_trial"])
+    for row in (div100, div200):
+        assert row["predicted"] == row["observed"] == "diverges" and row["agree"]
+        assert row["growth"] > 1.1 and np.isfinite(row["first_diverging_trial"])
+    assert div200["first_terminated_trial"] <= 100 and div200["n_memory_restored"] == div200["n_terminated"]
+    # the growth rate of the dominant (~30 Hz) component is predicted within 15 %
+    assert abs(np.log(div100["growth"]) / np.log(div100["pred_growth_at_dominant"]) - 1.0) < 0.15
+
+
+@pytest.mark.parametrize("noise", [False, True])
+def test_sampled_loop_matches_finite_differences(noise):
+    """The model's impulse response u -> (e, de) equals a perturbed simulation: sign, one-sample delay, DOB,
+    velocity estimator."""
+    kw = {"scenario": "sensor_noise", "scenario_params": {"sensor_noise": {"q_std_rad": 0.0}}} if noise else {}
+    venv = _vec(3, **kw)
+    i0, eps = 500, 1e-3
+    obs, _ = venv.reset(seed=0)
+    rec = []
+    for i in range(i0 + 41):
+        a = np.zeros((3, 2))
+        if i == i0:
+            a[1, 0] = a[2, 1] = eps
+        obs, *_ = venv.step(a)
+        rec.append(obs[:, 0:4].copy())
+    rec = np.array(rec)  # rec[i]: sample i + 1
+    sim = (rec[:, 1:] - rec[:, :1]) / eps  # (steps, input joint, e1 e2 de1 de2)
+    q, dq, ddq = CircleTask().joint(ArmParams(), np.array([i0 * 1e-3]))
+    lm = sampled_loop(ArmParams(), DOBConfig(), FeedbackGains(), 1e-3, q[0], dq[0], ddq[0],
+                      velocity_cutoff_hz=200.0 if noise else None)
+    h = lm.impulse_response(41)  # (m, outputs, inputs)
+    assert np.all(h[0] == 0) and np.all(sim[i0 - 1] == 0)  # u(i) first shows at sample i + 1
+    assert h[1, 2, 0] < 0 and h[1, 3, 1] < 0  # more torque, less velocity error
+    for m in range(1, 41):
+        model, measured = h[m].T, sim[i0 + m - 1]
+        assert np.allclose(measured, model, rtol=0.03, atol=0.02 * np.abs(model).max())
+
+
+def test_theorem1_and_the_sampled_loop():
+    w = np.logspace(-2, 4, 400)
+    assert np.all(theorem1_margin(1.0, 300.0, 20.0, 20.0, w) > 1.0)  # continuous, ideal DOB: contraction
+    loops = frozen_loops(ArmParams(), n_points=12)
+    f = trial_frequencies(2.0, 1e-3)
+    p = predict_rlc(loops, 20.0, None, f)
+    assert p.diverges and 1.03 < p.growth < 1.08 and 15.0 <= p.peak_hz <= 25.0  # measured: 1.053 at ~20 Hz
+    assert not predict_rlc(loops, 20.0, 20.0, f).diverges
+    assert memory_filter_gain(20.0, 1e-3, [0.0, 20.0])[1] == pytest.approx(0.5, rel=1e-6)
+
+
+def test_trial_statistics():
+    k = np.arange(120)
+    rms = np.where(k < 40, 10.0 * 0.8 ** k, 10.0 * 0.8 ** 39 * 1.05 ** (k - 39))
+    st = atlas.trial_statistics(rms, np.zeros(120, bool))
+    assert st["best_trial"] == 40 and st["growth"] == pytest.approx(1.05, rel=1e-6) and st["observed_diverges"]
+    assert st["first_diverging_trial"] == 39 + int(np.ceil(np.log(10) / np.log(1.05))) + 1  # 1-based
+    flat = atlas.trial_statistics(np.r_[10.0 * 0.8 ** k[:40], np.full(80, 0.01)], np.zeros(120, bool))
+    assert not flat["observed_diverges"] and flat["growth"] == pytest.approx(1.0)
+    term = np.zeros(120, bool)
+    term[60:] = True
+    st = atlas.trial_statistics(rms, term)
+    assert st["first_terminated_trial"] == 61 and st["first_diverging_trial"] <= 61 and st["observed_diverges"]
+
+
+@pytest.mark.parametrize("text, names", [
+    ("kll: [20]\n", "'kll'"),
+    ("kl: [-1]\n", "kl[0]"),
+    ("blocks:\n  - kl: [20]\n  - memory_filter_hz: [fast]\n", "blocks[1]: memory_filter_hz[0]"),
+    ("sensor_noise: [2]\n", "sensor_noise"),
+    ("learner: [ppo]\n", "learner"),
+    ("sim_dt: [0.0003]\n", "sim_dt"),
+    ("dob_cutoff_hz: [600]\n", "dob_cutoff_hz"),
+    ("kl: [20, 20]\n", "kl lists a value twice"),
+    ("trials: 0\nkl: [20]\n", "trials"),
+    ("kl: [20\n", "not valid YAML"),
+])
+def test_bad_grid_file_names_the_key(tmp_path, capsys, text, names):
+    grid = tmp_path / "bad.yml"
+    grid.write_text(text)
+    assert atlas.main(["--grid", str(grid), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert names in err and "bad.yml" in err, err
+
+
+def test_rlc_per_arm_gains_match_separate_agents():
+    kls = np.array([[5.0, 5.0], [30.0, 10.0]])
+    venv = _vec(2)
+    joint = RepetitiveLearningController(kl=kls, memory_filter_hz=20.0)
+    run_trials_vector(venv, joint, 2, seed=0)
+    for b in range(2):
+        single = RepetitiveLearningController(kl=kls[b], memory_filter_hz=20.0)
+        run_trials_vector(_vec(1), single, 2, seed=b)
+        assert np.array_equal(single.memory[0], joint.memory[b])
+    with pytest.raises(ValueError, match="kl has one pair for each of 2 arms"):
+        run_trials_vector(_vec(3), RepetitiveLearningController(kl=kls), 1)
