@@ -14,17 +14,17 @@ __all__ = ["PRESETS"]
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {"doc": "the default comparison (the same as no preset)"},
     "long": {"doc": "300 trials of the default methods: long-term stability", "trials": 300, "name": "long"},
-    # The race (issue 10): the strongest online RL residual and hybrid (train/hyperparams/tqc.yml) and PPO beside
+    # The race (issue 10): the strongest online RL residual (tqc.yml) and hybrid (sac.yml: hybrid) and PPO beside
     # the learning controller (filtered and not, at 1 kHz and at the RL rate) and the ILC baselines, greedy RMS
     # at trials 1/5/20 over 10 seeds of nominal (RL seeds differ in network and exploration; the other methods'
     # nominal trials are identical for every seed). Sized for <= 30 min on 2 cores (train/README.md).
     "race": {"doc": "RL at its best vs the learning controller and ILC: nominal, 10 seeds, 20 trials (~25 min)",
              "methods": "fb_dob,rlc,rlc@100Hz,rlc_filtered,rlc_filtered@100Hz,ilc_pd_q,ilc_norm_opt,"
-                        "ppo_residual,tqc_residual,tqc_hybrid",
+                        "ppo_residual,tqc_residual,sac_hybrid",
              "scenarios": "nominal", "seeds": 10, "trials": 20, "name": "race"},
     "race_long": {"doc": "the race on nominal, payload+coulomb and nonrepeating+sensor_noise, 100 trials (hours)",
                   "methods": "fb_dob,rlc,rlc@100Hz,rlc_filtered,rlc_filtered@100Hz,ilc_pd_q,ilc_norm_opt,"
-                             "ppo_residual,tqc_residual,tqc_hybrid",
+                             "ppo_residual,tqc_residual,sac_hybrid",
                   "scenarios": "nominal,payload+coulomb,nonrepeating+sensor_noise", "seeds": 10, "trials": 100,
                   "name": "race_long"},
 }

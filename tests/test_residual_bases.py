@@ -171,7 +171,7 @@ def test_greedy_base_learning_ignores_the_exploration(tmp_path):
     base_learning=online integrates the exploration noise."""
     over = ["noise_type=normal", "noise_std=0.2", "learning_starts=100000"]
     greedy = _run("td3", tmp_path / "g", 3, over + ["wrapper.base_learning=greedy"], "hybrid")
-    online = _run("td3", tmp_path / "o", 3, over + ["wrapper.base_learning=online"], "hybrid")
+    online = _run("td3", tmp_path / "o", 3, over + ["wrapper.base_learning=online", "wrapper.residual_gate=false"], "hybrid")
     cfg = load_hyperparams("td3", "nominal", variant="hybrid")
     ref = run_trials(gym.make(dolc_gym.ENV_ID, frame_skip=FS), RepetitiveLearningController(**cfg["base"]["kwargs"]),
                      3, seed=0).metrics
@@ -202,3 +202,25 @@ def test_hybrid_is_not_worse_than_its_base_on_a_short_run(tmp_path):
     assert g[0] == ref[0]["cartesian_rms_m"]
     for k in (5, 10, 15, 20):
         assert g[k - 1] <= ref[k - 1]["cartesian_rms_m"], (k, g[k - 1], ref[k - 1]["cartesian_rms_m"])
+
+
+def test_residual_gate_switches_a_harmful_residual_off():
+    """A residual that only hurts (a constant +0.5 action) is gated off after trial 1: the deployed controller,
+    and the base's learning, are then exactly the learning controller alone."""
+    spec = BASES["rlc"]
+    env = make_residual_env(base=spec, base_learning="greedy", residual_gate=True, residual_scale_nm=[10.0, 5.0])
+    env.attach_policy(lambda obs: np.array([0.5, 0.5]))
+    gates, replays = [], []
+    for k in range(3):
+        env.reset(seed=0 if k == 0 else None)
+        while True:
+            *_, te, tr, info = env.step(np.array([0.5, 0.5]))
+            if te or tr:
+                gates.append(env.gate)
+                replays.append(info["replay_trial_metrics"])
+                break
+    ref = run_trials(gym.make(dolc_gym.ENV_ID, frame_skip=FS), make_base(spec), 3, seed=0).metrics
+    assert gates == [0.0, 0.0, 0.0]
+    assert [r["cartesian_rms_m"] for r in replays] == [m["cartesian_rms_m"] for m in ref]
+    with pytest.raises(ValueError, match="residual_gate needs base_learning='greedy'"):
+        make_residual_env(base=spec, residual_gate=True)

@@ -208,6 +208,8 @@ class ResidualPolicyAgent(Agent):
             outside :data:`POLICY_CLASSES` (otherwise inferred).
         env_timing: the training env's ``{"frame_skip", "sim_dt_s", "control_dt_s",
             "steps_per_trial"}``; if given, a trial at another control step is refused.
+        residual_gate: gain of the residual, in [0, 1] (the training wrapper's residual gate at the
+            end of training: 0 when the residual did not beat its base; 1 without a gate).
 
     Attributes:
         policy: the SB3 policy that acts (``model.policy``).
@@ -222,7 +224,8 @@ class ResidualPolicyAgent(Agent):
 
     def __init__(self, model, base: Agent | None = None, residual_scale_nm: Any = DEFAULT_RESIDUAL_SCALE_NM,
                  include_reference: bool = True, normalize_obs: bool = True, freeze_base: bool = True, *,
-                 algo: str | None = None, env_timing: dict[str, Any] | None = None) -> None:
+                 algo: str | None = None, env_timing: dict[str, Any] | None = None,
+                 residual_gate: float = 1.0) -> None:
         from stable_baselines3.common.base_class import BaseAlgorithm
         from stable_baselines3.common.policies import BasePolicy
 
@@ -249,6 +252,10 @@ class ResidualPolicyAgent(Agent):
             raise ValueError(f"cannot tell the algorithm of a {type(model).__name__}; pass algo=")
         if algo is not None and algo != own:
             raise ValueError(f"algo {algo!r} does not match the {type(model).__name__} given")
+        if isinstance(residual_gate, bool) or not (isinstance(residual_gate, (int, float))
+                                                   and 0.0 <= residual_gate <= 1.0):
+            raise ValueError(f"residual_gate must be a number in [0, 1], got {residual_gate!r}")
+        self.residual_gate = float(residual_gate)
         self.algo = own
         self.base = base_label(base)
         self.residual_scale_nm = scale_pair(residual_scale_nm, "residual_scale_nm")
@@ -286,6 +293,8 @@ class ResidualPolicyAgent(Agent):
                                    deterministic=True)
         tau_res, _, clipped = residual_torque(a, self.residual_scale_nm)
         self.clipped_steps += int(clipped.any())
+        if self.residual_gate != 1.0:
+            tau_res = self.residual_gate * tau_res
         return self.base_agent.act(obs, info) + tau_res
 
     def end_trial(self, obs: np.ndarray, info: dict[str, Any]) -> None:
@@ -298,7 +307,7 @@ class ResidualPolicyAgent(Agent):
         """The adapter settings written to ``agent.json`` (the weights and base live in their own files)."""
         return {"algo": self.algo, "base": {**base_spec(self.base_controller), "file": BASE_FILE},
                 "residual_scale_nm": self.residual_scale_nm.tolist(), "include_reference": self.include_reference,
-                "normalize_obs": self.normalize_obs}
+                "normalize_obs": self.normalize_obs, "residual_gate": self.residual_gate}
 
     def describe_policy(self) -> dict[str, Any]:
         """The ``policy`` entry of ``agent.json``: class, constructor keywords, spaces (no weights).
@@ -426,8 +435,11 @@ class ResidualPolicyAgent(Agent):
         if timing is not None and rows is not None and rows != timing["steps_per_trial"]:
             raise CheckpointError(f"{path}: {base_file} holds a memory of {rows} steps, {AGENT_FILE} "
                                   f"env_timing.steps_per_trial is {timing['steps_per_trial']}")
+        gate = cfg.get("residual_gate", 1.0)
+        if isinstance(gate, bool) or not (isinstance(gate, (int, float)) and 0.0 <= gate <= 1.0):
+            raise CheckpointError(f"{where}: field 'residual_gate' must be a number in [0, 1], got {gate!r}")
         return cls(policy, base_agent, scale, include_reference, normalize_obs, freeze_base=freeze_base, algo=algo,
-                   env_timing=timing)
+                   env_timing=timing, residual_gate=float(gate))
 
 
 # -- loading helpers ------------------------------------------------------------------------------

@@ -55,6 +55,8 @@ def greedy_trial(model: Any, env: Any) -> dict[str, Any]:
 def _play_greedy(model: Any, shadow: Any) -> dict[str, Any]:
     if getattr(shadow, "base_learning", None) == "greedy":  # the shadow is noise-free: no replay of it
         shadow.base_learning, shadow._replay = "online", None
+    if hasattr(shadow, "deployed"):  # the deployed controller: a residual gate applies
+        shadow.deployed = True
     obs = shadow.observation(shadow._obs)
     while True:
         action, _ = model.predict(obs, deterministic=True)
@@ -103,6 +105,7 @@ class TrialBudgetCallback(BaseCallback):
         self._pending: dict[int, Any] = {}  # trial index -> env copy taken at the trial's start
         self._bar = None
         self._t0 = 0.0
+        self._to_dump = False
 
     @property
     def done(self) -> bool:
@@ -161,15 +164,20 @@ class TrialBudgetCallback(BaseCallback):
                 self._bar.update(1)
                 self._bar.set_postfix(rms_mm=f"{1e3 * m['cartesian_rms_m']:.3f}",
                                       steps_s=f"{self.num_timesteps / max(wall, 1e-9):.0f}")
+        if self._to_dump:
+            self.logger.dump(step=self.num_timesteps)
+            self._to_dump = False
         return True
 
     def _log_trial(self, k: int, m: dict[str, Any]) -> None:
-        """Per-trial RMS (online and greedy, mm) to SB3's logger (TensorBoard when configured), at the trial's end."""
+        """Per-trial RMS (online and greedy, mm) to SB3's logger (TensorBoard when configured), written at the
+        end of the step that ended the trial (the mean if several envs ended a trial at that step)."""
         self.logger.record("trial/index", k + 1)
-        self.logger.record("trial/cartesian_rms_mm", 1e3 * float(m["cartesian_rms_m"]))
+        self.logger.record_mean("trial/cartesian_rms_mm", 1e3 * float(m["cartesian_rms_m"]))
         if k in self.greedy_metrics:
-            self.logger.record("trial/greedy_cartesian_rms_mm", 1e3 * float(self.greedy_metrics[k]["cartesian_rms_m"]))
-        self.logger.dump(step=self.num_timesteps)
+            self.logger.record_mean("trial/greedy_cartesian_rms_mm",
+                                    1e3 * float(self.greedy_metrics[k]["cartesian_rms_m"]))
+        self._to_dump = True
 
     def close(self) -> None:
         """Close the progress bar."""

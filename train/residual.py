@@ -311,8 +311,9 @@ def train_run(args: TrainArgs) -> TrainResult:
              for k in ("residual_scale_nm", "include_reference", "normalize_obs", "base_agent", "frame_skip", "sim_dt")}
     timing = {"frame_skip": int(w["frame_skip"]), "sim_dt_s": float(w["sim_dt"]), "control_dt_s": control_dt_s,
               "steps_per_trial": steps_per_trial}
+    gate = 1.0 if arms else float(vec_env.get_attr("gate", indices=[0])[0])
     agent = ResidualPolicyAgent(model, copy.deepcopy(w["base_agent"]), w["residual_scale_nm"], w["include_reference"],
-                                w["normalize_obs"], freeze_base=False, env_timing=timing)
+                                w["normalize_obs"], freeze_base=False, env_timing=timing, residual_gate=gate)
     agent.save(run_dir)
     assert (run_dir / POLICY_FILE).exists() and (run_dir / AGENT_FILE).exists() and (run_dir / BASE_FILE).exists()
     rows = callback.rows()

@@ -196,6 +196,16 @@ class ResidualWrapper(gym.Wrapper):
       hybrid; the policy still learns from the explored trials. One extra (simulated) trial per
       trial; needs a policy attached (:class:`train.warmup.ResidualStart` does it).
 
+    **Residual gate** (``residual_gate=True``, with ``base_learning="greedy"``): each trial is
+    replayed twice from its start, with the deterministic residual (A) and without it (B, the base
+    alone with the same memory); the deployed controller of the next trial is the better of the two
+    (``gate`` = 1 if A's Cartesian RMS <= B's, else 0) and the base learns from that replay. The
+    gate scales the residual wherever the policy is *deployed* (the greedy shadow trials,
+    ``deployed = True``, and :class:`train.agents.ResidualPolicyAgent`), never in the explored
+    training trials (the policy keeps learning what the residual would add). A residual that does
+    not improve on its base on the latest trial is switched off, so the deployed hybrid is never
+    worse than its base on the replays; with the gate off the base learns exactly as it would alone.
+
     Args:
         env: a ``dolc_gym/TwoLinkDOB-v0`` env, possibly wrapped.
         base: the base controller: an :class:`baselines.Agent` of :data:`train.bases.BASE_AGENTS`,
@@ -207,6 +217,7 @@ class ResidualWrapper(gym.Wrapper):
         normalize_obs: divide the observation by :data:`OBS_SCALE`.
         reward_scale: positive factor on the env reward.
         base_learning: ``"online"`` or ``"greedy"`` (see above).
+        residual_gate: switch the deployed residual off when it does not beat its base (see above).
         residual_penalty: non-negative weight of ``|a|^2`` (the normalised residual) in the reward.
 
     Raises:
@@ -224,6 +235,7 @@ class ResidualWrapper(gym.Wrapper):
         reward_scale: float = 1.0,
         base_learning: str = "online",
         residual_penalty: float = 0.0,
+        residual_gate: bool = False,
     ) -> None:
         super().__init__(env)
         u = _dob_env(env)
@@ -243,6 +255,10 @@ class ResidualWrapper(gym.Wrapper):
         if isinstance(residual_penalty, bool) or not (isinstance(residual_penalty, (int, float))
                                                       and math.isfinite(residual_penalty) and residual_penalty >= 0):
             raise ValueError(f"residual_penalty must be a non-negative number, got {residual_penalty!r}")
+        if not isinstance(residual_gate, (bool, np.bool_)):
+            raise ValueError(f"residual_gate must be a bool, got {residual_gate!r}")
+        if residual_gate and base_learning != "greedy":
+            raise ValueError("residual_gate needs base_learning='greedy' (the gate compares noise-free replays)")
         if isinstance(base, Agent):
             base_spec(base)  # allow-listed class
             self.base_agent: Agent = base
@@ -254,6 +270,11 @@ class ResidualWrapper(gym.Wrapper):
         self.reward_scale = float(reward_scale)
         self.base_learning = base_learning
         self.residual_penalty = float(residual_penalty)
+        self.residual_gate = bool(residual_gate)
+        #: Gain of the residual where the policy is deployed (0 or 1; 1 without a gate).
+        self.gate = 1.0
+        #: Set on copies that play the deployed controller (the greedy shadow trials): the gate applies.
+        self.deployed = False
         self._policy = _Shared()
         self._replay: tuple | None = None
         self._idx, self._scale = observation_layout(self.include_reference, self.normalize_obs)
@@ -290,28 +311,45 @@ class ResidualWrapper(gym.Wrapper):
             self._replay = copy.deepcopy((self.env, self.base_agent, obs, info))
         return self.observation(obs), info
 
-    def _play_replay(self) -> dict[str, Any]:
-        """Play the trial again from its start with the deterministic policy; the base learns from it."""
+    def _replay_once(self, snapshot: tuple, gain: float) -> tuple[Agent, dict[str, Any]]:
+        """Play ``snapshot`` (env, base, obs, info at the trial's start) with ``gain`` x the deterministic residual."""
         predict = self._policy.value
-        if predict is None:
-            raise RuntimeError("base_learning='greedy' needs the deterministic policy: call attach_policy() "
-                               "(train.warmup.ResidualStart does it at the start of training)")
-        env, base, obs, info = self._replay
-        self._replay = None
+        env, base, obs, info = snapshot
         while True:
-            tau_res, _, _ = residual_torque(predict(self.observation(obs)), self.residual_scale_nm)
+            tau_res = np.zeros(2)
+            if gain:
+                tau_res = gain * residual_torque(predict(self.observation(obs)), self.residual_scale_nm)[0]
             obs, _, terminated, truncated, info = env.step(base.act(obs, info) + tau_res)
             if terminated or truncated:
                 break
         base.end_trial(obs, info)
-        self.base_agent = base
-        return info["trial_metrics"]
+        return base, info["trial_metrics"]
+
+    def _play_replay(self) -> dict[str, Any]:
+        """Play the trial again from its start with the deterministic policy (and, with the gate, without the
+        residual); the base learns from the deployed replay."""
+        if self._policy.value is None:
+            raise RuntimeError("base_learning='greedy' needs the deterministic policy: call attach_policy() "
+                               "(train.warmup.ResidualStart does it at the start of training)")
+        snapshot, self._replay = self._replay, None
+        if not self.residual_gate:
+            self.base_agent, metrics = self._replay_once(snapshot, 1.0)
+            return metrics
+        other = copy.deepcopy(snapshot)
+        base_a, with_res = self._replay_once(snapshot, 1.0)
+        base_b, alone = self._replay_once(other, 0.0)
+        keep = with_res["cartesian_rms_m"] <= alone["cartesian_rms_m"] and not with_res["diverged"]
+        self.gate = 1.0 if keep else 0.0
+        self.base_agent = base_a if keep else base_b
+        return {**(with_res if keep else alone), "residual_gate": self.gate}
 
     def step(self, action: Any):
         """Apply ``tau_base + residual_scale_nm * clip(action)`` for one agent step."""
         if self._obs is None:
             raise RuntimeError("step() called before reset()")
         tau_res, a, clipped = residual_torque(action, self.residual_scale_nm)
+        if self.deployed and self.gate != 1.0:
+            tau_res = self.gate * tau_res
         tau_base = self.base_agent.act(self._obs, self._info)
         tau = tau_base + tau_res
         obs, reward, terminated, truncated, info = self.env.step(tau)

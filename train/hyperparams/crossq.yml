@@ -1,8 +1,13 @@
 # CrossQ residual policy over feedback + DOB, in rl-baselines3-zoo's format (see train/config.py):
 #   python -m rl_zoo3.train --algo crossq --env dolc_gym/TwoLinkDOB-v0 --gym-packages dolc_gym \
 #       --conf-file train/hyperparams/crossq.yml
+#   python -m train.residual --algo crossq [--variant hybrid] [--override key=value ...]
+# Chosen values and why: transferred from the SAC search (train/README.md) where the semantics match (gamma,
+# learning rate, exploration, actor size); CrossQ's own design otherwise: no target networks, batch
+# (re)normalisation, update-to-data ratio 1, policy delay 3, a wide critic (sb3-contrib's default 1024).
+# Not searched (compute budget): check with train/search.py --algo crossq.
 dolc_gym/TwoLinkDOB-v0:
-  n_timesteps: 4000           # 20 trials of 200 agent steps (T = 2 s at 100 Hz)
+  n_timesteps: 4000           # 20 trials of 200 agent steps (T = 2 s at 100 Hz): the race's budget
   policy: MlpPolicy
   normalize: false            # fixed, documented observation scales (train.wrappers.OBS_SCALE)
   n_envs: 1
@@ -11,30 +16,39 @@ dolc_gym/TwoLinkDOB-v0:
     scenario: nominal
   env_wrapper:
     - train.wrappers.zoo_residual_wrapper:
-        residual_scale_nm: [50.0, 15.0]
+        residual_scale_nm: [50.0, 15.0]   # covers the inverse dynamics' peaks (45.4, 12.2) N m
         include_reference: true
         normalize_obs: true
         reward_scale: 0.01
-        base: {agent: ZeroFeedforward, kwargs: {}}
+        base: {agent: ZeroFeedforward, kwargs: {}}   # feedback + DOB only: the pure residual
   callback:
     - train.warmup.ResidualStart:
-        zero_init: true
-        initial_std: 0.05
-        warmup: policy
-  learning_rate: 1.0e-3
-  buffer_size: 1000000
-  learning_starts: 200
+        zero_init: true       # the deterministic policy starts as the base exactly
+        initial_std: 0.041    # SAC search: initial exploration std 0.041 of the scale (2 N m, 0.6 N m)
+        warmup: policy        # learning_starts acts with the policy (base + its small noise), not uniform
+  learning_rate: 1.76e-3      # SAC search: log-uniform [1e-4, 3e-3]; the best trial; <= 2e-4 learns too slowly
+  buffer_size: 1000000        # never full: a 20-trial run stores 4000 transitions
+  learning_starts: 200        # one warm-up trial (the base plus small noise) before the first update
   batch_size: 256
-  gamma: 0.95
+  gamma: 0.9                  # SAC search: {0.9, 0.95, 0.98, 0.99}; 10 steps = 0.1 s, about the settling time of
+                              # the DOB-compensated loop to a torque impulse (w_n ~ 18 rad/s, zeta ~ 0.6)
   train_freq: 1
-  gradient_steps: 1
-  policy_delay: 3
-  ent_coef: auto
+  gradient_steps: 1           # CrossQ is designed for UTD 1 (no target networks)
+  policy_delay: 3             # CrossQ's default
+  ent_coef: auto_1.0          # SAC search: initial entropy coefficient {1, 0.1, 0.01}; smaller starts explored too
+                              # little (0.01: 2.38 mm vs 1.38 mm)
   policy_kwargs:
-    net_arch: {pi: [256, 256], qf: [512, 512]}
+    net_arch: {pi: [256, 256, 256], qf: [1024, 1024]}   # actor as the SAC search; CrossQ's wide critic
+# The hybrid (`--variant hybrid`, bench method `crossq_hybrid`): the residual on top of the paper's learning
+# controller, which supplies the bulk of the feed-forward (scale (10, 5) N m). Not worse than its base
+# (measured, train/README.md): the base learns from a noise-free replay of each trial (greedy base learning,
+# not the residual's exploration), a residual-magnitude penalty makes the residual give way where the base has
+# learnt, and the residual gate switches the deployed residual off when it does not beat the base on the replay.
 hybrid:
   env_wrapper:
     - train.wrappers.zoo_residual_wrapper:
         residual_scale_nm: [10.0, 5.0]
         base_learning: greedy
+        residual_penalty: 0.5     # |a|^2 weight: 0.005 per step at a = 0.1 (1 N m), the tracking reward at 0.7 mm
+        residual_gate: true
         base: {agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20.0}}

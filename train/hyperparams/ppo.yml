@@ -1,6 +1,8 @@
 # PPO residual policy over feedback + DOB, in rl-baselines3-zoo's format (see train/config.py):
 #   python -m rl_zoo3.train --algo ppo --env dolc_gym/TwoLinkDOB-v0 --gym-packages dolc_gym \
 #       --conf-file train/hyperparams/ppo.yml
+# Main entry: the earlier tuning for one env (500 trials: 0.24 mm frozen); not searched here (PPO is the
+# many-arms learner, the `many_arms` variant below). gSDE: `use_sde: true` (with `sde_sample_freq`).
 dolc_gym/TwoLinkDOB-v0:
   n_timesteps: 100000         # 500 trials of 200 agent steps (T = 2 s at 100 Hz)
   policy: MlpPolicy
@@ -31,11 +33,15 @@ dolc_gym/TwoLinkDOB-v0:
   policy_kwargs:
     net_arch: [64, 64]
     log_std_init: -1.0
+# The hybrid (`--variant hybrid`, bench method `ppo_hybrid`): as in sac.yml (greedy base learning, residual
+# penalty, residual gate; measured in train/README.md).
 hybrid:
   env_wrapper:
     - train.wrappers.zoo_residual_wrapper:
         residual_scale_nm: [10.0, 5.0]
         base_learning: greedy
+        residual_penalty: 0.5
+        residual_gate: true
         base: {agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20.0}}
 # Many arms: 64 arms of the native vector env in one compiled pass (`--variant many_arms`, train/native_vec.py),
 # arm i playing the trials of seed + i; the budget counts the trials of all arms.
