@@ -51,6 +51,7 @@ import scipy.linalg
 from scipy import signal
 
 from dolc_gym.control import DOBConfig, FeedbackGains
+from dolc_gym.sim import OBS_SLICES
 
 from .agent import Agent, TrialTiming, memory_state, restore_memory, trial_memory
 from .filters import zero_phase_lowpass
@@ -133,8 +134,8 @@ class _TrialILC(Agent):
     def _record(self, j: int, obs: np.ndarray) -> None:
         """Store ``e``, ``de`` of sample ``j`` (1..n) at row ``j - 1``."""
         o = np.asarray(obs, dtype=np.float64)
-        self._e[..., j - 1, :] = o[..., 0:2]
-        self._de[..., j - 1, :] = o[..., 2:4]
+        self._e[..., j - 1, :] = o[..., OBS_SLICES["e"]]
+        self._de[..., j - 1, :] = o[..., OBS_SLICES["de"]]
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         """The stored feed-forward ``u_k(i)`` (N m) at the current step; records the observation."""

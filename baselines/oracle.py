@@ -113,20 +113,13 @@ from typing import Any
 import numpy as np
 
 from dolc_gym.control import design_dob, dirty_derivative_tf, discretise, feedback_torque
-from dolc_gym.physics import ArmParams, coriolis, friction, gravity, mass_matrix
+from dolc_gym.physics import ArmParams, holding_torque, inverse_dynamics
 
 from .agent import Agent
 
 __all__ = ["ZOH_RULES", "OracleFeedforward", "inverse_dynamics"]
 
 ZOH_RULES = ("start", "midpoint", "average")
-
-
-def inverse_dynamics(p: ArmParams, q: Any, dq: Any, ddq: Any) -> np.ndarray:
-    """Joint torque ``M(q) ddq + v(q, dq) + f(dq) + g(q)`` (N m), batch-first ``(..., 2)``."""
-    q, dq, ddq = (np.asarray(a, dtype=np.float64) for a in (q, dq, ddq))
-    return ((mass_matrix(p, q) @ ddq[..., None])[..., 0] + coriolis(p, q, dq) + friction(p, dq)
-            + gravity(p, q))
 
 
 def _run_filter(f, u: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -246,7 +239,7 @@ class OracleFeedforward(Agent):
         if u.dob_config.enabled:
             xq_end, xqp_end = np.zeros((2, 2)), np.zeros((2, 2))
             # holding torque at rest (the env's reset), from the oracle's model
-            tau0 = gravity(p, self._q_d[0]) + friction(p, np.zeros(2)) - real.tau_ext[0]
+            tau0 = holding_torque(p, self._q_d[0], real.tau_ext[0])
             for j in range(2):
                 fq, fqp = self._q_filters[j], self._qpn_filters[j]
                 xq0 = carry["q"][j] if carry is not None else fq.steady_state(tau0[j])

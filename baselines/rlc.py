@@ -28,12 +28,26 @@ from typing import Any
 
 import numpy as np
 
+from dolc_gym.control import filtered_error
+from dolc_gym.sim import OBS_SLICES
+
 from .agent import Agent, TrialTiming, memory_state, restore_memory, trial_memory
 from .filters import zero_phase_lowpass
 
-__all__ = ["RepetitiveLearningController", "MODES"]
+__all__ = ["RepetitiveLearningController", "MODES", "learning_law"]
 
 MODES = ("repetitive", "ilc")
+
+
+def learning_law(memory: np.ndarray, r: np.ndarray, kl: np.ndarray) -> np.ndarray:
+    """The learning law of eq. (16), ``tau_l(t) = tau_l(t - T) + Kl r(t)`` (N m), as one pure update.
+
+    ``memory`` is ``tau_l(t - T)`` (N m) and ``r`` the filtered error of eq. (15) at the same
+    times, broadcast against each other and the gain ``kl`` (N m per unit of ``r``). Both
+    readings use it: applied literally, sample by sample as ``r`` is measured (``mode="repetitive"``),
+    or to a whole trial's memory with the previous trial's ``r`` (``mode="ilc"``).
+    """
+    return memory + kl * r
 
 
 class RepetitiveLearningController(Agent):
@@ -105,11 +119,11 @@ class RepetitiveLearningController(Agent):
         i = self.step_index
         if self.memory is None or i >= self.memory.shape[-2]:
             raise RuntimeError("act() called outside a trial or past its end; call begin_trial() first")
-        r = obs[..., 0:2] + obs[..., 2:4]
+        r = filtered_error(obs[..., OBS_SLICES["e"]], obs[..., OBS_SLICES["de"]])  # eq. (15)
         self._r[..., i, :] = r
         self.step_index = i + 1
         if self.mode == "repetitive":
-            tau = self.memory[..., i, :] + self.kl * r
+            tau = learning_law(self.memory[..., i, :], r, self.kl)
             self.memory[..., i, :] = tau
             return tau.copy()
         return self.memory[..., i, :].copy()
@@ -130,7 +144,7 @@ class RepetitiveLearningController(Agent):
                                "the memory would be indexed inconsistently")
         new = self.memory
         if self.mode == "ilc":
-            new = new + (self.kl if self.kl.ndim == 1 else self.kl[:, None, :]) * self._r
+            new = learning_law(new, self._r, self.kl if self.kl.ndim == 1 else self.kl[:, None, :])
         if self.forgetting:
             new = (1.0 - self.forgetting) * new
         if self.memory_filter_hz is not None:

@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from dolc_gym.control import DOBConfig
+from dolc_gym.sim import OBS_SLICES
 
 from .agent import Agent
 
@@ -63,7 +64,7 @@ class NominalFeedforward(Agent):
         """``Mn ddq_d + Bn dq_d`` at the current step (N m)."""
         i = self.step_index
         self.step_index += 1
-        return self.mn * self.ddq_d[i] + self.bn * obs[..., 10:12]
+        return self.mn * self.ddq_d[i] + self.bn * obs[..., OBS_SLICES["dq_d"]]
 
     def config(self):
         return {"ddq_d": self.ddq_d.tolist(), "nominal_inertia": self.mn.tolist(), "nominal_damping": self.bn.tolist()}

@@ -35,6 +35,8 @@ from ._checks import NON_NEGATIVE, POSITIVE, boolean, integer, real, real_pair
 __all__ = [
     "DOBConfig",
     "FeedbackGains",
+    "filtered_error",
+    "lumped_disturbance",
     "DiscreteFilter",
     "q_filter_tf",
     "q_pn_inverse_tf",
@@ -108,9 +110,40 @@ class FeedbackGains:
 
 
 @register_jitable
+def _filtered_error(e, de):
+    """Filtered tracking error of eq. (15): ``r = e + de`` (rad and rad/s added, as the paper does)."""
+    return e + de
+
+
+@register_jitable
 def _feedback(kp, kv, mn, bn, e, de):
-    """Feedback law eq. (14) for one joint: ``Kv r + Kp e + (Mn - Bn) de`` with ``r = e + de`` (15)."""
-    return kv * (e + de) + kp * e + (mn - bn) * de
+    """Feedback law eq. (14) for one joint: ``Kv r + Kp e + (Mn - Bn) de`` with ``r`` of eq. (15), N m."""
+    return kv * _filtered_error(e, de) + kp * e + (mn - bn) * de
+
+
+@register_jitable
+def _command(tau_ff, tau_fb):
+    """Command torque of eq. (17): the feed-forward (learning) torque plus the feedback, N m."""
+    return tau_ff + tau_fb
+
+
+@register_jitable
+def _lumped_disturbance(tau, ddq, dq, mn, bn):
+    """Lumped disturbance of eq. (3)-(4) against the nominal model ``Mn ddq + Bn dq`` (eq. 48), N m."""
+    return tau - mn * ddq - bn * dq
+
+
+def filtered_error(e: Any, de: Any) -> np.ndarray:
+    """``r = e + de`` of eq. (15) for errors ``e`` (rad) and ``de`` (rad/s), ``(..., 2)``."""
+    return _filtered_error(np.asarray(e, dtype=np.float64), np.asarray(de, dtype=np.float64))
+
+
+def lumped_disturbance(dob: "DOBConfig", tau: Any, ddq: Any, dq: Any) -> np.ndarray:
+    """``tau_d = tau - Mn ddq - Bn dq`` of eq. (3)-(4) (N m) for torque ``tau`` (N m), acceleration
+    ``ddq`` (rad/s^2) and velocity ``dq`` (rad/s), ``(..., 2)``, with the observer's nominal values."""
+    return _lumped_disturbance(np.asarray(tau, dtype=np.float64), np.asarray(ddq, dtype=np.float64),
+                               np.asarray(dq, dtype=np.float64), np.asarray(dob.nominal_inertia),
+                               np.asarray(dob.nominal_damping))
 
 
 def feedback_torque(gains: FeedbackGains, dob: DOBConfig, e: Any, de: Any) -> np.ndarray:

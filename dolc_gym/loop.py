@@ -21,7 +21,7 @@ import types
 
 from numba import njit, prange
 
-from .control import _dob_joint, _feedback, _ss_out, _ss_update
+from .control import _command, _dob_joint, _feedback, _filtered_error, _lumped_disturbance, _ss_out, _ss_update
 from .physics import _fk, _jac, _rk4
 
 # state row
@@ -118,8 +118,8 @@ def _run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, obs, rec,
             de2 = ref[k, REF_DQ + 1] - s[S_DQM + 1]
             fb1 = _feedback(cfg[C_KP], cfg[C_KV], cfg[C_MN], cfg[C_BN], e1, de1)
             fb2 = _feedback(cfg[C_KP + 1], cfg[C_KV + 1], cfg[C_MN + 1], cfg[C_BN + 1], e2, de2)
-            tc1 = tau_ff[b, 0] + fb1
-            tc2 = tau_ff[b, 1] + fb2
+            tc1 = _command(tau_ff[b, 0], fb1)
+            tc2 = _command(tau_ff[b, 1], fb2)
             # disturbance observer (Fig. 2)
             if use_dob:
                 t1, dh1, sat1 = _dob_joint(filt[0, 0], filt[1, 0], s[S_XQ:S_XQ + 2], s[S_XQP:S_XQP + 2],
@@ -144,8 +144,8 @@ def _run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, obs, rec,
                 if i == 0:
                     acc1, acc2 = a1, a2
             # lumped disturbance of eq. (3)-(4) at t_k: tau_d = tau - Mn ddq - Bn dq
-            td1 = t1 - cfg[C_MN] * acc1 - cfg[C_BN] * s[S_DQ]
-            td2 = t2 - cfg[C_MN + 1] * acc2 - cfg[C_BN + 1] * s[S_DQ + 1]
+            td1 = _lumped_disturbance(t1, acc1, s[S_DQ], cfg[C_MN], cfg[C_BN])
+            td2 = _lumped_disturbance(t2, acc2, s[S_DQ + 1], cfg[C_MN + 1], cfg[C_BN + 1])
             kn = k + 1
             finite = (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(dq1) and math.isfinite(dq2))
             if not finite:
@@ -227,7 +227,7 @@ def _run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, obs, rec,
             o[O_XD + j] = ref[k, REF_X + j]
             o[O_E + j] = ref[k, REF_Q + j] - s[S_QM + j]
             o[O_DE + j] = ref[k, REF_DQ + j] - s[S_DQM + j]
-            o[O_R + j] = o[O_E + j] + o[O_DE + j]
+            o[O_R + j] = _filtered_error(o[O_E + j], o[O_DE + j])
         if n_done == 0:
             x1, x2 = _fk(p, s[S_Q], s[S_Q + 1])
             o[O_X], o[O_X + 1] = x1, x2

@@ -45,6 +45,8 @@ from ._checks import SettingTypeError, got, is_real
 __all__ = [
     "ArmParams",
     "PARAM_FIELDS",
+    "inverse_dynamics",
+    "holding_torque",
     "mass_matrix",
     "coriolis",
     "coriolis_matrix",
@@ -198,6 +200,14 @@ def _gravity_terms(pv, q1, q2):
 
 
 @register_jitable
+def _holding_terms(pv, q1, q2, te1, te2):
+    """Torque that holds the arm at rest at ``q`` against gravity and an external torque ``tau_ext``
+    (eq. 1 with dq = ddq = 0, where the smoothed friction vanishes): ``g(q) - tau_ext``, N m."""
+    g1, g2 = _gravity_terms(pv, q1, q2)
+    return g1 - te1, g2 - te2
+
+
+@register_jitable
 def _friction_terms(pv, dq1, dq2):
     """Joint friction torques (viscous B dq of eq. 2 plus optional Coulomb/Stribeck), N m."""
     vs, ve = pv[15], pv[16]
@@ -342,6 +352,21 @@ def friction(p: ArmParams, dq: Any) -> np.ndarray:
     """Joint friction torque (viscous ``B dq`` of eq. 2 plus Coulomb/Stribeck terms), N m."""
     dq = _pair(dq, "dq")
     return _stack2(*_friction_terms(_params(p), dq[..., 0], dq[..., 1]))
+
+
+def inverse_dynamics(p: ArmParams, q: Any, dq: Any, ddq: Any) -> np.ndarray:
+    """Joint torque of eq. (1)-(2), ``M(q) ddq + v(q, dq) + f(dq) + g(q)`` (N m), batch-first ``(..., 2)``."""
+    q, dq, ddq = (np.asarray(a, dtype=np.float64) for a in (q, dq, ddq))
+    return ((mass_matrix(p, q) @ ddq[..., None])[..., 0] + coriolis(p, q, dq) + friction(p, dq)
+            + gravity(p, q))
+
+
+def holding_torque(p: ArmParams, q: Any, tau_ext: Any = 0.0) -> np.ndarray:
+    """Torque that holds the arm at rest at ``q`` (rad) against gravity and ``tau_ext`` (N m):
+    ``g(q) - tau_ext`` (eq. 1 at rest), N m, ``(..., 2)``."""
+    q = np.asarray(q, dtype=np.float64)
+    te = np.broadcast_to(np.asarray(tau_ext, dtype=np.float64), q.shape)
+    return _stack2(*_holding_terms(_params(p), q[..., 0], q[..., 1], te[..., 0], te[..., 1]))
 
 
 def forward_dynamics(p: ArmParams, q: Any, dq: Any, tau: Any) -> np.ndarray:

@@ -18,7 +18,7 @@ from . import loop as L
 from ._checks import NON_NEGATIVE, POSITIVE, SettingTypeError, boolean, integer, real
 from .control import DOBConfig, FeedbackGains, design_dob, dirty_derivative_tf, discretise
 from .metrics import metrics_from_sums, trial_metrics
-from .physics import ArmParams, _fk, _gravity_terms
+from .physics import ArmParams, _fk, _holding_terms
 from .scenarios import Realisation, Scenario, TrialContext, make_scenario
 from .task import CircleTask
 
@@ -343,8 +343,7 @@ class BatchSim:
             s[idx, L.S_QM:L.S_QM + 2] = q0 + noise0
             # holding torque at rest: M ddq + v + f + g = tau + tau_ext with dq = ddq = 0, where the
             # (smoothed) friction f(0) = 0
-            g1, g2 = _gravity_terms(self.pv[idx].T, q0[0], q0[1])
-            tau0 = np.stack([g1, g2], axis=-1) - text0
+            tau0 = np.stack(_holding_terms(self.pv[idx].T, q0[0], q0[1], text0[:, 0], text0[:, 1]), axis=-1)
             for j in range(2):
                 unit = self.q_filters[j].steady_state(1.0)
                 s[idx, L.S_XQ + 2 * j:L.S_XQ + 2 * j + 2] = tau0[:, j:j + 1] * unit
