@@ -16,13 +16,61 @@ All arrays are batch-first. The kernel keeps every per-arm quantity in one float
 
 from __future__ import annotations
 
+import ctypes
 import math
+import os
+import site
+import sys
 import types
 
+import numba
 from numba import njit, prange
 
+from ._checks import integer
 from .control import _command, _dob_joint, _feedback, _filtered_error, _lumped_disturbance, _ss_out, _ss_update
 from .physics import _fk, _jac, _rk4
+
+#: OpenMP settings applied (``os.environ.setdefault``: a value set before importing this module
+#: wins) before numba loads its OpenMP runtime, which it does when it starts its threads at the
+#: first threaded kernel call: idle OpenMP workers sleep at once instead of spinning (libgomp spins
+#: ~3 ms after every parallel region by default, Intel's runtime 200 ms). Spinning workers compete
+#: with the main thread for the cores: on 2 cores beside one busy process the threaded kernel ran
+#: 2.4-4x slower (the learning-controller sweep 15-20x); with sleeping workers 1.1-1.7x
+#: (``benchmarks/contention.py``). The price is a futex wake-up per call: small batches (64 arms)
+#: run ~25 % slower on a quiet machine. Set ``OMP_WAIT_POLICY=ACTIVE`` first to spin instead.
+OPENMP_DEFAULTS = {"OMP_WAIT_POLICY": "PASSIVE", "KMP_BLOCKTIME": "0"}
+for _name, _value in OPENMP_DEFAULTS.items():
+    os.environ.setdefault(_name, _value)
+
+
+def _load_pip_tbb() -> str | None:
+    """Let numba find a pip-installed oneTBB (``pip install tbb``), its first-choice threading layer.
+
+    TBB's work-stealing pool needs no barrier with a preempted worker: beside a busy process it was
+    the fastest layer measured, and on a quiet machine as fast as spinning OpenMP or faster. pip puts
+    ``libtbb.so.12`` in ``<prefix>/lib``, which the loader does not search in a virtualenv (numba
+    issue 6108), so numba falls back to OpenMP; loading it by full path first makes numba's
+    ``dlopen("libtbb.so.12")`` find it. Returns the path loaded, or None (nothing to do or found).
+    """
+    if not sys.platform.startswith("linux") or numba.config.THREADING_LAYER in ("omp", "workqueue"):
+        return None
+    try:
+        ctypes.CDLL("libtbb.so.12")
+        return None  # on the loader's path already
+    except OSError:
+        pass
+    for prefix in dict.fromkeys((sys.prefix, sys.base_prefix, site.getuserbase())):
+        path = os.path.join(prefix, "lib", "libtbb.so.12")
+        if os.path.exists(path):
+            try:
+                ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
+            except OSError:
+                return None
+            return path
+    return None
+
+
+TBB_LOADED = _load_pip_tbb()
 
 # state row
 S_Q, S_DQ, S_QM, S_DQM, S_XQ, S_XQP, S_XV, S_K = 0, 2, 4, 6, 8, 12, 16, 20
@@ -260,3 +308,23 @@ def _renamed(fn, name: str):
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 run_substeps = njit(**_JIT)(_renamed(_run_substeps, "run_substeps_serial"))
 run_substeps_parallel = njit(parallel=True, **_JIT)(_renamed(_run_substeps, "run_substeps_threaded"))
+
+
+def check_threads(threads) -> int | None:
+    """Validate a kernel thread count: ``None`` (automatic) or an integer from 1 to numba's
+    ``NUMBA_NUM_THREADS`` (the size of its thread pool, every core by default)."""
+    if threads is None:
+        return None
+    limit = numba.config.NUMBA_NUM_THREADS
+    return integer(threads, "threads", f"None or an integer from 1 to NUMBA_NUM_THREADS = {limit}",
+                   lambda n: 1 <= n <= limit)
+
+
+def run_on_threads(threads: int, kernel, args: tuple) -> None:
+    """``kernel(*args)`` on ``threads`` threads; numba's (thread-local) thread count is restored."""
+    previous = numba.get_num_threads()
+    numba.set_num_threads(threads)
+    try:
+        kernel(*args)
+    finally:
+        numba.set_num_threads(previous)

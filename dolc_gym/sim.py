@@ -52,7 +52,7 @@ BENCHMARK_LIMITS: dict[str, float] = {"action_limit_nm": 100.0, "max_joint_error
 #: The paper's setting: no actuator or feed-forward limit and no stop other than a non-finite state.
 PAPER_LITERAL_LIMITS: dict[str, None] = {"action_limit_nm": None, "max_joint_error_rad": None,
                                          "max_joint_velocity_rad_s": None}
-#: Batch size from which the kernel runs threaded.
+#: Batch size from which the kernel runs threaded by default (``BatchSim(threads=None)``).
 PARALLEL_MIN_BATCH = 64
 
 
@@ -228,10 +228,16 @@ class BatchSim:
         num: batch size.
         params: per-arm nominal parameters (before the scenario), default ``settings.params`` for all.
         record: keep every arm's trial time series (memory ``num * (N+1) * 21`` floats).
+        threads: threads of the compiled kernel. ``None`` (default): the serial kernel below
+            :data:`PARALLEL_MIN_BATCH` arms, from there the threaded one on numba's thread count
+            (``numba.get_num_threads()``: every core unless ``NUMBA_NUM_THREADS`` or
+            ``numba.set_num_threads`` says otherwise); ``1``: always the serial kernel (e.g. when
+            other processes hold the cores); ``k > 1``: the threaded kernel on ``k`` threads.
+            Results are bit-identical for every choice.
     """
 
     def __init__(self, settings: SimSettings, num: int = 1, params: Sequence[ArmParams] | None = None,
-                 record: bool | None = None) -> None:
+                 record: bool | None = None, threads: int | None = None) -> None:
         st = settings
         self.settings = st
         self.num = int(num)
@@ -289,7 +295,11 @@ class BatchSim:
         self.obs = np.zeros((B, OBS_DIM))
         self.realisations: list[Realisation | None] = [None] * B
         self._nominal_cache: Realisation | None = None
-        self._kernel = L.run_substeps_parallel if B >= PARALLEL_MIN_BATCH else L.run_substeps
+        self.threads = L.check_threads(threads)
+        if threads is None:
+            self._kernel = L.run_substeps_parallel if B >= PARALLEL_MIN_BATCH else L.run_substeps
+        else:
+            self._kernel = L.run_substeps_parallel if threads > 1 else L.run_substeps
 
     # ------------------------------------------------------------------ trials
     def draw(self, b: int, constants: list[dict[str, Any]], rng: np.random.Generator) -> Realisation:
@@ -374,8 +384,12 @@ class BatchSim:
         Returns the new observations ``(B, 14)`` (a fresh array; also kept as ``self.obs``).
         """
         obs = self.obs.copy()
-        self._kernel(self.pv, self.state, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, n_sub, self.out,
-                     obs, self.rec, self.record and n_sub > 0, self.status)
+        args = (self.pv, self.state, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, n_sub, self.out,
+                obs, self.rec, self.record and n_sub > 0, self.status)
+        if self.threads is not None and self.threads > 1:
+            L.run_on_threads(self.threads, self._kernel, args)
+        else:
+            self._kernel(*args)
         self.obs = obs
         return obs
 

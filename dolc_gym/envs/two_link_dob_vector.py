@@ -55,6 +55,9 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         autoreset_mode: ``"next_step"`` (default) or ``"disabled"``.
         full_info: include every per-joint info quantity in each step's info.
         record: keep every sub-env's trial series (memory ``N (T/sim_dt) 21`` floats); default False.
+        threads: threads of the compiled kernel (:class:`dolc_gym.sim.BatchSim`): ``None`` (default)
+            serial below 64 sub-envs, numba's thread count (every core) from there; ``1`` serial;
+            ``k`` on ``k`` threads. Results are identical for every choice.
         render_mode: ``None`` or ``"rgb_array"`` (the frame of sub-env ``render_arm``).
         render_arm: the sub-env ``render()`` draws, default 0.
         render_every: agent steps per frame (``metadata["render_fps"] = 1 / (control_dt render_every)``);
@@ -68,7 +71,7 @@ class TwoLinkDOBVectorEnv(VectorEnv):
     def __init__(self, num_envs: int = 1, params: Any = None, autoreset_mode: str = "next_step",
                  full_info: bool = False, record: bool = False, render_mode: str | None = None,
                  render_arm: int = 0, render_every: int | None = None, render_size: tuple[int, int] = (768, 432),
-                 **kwargs: Any) -> None:
+                 threads: int | None = None, **kwargs: Any) -> None:
         if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if autoreset_mode not in _AUTORESET:
@@ -86,7 +89,7 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         else:
             plist = None
         self.num_envs = int(num_envs)
-        self.sim = BatchSim(st, self.num_envs, params=plist, record=record)
+        self.sim = BatchSim(st, self.num_envs, params=plist, record=record, threads=threads)
         self.full_info = bool(full_info)
         from ..render import render_timing
 
