@@ -104,7 +104,9 @@ NR = 21
 #: Reward scale: the reward of one sim step is ``-(|x - x_d| / REWARD_SCALE_M)^2``.
 REWARD_SCALE_M = 1e-3
 
-STATUS_OK, STATUS_NONFINITE, STATUS_BOUND = 0, 1, 2
+#: Arm status: running; stopped by a non-finite state; stopped by a bound; held (not stepped this
+#: call, e.g. an arm the vector env is resetting or keeps frozen). The kernel steps only STATUS_OK.
+STATUS_OK, STATUS_NONFINITE, STATUS_BOUND, STATUS_HELD = 0, 1, 2, 3
 
 
 def _run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, obs, rec, record, status):

@@ -535,14 +535,12 @@ class SimView:
     """
 
     def __init__(self, sim: Any, size: Sequence[int] = DEFAULT_SIZE, label: str | None = None) -> None:
-        from . import loop as L
-
-        self._L = L
         self.sim = sim
-        ref = sim.ref
-        tip = ref[:, L.REF_X:L.REF_X + 2]
-        l1 = float(sim.pv[0, 4])  # ArmParams.to_vector(): m1, m2, I1, I2, l1, ...
-        fit = reference_arm_points(l1, ref[:, L.REF_Q:L.REF_Q + 2], tip)
+        ref = sim.reference()
+        tip = ref["x_d"]
+        self._ref_x = tip
+        l1 = float(sim.base_params[0].l1)
+        fit = reference_arm_points(l1, ref["q_d"], tip)
         self.renderer = ArmRenderer(tip, size=size, fit_xy=fit, period_s=sim.settings.task.period_s)
         self.scenario = sim.settings.scenario.name
         self.label = label
@@ -553,26 +551,18 @@ class SimView:
 
     def frame(self, b: int, trial_index: int) -> np.ndarray:
         """The frame of arm ``b`` now (trial number shown as ``trial_index + 1``)."""
-        from .physics import _fk
-
-        L, sim = self._L, self.sim
-        s = sim.state[b]
-        key = (b, int(trial_index), s.tobytes())
+        sim = self.sim
+        key = (b, int(trial_index), sim.state_key(b))
         if key == self._key:
             return self._frame
-        pv = sim.pv[b]
-        q1, q2 = float(s[L.S_Q]), float(s[L.S_Q + 1])
-        k = int(s[L.S_K])
-        elbow = (pv[4] * math.cos(q1), pv[4] * math.sin(q1))
-        tip = np.array(_fk(pv, q1, q2))
-        joints = np.array([(0.0, 0.0), elbow, tip])
-        ref_x = sim.ref[:, L.REF_X:L.REF_X + 2]
+        k = int(sim.sample_index[b])
+        joints = sim.arm_points(b)
+        tip = joints[2]
+        ref_x = self._ref_x
         xd = ref_x[min(k, len(ref_x) - 1)]
         dt = sim.settings.sim_dt
-        if sim.record:
-            rec = sim.rec[b]
-            traced = rec[:k + 1, L.R_EX:L.R_EX + 2] + ref_x[:k + 1]
-            traced[0] = _fk(pv, float(rec[0, L.R_Q]), float(rec[0, L.R_Q + 1]))
+        traced = sim.tip_path(b)
+        if traced is not None:
             errs = np.hypot(*(traced - ref_x[:k + 1]).T)
             trace = (np.arange(k + 1) * dt, errs)
         else:

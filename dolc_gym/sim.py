@@ -22,7 +22,8 @@ from .physics import ArmParams, _fk, _holding_terms
 from .scenarios import Realisation, Scenario, TrialContext, make_scenario
 from .task import CircleTask
 
-__all__ = ["SimSettings", "BatchSim", "RESET_MODES", "OBS_SLICES", "OBS_DIM", "BENCHMARK_LIMITS", "PAPER_LITERAL_LIMITS"]
+__all__ = ["SimSettings", "BatchSim", "RESET_MODES", "OBS_SLICES", "OBS_DIM", "BENCHMARK_LIMITS", "PAPER_LITERAL_LIMITS",
+           "INFO_PAIRS", "INFO_NAMES"]
 
 RESET_MODES = ("identical", "continuous")
 
@@ -52,6 +53,9 @@ BENCHMARK_LIMITS: dict[str, float] = {"action_limit_nm": 100.0, "max_joint_error
 #: The paper's setting: no actuator or feed-forward limit and no stop other than a non-finite state.
 PAPER_LITERAL_LIMITS: dict[str, None] = {"action_limit_nm": None, "max_joint_error_rad": None,
                                          "max_joint_velocity_rad_s": None}
+#: Names of the per-joint info entries in the order of an info row (offsets 0, 2, 4, ...).
+INFO_NAMES = tuple(name for name, _ in sorted(INFO_PAIRS, key=lambda p: p[1]))
+assert sorted(i for _, i in INFO_PAIRS) == list(range(0, 2 * len(INFO_PAIRS), 2))
 #: Batch size from which the kernel runs threaded by default (``BatchSim(threads=None)``).
 PARALLEL_MIN_BATCH = 64
 
@@ -378,20 +382,108 @@ class BatchSim:
         return self.step(0)
 
     # -------------------------------------------------------------------- step
-    def step(self, n_sub: int) -> np.ndarray:
+    def step(self, n_sub: int, hold: np.ndarray | None = None) -> np.ndarray:
         """Advance every running arm by ``n_sub`` simulation steps with ``tau_ff`` (clipped in place).
 
-        Returns the new observations ``(B, 14)`` (a fresh array; also kept as ``self.obs``).
+        ``hold``: a ``(B,)`` bool mask of arms not to step this call (their state, status and
+        outputs stay as they are). Returns the new observations ``(B, 14)`` (a fresh array; also
+        kept as ``self.obs``).
         """
+        saved = None
+        if hold is not None and hold.any():
+            saved = self.status[hold].copy()
+            self.status[hold] = L.STATUS_HELD
         obs = self.obs.copy()
         args = (self.pv, self.state, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, n_sub, self.out,
                 obs, self.rec, self.record and n_sub > 0, self.status)
-        if self.threads is not None and self.threads > 1:
-            L.run_on_threads(self.threads, self._kernel, args)
-        else:
-            self._kernel(*args)
+        try:
+            if self.threads is not None and self.threads > 1:
+                L.run_on_threads(self.threads, self._kernel, args)
+            else:
+                self._kernel(*args)
+        finally:
+            if saved is not None:
+                self.status[hold] = saved
         self.obs = obs
         return obs
+
+    # --------------------------------------------------------------- accessors
+    def set_feedforward(self, tau_ff: np.ndarray, b: Any = slice(None)) -> None:
+        """Feed-forward torque (N m) of arm(s) ``b`` for the next :meth:`step` (clipped there)."""
+        self.tau_ff[b] = tau_ff
+
+    def running(self, b: Any = slice(None)) -> np.ndarray | bool:
+        """Whether arm(s) ``b`` are still running (not stopped by divergence)."""
+        r = self.status[b] == L.STATUS_OK
+        return bool(r) if np.ndim(r) == 0 else r
+
+    def diverged(self, b: Any = slice(None)) -> np.ndarray | bool:
+        """Whether arm(s) ``b`` stopped by divergence (non-finite state or a stop bound)."""
+        d = (self.status[b] == L.STATUS_NONFINITE) | (self.status[b] == L.STATUS_BOUND)
+        return bool(d) if np.ndim(d) == 0 else d
+
+    def divergence_reason(self, b: int) -> str | None:
+        """``"non-finite state"``, ``"state beyond bounds"`` or ``None`` for arm ``b``."""
+        return {L.STATUS_NONFINITE: "non-finite state", L.STATUS_BOUND: "state beyond bounds"}.get(
+            int(self.status[b]))
+
+    def trial_complete(self) -> np.ndarray:
+        """Per arm: all ``n_steps`` samples of the trial are done, ``(B,)``."""
+        return self.state[:, L.S_K] >= self.settings.n_steps
+
+    def arm_outputs(self, b: int) -> tuple[np.ndarray, float, bool, int, np.ndarray, int]:
+        """What an environment reports for arm ``b`` after a step, in one call (the single env's hot
+        path): ``(info row copy, reward, diverged, samples done, ff_saturated (2,), torque-saturated
+        steps)``; the info row is :meth:`info_row`'s layout."""
+        o = self.out[b].copy()
+        st = self.status[b]
+        return (o, float(o[L.O_REW]), bool(st == L.STATUS_NONFINITE or st == L.STATUS_BOUND), int(self.state[b, L.S_K]),
+                o[L.O_FFSAT:L.O_FFSAT + 2] != 0.0, int(o[L.O_TSAT]))
+
+    def rewards(self) -> np.ndarray:
+        """Tracking reward of each arm's last step, ``(B,)`` (mean over its simulation steps)."""
+        return self.out[:, L.O_REW].copy()
+
+    def ff_saturated(self) -> np.ndarray:
+        """Per arm and joint: the last step's feed-forward was clipped to the action bound, ``(B, 2)``."""
+        return self.out[:, L.O_FFSAT:L.O_FFSAT + 2] != 0.0
+
+    def torque_saturated_steps(self) -> np.ndarray:
+        """Per arm: simulation steps of the last step at the actuator limit, ``(B,)``."""
+        return self.out[:, L.O_TSAT].astype(np.int64)
+
+    def info_row(self, b: int | None = None, copy: bool = True) -> np.ndarray:
+        """The per-joint info quantities of arm ``b`` (or all arms), as one flat row per arm in the
+        order of :data:`INFO_PAIRS` (pairs at offsets ``0, 2, ...``); see :meth:`info_entries`."""
+        o = self.out[:, :2 * len(INFO_PAIRS)] if b is None else self.out[b, :2 * len(INFO_PAIRS)]
+        return o.copy() if copy else o
+
+    @staticmethod
+    def info_entries(row: np.ndarray) -> dict[str, np.ndarray]:
+        """``{name: (..., 2) view}`` of an :meth:`info_row` (one arm or a batch)."""
+        return {name: row[..., i:i + 2] for name, i in INFO_PAIRS}
+
+    def arm_points(self, b: int) -> np.ndarray:
+        """Base, elbow and tip of arm ``b`` now, ``(3, 2)`` m."""
+        pv, s = self.pv[b], self.state[b]
+        q1, q2 = float(s[L.S_Q]), float(s[L.S_Q + 1])
+        elbow = (pv[4] * math.cos(q1), pv[4] * math.sin(q1))  # ArmParams.to_vector(): ..., l1 at 4
+        return np.array([(0.0, 0.0), elbow, _fk(pv, q1, q2)])
+
+    def tip_path(self, b: int) -> np.ndarray | None:
+        """True tip positions of arm ``b`` over the current trial, samples ``0..k``, ``(k+1, 2)`` m
+        (``None`` without ``record``)."""
+        if not self.record:
+            return None
+        k = int(self.state[b, L.S_K])
+        rec = self.rec[b]
+        path = rec[:k + 1, L.R_EX:L.R_EX + 2] + self.ref[:k + 1, L.REF_X:L.REF_X + 2]
+        path[0] = _fk(self.pv[b], float(rec[0, L.R_Q]), float(rec[0, L.R_Q + 1]))
+        return path
+
+    def state_key(self, b: int) -> bytes:
+        """A byte string that changes whenever arm ``b``'s state does (caches keyed on it)."""
+        return self.state[b].tobytes()
 
     def observations(self) -> np.ndarray:
         """Observation of every arm after the last step, ``(B, 14)`` (layout :data:`OBS_SLICES`)."""

@@ -110,16 +110,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .. import loop as L
 from .._checks import real_array
-from ..sim import INFO_PAIRS, OBS_DIM, OBS_SLICES, RESET_MODES, BatchSim, SimSettings
+from ..sim import INFO_NAMES, OBS_DIM, OBS_SLICES, RESET_MODES, BatchSim, SimSettings
 
 __all__ = ["TwoLinkDOBEnv", "OBS_SLICES", "RESET_MODES"]
 
 # the per-joint info entries are consecutive pairs at the start of the kernel's out row
-_INFO_NAMES = tuple(name for name, _ in sorted(INFO_PAIRS, key=lambda p: p[1]))
-_INFO_END = 2 * len(INFO_PAIRS)
-assert sorted(i for _, i in INFO_PAIRS) == list(range(0, _INFO_END, 2))
+_INFO_END = 2 * len(INFO_NAMES)  # the per-joint pairs at the start of an info row
 
 
 def learning_settings(st: SimSettings) -> dict[str, Any]:
@@ -213,13 +210,13 @@ class TwoLinkDOBEnv(gym.Env):
         else:
             self.trial_index += 1
         real = self.sim.draw(0, self._scenario_constants, self.np_random)
-        continuing = (self.reset_mode == "continuous" and not fresh and self._started
-                      and self.sim.status[0] == L.STATUS_OK)
+        continuing = (self.reset_mode == "continuous" and not fresh and self._started and self.sim.running(0))
         self.sim.start_trial(0, at_rest=not continuing)
         self._started = True
         self._needs_reset = False
         obs = self.sim.refresh()[0]
-        info = self._info(self.sim.out[0].copy(), 0.0, False)
+        o, _, _, k, ff_sat, n_tsat = self.sim.arm_outputs(0)
+        info = self._info(o, k, ff_sat, n_tsat, 0.0, False)
         info["scenario"] = self.scenario.name
         info["drawn"] = copy.deepcopy(real.drawn)
         info["steps_per_trial"] = self.steps_per_trial
@@ -242,30 +239,25 @@ class TwoLinkDOBEnv(gym.Env):
         if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite, got {[a0, a1]}")
         sim = self.sim
-        ff = sim.tau_ff[0]
-        ff[0] = a0
-        ff[1] = a1
+        sim.set_feedforward((a0, a1), 0)
         obs = sim.step(self.frame_skip)[0]  # clips tau_ff to the action bounds and flags it
-        o = sim.out[0].copy()
-        status = int(sim.status[0])
-        diverged = status != L.STATUS_OK
-        tracking = float(o[L.O_REW])
+        o, tracking, diverged, k, ff_sat, n_tsat = sim.arm_outputs(0)
         reward = tracking - self.settings.divergence_penalty if diverged else tracking
-        truncated = (int(sim.state[0, L.S_K]) >= self.n_steps) and not diverged
-        info = self._info(o, tracking, diverged)
+        truncated = (k >= self.n_steps) and not diverged
+        info = self._info(o, k, ff_sat, n_tsat, tracking, diverged)
         if diverged:
-            info["divergence_reason"] = "non-finite state" if status == L.STATUS_NONFINITE else "state beyond bounds"
+            info["divergence_reason"] = sim.divergence_reason(0)
         if diverged or truncated:
             self._needs_reset = True
             info["trial_metrics"] = sim.metrics(0)
         return obs, reward, diverged, truncated, info
 
-    def _info(self, o: np.ndarray, tracking: float, diverged: bool) -> dict[str, Any]:
-        k = int(self.sim.state[0, L.S_K])
+    def _info(self, o: np.ndarray, k: int, ff_sat: np.ndarray, n_tsat: int, tracking: float,
+              diverged: bool) -> dict[str, Any]:
         info: dict[str, Any] = {"time_s": k * self.sim_dt, "step": k, "trial": self.trial_index}
-        info.update(zip(_INFO_NAMES, o[:_INFO_END].reshape(-1, 2)))  # per-joint pairs, views of o
-        info["ff_saturated"] = o[L.O_FFSAT:L.O_FFSAT + 2] != 0.0
-        info["torque_saturated_steps"] = int(o[L.O_TSAT])
+        info.update(zip(INFO_NAMES, o[:_INFO_END].reshape(-1, 2)))  # per-joint pairs, views of o
+        info["ff_saturated"] = ff_sat
+        info["torque_saturated_steps"] = n_tsat
         info["reward_terms"] = {"tracking": tracking}
         info["diverged"] = diverged
         return info
@@ -312,7 +304,7 @@ class TwoLinkDOBEnv(gym.Env):
 
     def _step_and_collect(self, action: Any):
         out = TwoLinkDOBEnv.step(self, action)
-        if (int(self.sim.state[0, L.S_K]) // self.frame_skip) % self.render_every == 0 or out[2]:
+        if (int(self.sim.sample_index[0]) // self.frame_skip) % self.render_every == 0 or out[2]:
             self._frames.append(self.render_view.frame(0, self.trial_index))
         return out
 

@@ -35,10 +35,9 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .. import loop as L
-from ..physics import ArmParams
 from .._checks import real_array
-from ..sim import INFO_PAIRS, OBS_DIM, BatchSim, SimSettings
+from ..physics import ArmParams
+from ..sim import OBS_DIM, BatchSim, SimSettings
 from .two_link_dob import learning_settings
 
 __all__ = ["TwoLinkDOBVectorEnv"]
@@ -138,8 +137,7 @@ class TwoLinkDOBVectorEnv(VectorEnv):
             else:
                 self.trial_index[i] += 1
             sim.draw(int(i), self._constants[i], self._rngs[i])
-            continuing = (st.reset_mode == "continuous" and not fresh and self._started[i]
-                          and sim.status[i] == L.STATUS_OK)
+            continuing = st.reset_mode == "continuous" and not fresh and self._started[i] and sim.running(int(i))
             (cont if continuing else at_rest).append(int(i))
         if at_rest:
             sim.start_trial(np.array(at_rest), at_rest=True)
@@ -166,7 +164,7 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         self._reset_envs(idx, seeds)
         self._reset_called = True
         self.sim.refresh()
-        info = self._info(self.sim.out.copy())
+        info = self._info(self.sim.info_row())
         st = self.settings
         info.update({"num_envs": self.num_envs, "steps_per_trial": st.steps_per_trial,
                      "control_dt_s": st.control_dt, "period_s": st.task.period_s,
@@ -192,18 +190,11 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         if autoreset and any_skip:
             self._reset_envs(np.flatnonzero(skip), [None] * self.num_envs)
             sim.refresh()
-        sim.tau_ff[:] = a
-        if any_skip:
-            saved = sim.status[skip].copy()
-            sim.status[skip] = 99
-        obs = sim.step(st.frame_skip)  # clips tau_ff to the action bounds and flags it
-        o = sim.out
-        if any_skip:
-            sim.status[skip] = L.STATUS_OK if autoreset else saved
-        status = sim.status
-        terminated = status != L.STATUS_OK
-        truncated = (sim.state[:, L.S_K] >= st.n_steps) & ~terminated
-        reward = o[:, L.O_REW].copy()
+        sim.set_feedforward(a)
+        obs = sim.step(st.frame_skip, hold=skip if any_skip else None)  # clips tau_ff and flags it
+        terminated = sim.diverged()
+        truncated = sim.trial_complete() & ~terminated
+        reward = sim.rewards()
         if terminated.any():
             reward[terminated & ~skip] -= st.divergence_penalty
         if any_skip:
@@ -213,19 +204,18 @@ class TwoLinkDOBVectorEnv(VectorEnv):
                 truncated[skip] = False
         ended = (terminated | truncated) & ~skip
         self._done |= terminated | truncated
-        info = self._info(o.copy() if self.full_info else o)
-        info["ff_saturated"] = o[:, L.O_FFSAT:L.O_FFSAT + 2] != 0.0
+        info = self._info(sim.info_row() if self.full_info else None)
+        info["ff_saturated"] = sim.ff_saturated()
         info["diverged"] = terminated & ~skip
         if ended.any():
             info["trial_metrics"] = sim.metrics()
             info["_trial_metrics"] = ended
         return obs, reward, terminated, truncated, info
 
-    def _info(self, o: np.ndarray) -> dict[str, Any]:
+    def _info(self, row: np.ndarray | None) -> dict[str, Any]:
         info: dict[str, Any] = {"step": self.sim.sample_index, "trial": self.trial_index.copy()}
-        if self.full_info:
-            for name, i in INFO_PAIRS:
-                info[name] = o[:, i:i + 2]
+        if self.full_info and row is not None:
+            info.update(self.sim.info_entries(row))
         return info
 
     # --------------------------------------------------------------------- extras
