@@ -29,7 +29,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-__all__ = ["Agent", "CheckpointError", "TrialTiming", "memory_state", "restore_memory", "trial_memory"]
+__all__ = ["Agent", "FusedPlan", "CheckpointError", "TrialTiming", "memory_state", "restore_memory", "trial_memory"]
 
 FORMAT_VERSION = 1
 _META_KEY = "__meta_json__"
@@ -124,6 +124,22 @@ class TrialTiming:
         raise (CheckpointError if self.from_checkpoint else ValueError)(msg)
 
 
+class FusedPlan:
+    """The per-step work of an agent for the compiled loop (:meth:`Agent.fused_plan`).
+
+    Attributes:
+        table: ``(B, n, 2)`` feed-forward of every agent step (N m), C-contiguous float64; with
+            ``gain`` it is the learner's memory, updated in place by eq. (16) as each ``r`` is
+            measured.
+        gain: ``(B, 2)`` or ``(2,)`` learning gain ``Kl`` for the literal eq. (16), or ``None``
+            (the table is only read).
+        log: whether the agent needs the observed ``e``, ``de`` of every sample.
+    """
+
+    def __init__(self, table: np.ndarray, gain: np.ndarray | None = None, log: bool = False) -> None:
+        self.table, self.gain, self.log = table, gain, bool(log)
+
+
 class Agent(ABC):
     """Base class of the project's controllers (see the module docstring).
 
@@ -159,6 +175,18 @@ class Agent(ABC):
     @abstractmethod
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         """Feed-forward torque (N m, shape ``(2,)``) for the observation at the current step."""
+
+    # -- fused path: the per-step work inside the compiled loop ---------------------------------
+    def fused_plan(self) -> "FusedPlan | None":
+        """After :meth:`begin_trial` on a vector env: what the compiled loop should do per step in
+        place of :meth:`act` (:class:`FusedPlan`), or ``None`` if this agent needs the step API."""
+        return None
+
+    def fused_replay(self, log: np.ndarray | None) -> None:
+        """After a fused trial, bring the agent to where :meth:`act` calls would have left it
+        (``log``: the observed ``e``, ``de`` of samples ``0..n``, if the plan asked for it); then
+        :meth:`end_trial` runs as usual."""
+        raise NotImplementedError(f"{type(self).__name__} has no fused path")
 
     def end_trial(self, obs: np.ndarray, info: dict[str, Any]) -> None:
         """Finish a trial (``info`` holds ``trial_metrics``); learners update their memory here."""

@@ -53,7 +53,7 @@ from scipy import signal
 from dolc_gym.control import DOBConfig, FeedbackGains
 from dolc_gym.sim import OBS_SLICES
 
-from .agent import Agent, TrialTiming, memory_state, restore_memory, trial_memory
+from .agent import Agent, FusedPlan, TrialTiming, memory_state, restore_memory, trial_memory
 from .filters import zero_phase_lowpass
 
 __all__ = ["DTypeILC", "PDTypeILC", "NormOptimalILC", "closed_loop_error_tf"]
@@ -146,6 +146,19 @@ class _TrialILC(Agent):
             self._record(i, obs)
         self.step_index = i + 1
         return self.memory[..., i, :].copy()
+
+    def fused_plan(self) -> FusedPlan | None:
+        """Vector envs: the memory as the compiled loop's (read-only) table, with the error log."""
+        if self.memory is None or self.memory.ndim != 3:
+            return None
+        self.memory = np.ascontiguousarray(self.memory, dtype=np.float64)
+        return FusedPlan(self.memory, log=True)
+
+    def fused_replay(self, log: np.ndarray | None) -> None:
+        n = self.memory.shape[-2]
+        self._e[...] = log[:, 1:n + 1, 0:2]  # samples 1..n, as act() records them
+        self._de[...] = log[:, 1:n + 1, 2:4]
+        self.step_index = n
 
     def end_trial(self, obs: np.ndarray, info: dict[str, Any]) -> None:
         """Record sample ``n`` (``obs``) and update the memory; a diverged trial leaves it unchanged."""

@@ -31,7 +31,7 @@ import numpy as np
 from dolc_gym.control import filtered_error
 from dolc_gym.sim import OBS_SLICES
 
-from .agent import Agent, TrialTiming, memory_state, restore_memory, trial_memory
+from .agent import Agent, FusedPlan, TrialTiming, memory_state, restore_memory, trial_memory
 from .filters import zero_phase_lowpass
 
 __all__ = ["RepetitiveLearningController", "MODES", "learning_law"]
@@ -127,6 +127,22 @@ class RepetitiveLearningController(Agent):
             self.memory[..., i, :] = tau
             return tau.copy()
         return self.memory[..., i, :].copy()
+
+    def fused_plan(self) -> FusedPlan | None:
+        """Vector envs: the memory as the compiled loop's table, updated there by eq. (16) (literal
+        reading) or read only, with the ``r`` log for the trial-end update (``mode="ilc"``)."""
+        if self.memory is None or self.memory.ndim != 3:
+            return None
+        self.memory = np.ascontiguousarray(self.memory, dtype=np.float64)
+        if self.mode == "repetitive":
+            return FusedPlan(self.memory, gain=self.kl)
+        return FusedPlan(self.memory, log=True)
+
+    def fused_replay(self, log: np.ndarray | None) -> None:
+        n = self.memory.shape[-2]
+        if log is not None:
+            self._r[...] = filtered_error(log[:, :n, 0:2], log[:, :n, 2:4])  # eq. (15), as act() stores it
+        self.step_index = n
 
     def end_trial(self, obs: np.ndarray, info: dict[str, Any]) -> None:
         """Close the trial: ILC update, then forgetting and memory filter (if enabled).

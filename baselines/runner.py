@@ -115,7 +115,7 @@ def run_trials(env, agent: Agent, n_trials: int, seed: int | None = 0, record_se
 
 
 def run_trials_vector(venv, agent: Agent, n_trials: int, seed: int | None = 0, progress: bool = False,
-                      desc: str | None = None) -> list[TrialLog]:
+                      desc: str | None = None, fused: bool = True) -> list[TrialLog]:
     """Run ``n_trials`` trials of every sub-env of a native vector env with one batched agent.
 
     Sub-env ``i`` is seeded with ``seed + i`` at the first reset (Gymnasium's convention), so its
@@ -124,6 +124,12 @@ def run_trials_vector(venv, agent: Agent, n_trials: int, seed: int | None = 0, p
     :class:`~baselines.rlc.RepetitiveLearningController`, which then keeps one memory per arm).
     The vector env must be built with ``autoreset_mode="disabled"`` (ended arms stay frozen until
     the next trial). Returns one :class:`TrialLog` per sub-env.
+
+    ``fused=True`` (default): agents with a fused plan (:meth:`~baselines.agent.Agent.fused_plan`:
+    the learning controller, the ILC laws, zero feed-forward) play each whole trial inside the
+    compiled loop (:meth:`~dolc_gym.envs.TwoLinkDOBVectorEnv.play_trial`), with no per-step Python
+    and bit-identical numbers (tested); the others, or ``fused=False``, step through the
+    Gymnasium API.
     """
     from gymnasium.vector import AutoresetMode
 
@@ -140,8 +146,13 @@ def run_trials_vector(venv, agent: Agent, n_trials: int, seed: int | None = 0, p
         for k in range(int(n_trials)):
             obs, info = venv.reset(seed=seed if k == 0 else None)
             agent.begin_trial(info)
-            for _ in range(base.steps_per_trial):
-                obs, _, _, _, info = venv.step(agent.act(obs, info))
+            plan = agent.fused_plan() if fused else None
+            if plan is not None:
+                obs, info, trial_log = base.play_trial(plan.table, plan.gain, plan.log)
+                agent.fused_replay(trial_log)
+            else:
+                for _ in range(base.steps_per_trial):
+                    obs, _, _, _, info = venv.step(agent.act(obs, info))
             m = base.trial_metrics()
             info["trial_metrics"] = m
             agent.end_trial(obs, info)

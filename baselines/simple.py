@@ -9,7 +9,7 @@ import numpy as np
 from dolc_gym.control import DOBConfig
 from dolc_gym.sim import OBS_SLICES
 
-from .agent import Agent
+from .agent import Agent, FusedPlan
 
 __all__ = ["ZeroFeedforward", "NominalFeedforward"]
 
@@ -23,6 +23,19 @@ class ZeroFeedforward(Agent):
         """Return zeros (N m), shape ``obs.shape[:-1] + (2,)``."""
         self.step_index += 1
         return np.zeros(np.shape(obs)[:-1] + (2,))
+
+    def fused_plan(self) -> FusedPlan | None:
+        """Vector envs: a zero table (no per-step work)."""
+        if self.timing is None or getattr(self, "_batch", None) is None:
+            return None
+        return FusedPlan(np.zeros((self._batch, self.timing.steps_per_trial, 2)))
+
+    def begin_trial(self, info: dict[str, Any]) -> None:
+        super().begin_trial(info)
+        self._batch = info.get("num_envs")
+
+    def fused_replay(self, log: np.ndarray | None) -> None:
+        self.step_index = self.timing.steps_per_trial
 
 
 class NominalFeedforward(Agent):

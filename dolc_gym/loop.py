@@ -24,6 +24,7 @@ import sys
 import types
 
 import numba
+import numpy as np
 from numba import njit, prange
 
 from ._checks import integer
@@ -330,3 +331,45 @@ def run_on_threads(threads: int, kernel, args: tuple) -> None:
         kernel(*args)
     finally:
         numba.set_num_threads(previous)
+
+
+# ---------------------------------------------------------------------------------------------
+# Fused trials: the agent's per-step work inside the compiled loop (no per-step Python)
+# ---------------------------------------------------------------------------------------------
+def _make_fused(step_kernel):
+    """A whole-trial loop around ``step_kernel`` (serial or threaded :func:`_run_substeps`).
+
+    Per agent step ``i`` and arm ``b``, from the observation ``obs`` of sample ``i`` (rows of the
+    env's layout: ``e`` at 0:2, ``de`` at 2:4): optionally log ``e``, ``de`` (``log (B, n+1, 4)``,
+    row ``i``), then the feed-forward ``tau_ff = table[b, i]``, or, with ``literal``, the learning
+    law eq. (16) applied as ``r`` is measured, ``table[b, i] = table[b, i] + gain[b] * r`` with
+    ``r = e + de`` (eq. 15), written back into the table (the memory); then ``fs`` simulation
+    steps. The arithmetic is the step API's, operation for operation, so results are bit-identical.
+    The observation after the last step is logged in row ``n``.
+    """
+
+    def fused(pv, state, table, gain, literal, ref, dist, filt, cfg, fs, out, obs, rec, record, status,
+              log, do_log):
+        nb = state.shape[0]
+        n = table.shape[1]
+        tau = np.empty((nb, 2))
+        for i in range(n):
+            for b in range(nb):
+                e1, e2, de1, de2 = obs[b, 0], obs[b, 1], obs[b, 2], obs[b, 3]
+                if do_log:
+                    log[b, i, 0], log[b, i, 1], log[b, i, 2], log[b, i, 3] = e1, e2, de1, de2
+                if literal:
+                    table[b, i, 0] = table[b, i, 0] + gain[b, 0] * _filtered_error(e1, de1)
+                    table[b, i, 1] = table[b, i, 1] + gain[b, 1] * _filtered_error(e2, de2)
+                tau[b, 0] = table[b, i, 0]
+                tau[b, 1] = table[b, i, 1]
+            step_kernel(pv, state, tau, ref, dist, filt, cfg, fs, out, obs, rec, record, status)
+        if do_log:
+            for b in range(nb):
+                log[b, n, 0], log[b, n, 1], log[b, n, 2], log[b, n, 3] = obs[b, 0], obs[b, 1], obs[b, 2], obs[b, 3]
+
+    return fused
+
+
+fused_trial = njit(**_JIT)(_renamed(_make_fused(run_substeps), "fused_trial_serial"))
+fused_trial_parallel = njit(**_JIT)(_renamed(_make_fused(run_substeps_parallel), "fused_trial_threaded"))

@@ -407,6 +407,35 @@ class BatchSim:
         self.obs = obs
         return obs
 
+    def run_trial_fused(self, table: np.ndarray, gain: np.ndarray | None = None,
+                        log: bool = False) -> np.ndarray | None:
+        """Play the rest of the current trial of every arm in one compiled call (:func:`dolc_gym.loop.fused_trial`).
+
+        ``table (B, n, 2)``: the feed-forward (N m) of each agent step, ``n = steps_per_trial``;
+        with ``gain (B, 2)`` the learning law eq. (16) is applied literally as each ``r`` is
+        measured and written back into ``table`` (the learner's memory). ``log``: return the
+        observed ``e``, ``de`` of samples ``0..n`` (``(B, n+1, 4)``: rad, rad, rad/s, rad/s).
+        The same numbers as stepping the env ``n`` times with those actions, bit for bit.
+        """
+        B, n = self.num, self.settings.steps_per_trial
+        if table.shape != (B, n, 2) or table.dtype != np.float64 or not table.flags.c_contiguous:
+            raise ValueError(f"table must be a C-contiguous float64 array of shape {(B, n, 2)}, got "
+                             f"{table.shape} {table.dtype}")
+        literal = gain is not None
+        g = np.zeros((B, 2)) if gain is None else np.ascontiguousarray(np.broadcast_to(gain, (B, 2)), dtype=np.float64)
+        logbuf = np.zeros((B, n + 1, 4)) if log else np.zeros((1, 1, 4))
+        obs = self.obs.copy()
+        threaded = self._kernel is L.run_substeps_parallel
+        kernel = L.fused_trial_parallel if threaded else L.fused_trial
+        args = (self.pv, self.state, table, g, literal, self.ref, self.dist, self.filt, self.cfg,
+                self.settings.frame_skip, self.out, obs, self.rec, self.record, self.status, logbuf, log)
+        if threaded and self.threads is not None:
+            L.run_on_threads(self.threads, kernel, args)
+        else:
+            kernel(*args)
+        self.obs = obs
+        return logbuf if log else None
+
     # --------------------------------------------------------------- accessors
     def set_feedforward(self, tau_ff: np.ndarray, b: Any = slice(None)) -> None:
         """Feed-forward torque (N m) of arm(s) ``b`` for the next :meth:`step` (clipped there)."""

@@ -219,6 +219,23 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         return info
 
     # --------------------------------------------------------------------- extras
+    def play_trial(self, table: np.ndarray, gain: np.ndarray | None = None, log: bool = False):
+        """Play the whole trial just reset, in one compiled call: the fused path of
+        :func:`baselines.runner.run_trials_vector` (see :meth:`dolc_gym.sim.BatchSim.run_trial_fused`).
+
+        Returns ``(obs, info, log)``: the observations after the last step, an info dict with
+        ``trial_metrics`` and ``diverged``, and the ``e``/``de`` log (or ``None``). Needs
+        ``autoreset_mode="disabled"`` and a fresh reset of every sub-env.
+        """
+        if self.metadata["autoreset_mode"] != AutoresetMode.DISABLED:
+            raise RuntimeError("play_trial needs autoreset_mode='disabled'")
+        if (self.sim.sample_index != 0).any() or self._done.any():
+            raise RuntimeError("play_trial plays a whole trial: reset every sub-env first")
+        logbuf = self.sim.run_trial_fused(table, gain, log)
+        self._done[:] = True
+        m = self.sim.metrics()
+        return self.sim.observations(), {"trial_metrics": m, "diverged": m["diverged"]}, logbuf
+
     def trial_metrics(self) -> dict[str, Any]:
         """Metrics of every sub-env's current (or last) trial, as arrays over the batch."""
         return self.sim.metrics()
