@@ -6,9 +6,11 @@ Usage: ``python benchmarks/speed_suite.py [--quick] [--profile]``. Prints:
    note if ``mujoco`` is not installed: ``pip install mujoco imageio``);
 2. the native vector env vs Gymnasium's native ``CartPole-v1`` vector env at N = 1, 64, 1024,
    16384 (env-steps/s; zero actions; both through ``gymnasium.make_vec``);
-3. the 20-trial paper reproduction (``baselines.reproduce.run_all``, both time laws, 3 methods);
+3. the 20-trial paper reproduction (``dolc-reproduce``: both time laws, 4 methods, no figures);
 4. a sweep of 1000 seeds x 20 trials of the learning controller (40 million env-steps at 1 kHz)
-   through :func:`baselines.run_trials_vector`;
+   through :func:`baselines.run_trials_vector` (the fused path), against the CartPole-v1 vector
+   env at N = 16384 (the issue-13 target), and the atlas's 1024 configurations x 300 trials
+   projected from the sweep's rate;
 
 each with its rate and the ratio against the baseline run in the same process. ``--profile``
 adds a breakdown of the sweep's time (compiled kernel vs Python). No timing assertions: this is a
@@ -30,7 +32,6 @@ from env_speed import rate  # the single-env rate, shared with env_speed.py (sam
 
 import dolc_gym
 from baselines import RepetitiveLearningController, run_trials_vector
-from baselines.reproduce import run_all
 
 
 def best_rate(fn, rounds: int) -> float:
@@ -46,6 +47,9 @@ def vector_rate(venv, action, n_steps: int) -> float:
     for _ in range(n_steps):
         venv.step(action)
     return venv.num_envs * n_steps / (time.perf_counter() - t0)
+
+
+TARGETS = {}  # name -> (ratio, target) filled by the sections, printed at the end
 
 
 def section_single(quick: bool) -> None:
@@ -68,6 +72,7 @@ def section_single(quick: bool) -> None:
         print(f"{'Reacher-v5 (MuJoCo)':28s}      skipped ({type(exc).__name__}: {exc})")
     print(f"{'dolc_gym/TwoLinkDOB-v0':28s} {r_ours:12,.0f}   {r_ours / r_acro:.2f}x Acrobot"
           + (f", {r_ours / r_reach:.2f}x Reacher" if r_reach else ""))
+    TARGETS["one env via gym.make vs Acrobot-v1"] = (r_ours / r_acro, 5.0)
 
 
 def section_vector(quick: bool) -> None:
@@ -84,17 +89,27 @@ def section_vector(quick: bool) -> None:
         r_cp = best_rate(lambda: vector_rate(cp, a_cp, steps), rounds)
         r_ours = best_rate(lambda: vector_rate(ours, a_ours, steps), rounds)
         print(f"{n:6d} {r_cp:20,.0f} {r_ours:22,.0f} {r_ours / r_cp:7.2f}")
+        if n == 16384:
+            TARGETS["vector env N=16384 vs CartPole-v1 vector"] = (r_ours / r_cp, 0.8)
+            TARGETS["_cartpole_16384"] = (r_cp, None)
+        if n == 1024:
+            TARGETS["vector env N=1024 vs CartPole-v1 vector"] = (r_ours / r_cp, 0.5)
         cp.close()
         ours.close()
 
 
 def section_reproduce() -> None:
-    """The paper's 20-trial reproduction (6 configurations x 20 trials)."""
-    t0 = time.perf_counter()
-    run_all(20, 0, progress=False)
-    wall = time.perf_counter() - t0
-    print("\n## 3. Paper reproduction (2 laws x 3 methods x 20 trials = 240 trials, 480k env-steps)")
-    print(f"wall {wall:.2f} s  ->  {480_000 / wall:,.0f} env-steps/s (target: under 60 s)")
+    """The paper's 20-trial reproduction (2 laws x 4 methods x 20 trials), as dolc-reproduce runs it."""
+    import tempfile
+
+    from bench import reproduce
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        reproduce.main(["--out", f"{tmp}/r", "--quiet", "--no-plots"])
+        wall = time.perf_counter() - t0
+    print("\n## 3. Paper reproduction (2 laws x 4 methods x 20 trials = 160 trials, 320k env-steps, report included)")
+    print(f"wall {wall:.2f} s  ->  {320_000 / wall:,.0f} env-steps/s (target: under 60 s)")
 
 
 def sweep(n_seeds: int, n_trials: int) -> float:
@@ -117,7 +132,14 @@ def section_sweep(quick: bool, profile: bool) -> None:
     steps = n_seeds * 20 * 2000
     print(f"\n## 4. Sweep: {n_seeds} seeds x 20 trials of the learning controller ({steps / 1e6:.0f}M env-steps)")
     wall = sweep(n_seeds, 20)
-    print(f"wall {wall:.1f} s  ->  {steps / wall:,.0f} env-steps/s (target for 1000 seeds: <= 30 s)")
+    print(f"wall {wall:.1f} s  ->  {steps / wall:,.0f} env-steps/s (fused path)")
+    cp = TARGETS.get("_cartpole_16384", (None,))[0]
+    if cp:
+        TARGETS["1000-seed sweep vs CartPole-v1 vector N=16384"] = (steps / wall / cp, 0.5)
+    atlas = 1024 * 300 * 2000 / (steps / wall)
+    print(f"atlas projection: 1024 configurations x 300 trials (614M arm-steps) at this rate: {atlas:.0f} s "
+          "(target <= 60 s; the real atlas also pays for its slices and analysis)")
+    TARGETS["atlas 1024 x 300 trials (projected s, lower is better)"] = (atlas, 60.0)
     if profile:
         prof = cProfile.Profile()
         prof.enable()
@@ -145,6 +167,13 @@ def main() -> None:
     section_vector(args.quick)
     section_reproduce()
     section_sweep(args.quick, args.profile)
+    print("\n## Targets (ratios measured in this run)")
+    for name, (value, target) in TARGETS.items():
+        if name.startswith("_"):
+            continue
+        lower = "lower is better" in name
+        ok = value <= target if lower else value >= target
+        print(f"{name:58s} {value:8.2f}  target {'<=' if lower else '>='} {target:g}  {'met' if ok else 'MISSED'}")
 
 
 if __name__ == "__main__":
