@@ -18,13 +18,15 @@ PRESETS: dict[str, dict[str, Any]] = {
     # the learning controller (filtered and not, at 1 kHz and at the RL rate) and the ILC baselines, greedy RMS
     # at trials 1/5/20 over 10 seeds of nominal (RL seeds differ in network and exploration; the other methods'
     # nominal trials are identical for every seed). Sized for <= 30 min on 2 cores (train/README.md).
-    "race": {"doc": "RL at its best vs the learning controller and ILC: nominal, 10 seeds, 20 trials (~25 min)",
+    "race": {"doc": "RL at its best vs the learning controller and ILC: nominal, 10 seeds, 20 trials (25-45 min)",
              "methods": "fb_dob,rlc,rlc@100Hz,rlc_filtered,rlc_filtered@100Hz,ilc_pd_q,ilc_norm_opt,"
                         "ppo_residual,tqc_residual,sac_hybrid",
              "scenarios": "nominal", "seeds": 10, "trials": 20, "name": "race"},
-    "race_long": {"doc": "the race on nominal, payload+coulomb and nonrepeating+sensor_noise, 100 trials (hours)",
+    # The longer run: three scenarios and trial 100; one seed (the two SAC-class methods cost ~10-15 s per trial
+    # here: 3 scenarios x 100 trials each is about an hour on 2 cores); --seeds 10 for intervals (~10 h).
+    "race_long": {"doc": "the race on nominal, payload+coulomb and nonrepeating+sensor_noise, 100 trials, 1 seed (~1 h)",
                   "methods": "fb_dob,rlc,rlc@100Hz,rlc_filtered,rlc_filtered@100Hz,ilc_pd_q,ilc_norm_opt,"
                              "ppo_residual,tqc_residual,sac_hybrid",
-                  "scenarios": "nominal,payload+coulomb,nonrepeating+sensor_noise", "seeds": 10, "trials": 100,
+                  "scenarios": "nominal,payload+coulomb,nonrepeating+sensor_noise", "seeds": 1, "trials": 100,
                   "name": "race_long"},
 }

@@ -45,3 +45,28 @@ def test_ppo_trains_on_the_native_batch():
     assert venv.clipped_actions >= 0
     with pytest.raises(ValueError, match="autoreset_mode"):
         NativeResidualVecEnv(2, autoreset_mode="next_step")
+
+
+def test_train_run_on_64_native_arms_writes_a_pretrained_run_dir(tmp_path):
+    """train.residual with native_arms=64: the budget counts the trials of all arms (run-wide index
+    j * 64 + i), the run directory loads as a frozen agent and acts on the benchmark's env."""
+    import gymnasium as gym
+
+    import dolc_gym
+    from baselines import run_trials
+    from train.agents import ResidualPolicyAgent
+    from train.residual import TrainArgs, train_run
+
+    res = train_run(TrainArgs(algo="ppo", trials=128, seed=0, runs_dir=str(tmp_path), progress=False, native_arms=64,
+                              override=["n_steps=50", "batch_size=800", "n_epochs=1", "policy_kwargs.net_arch=[16]"]))
+    assert len(res.log.metrics) == 128 and res.model.num_timesteps == 128 * 200
+    assert "greedy_cartesian_rms_m" not in res.log.metrics[0]  # no shadows on the native batch
+    env = gym.make(dolc_gym.ENV_ID, frame_skip=10)
+    agent = ResidualPolicyAgent.load(res.run_dir, env=env)
+    assert agent.name == "ppo_residual_feedback"
+    assert len(run_trials(env, agent, 1, seed=0).metrics) == 1
+    with pytest.raises(ValueError, match="whole number of trials per arm"):
+        train_run(TrainArgs(algo="ppo", trials=100, runs_dir=str(tmp_path), progress=False, native_arms=64))
+    with pytest.raises(ValueError, match="pure residual"):
+        train_run(TrainArgs(algo="ppo", trials=64, runs_dir=str(tmp_path), progress=False, native_arms=64,
+                            variant="hybrid"))

@@ -105,7 +105,7 @@ def evaluate(run_dir: str | Path, n_trials: int = 10, seed: int | None = None, f
         run_dir: a run directory of :mod:`train.residual`.
         n_trials: evaluation trials K.
         seed: seed of the first evaluation reset; default the run's ``eval_seed`` (seed + 10 000).
-        freeze_base: ``base="rlc"``: restore the learning controller at every trial start.
+        freeze_base: restore a learning base (the hybrids) at every trial start.
         compare: also run the learning controller and zero feed-forward (module docstring).
         progress: progress bar.
         record_series: keep each trial's time series in the returned log (``tau_ff`` etc.).
