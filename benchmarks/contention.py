@@ -14,10 +14,12 @@ Measures, each once on the quiet machine and once beside ``K`` (default 1) busy 
 * the sweep of ``--seeds`` x ``--trials`` (1000 x 20; ``--quick``: 200 x 5) of
   :class:`baselines.RepetitiveLearningController` through :func:`baselines.run_trials_vector`.
 
-Quiet and busy runs alternate ``--repeat`` times in this one process; each line prints the medians of
-both rates and their ratio (quiet / busy: how many times slower the busy machine is), plus the
-CPU time other processes used during the quiet runs (cores, from ``/proc/stat``: the machine may be
-shared), the numba threading layer, thread count and OpenMP wait settings. ``--compare`` runs this
+Quiet and busy runs alternate ``--repeat`` times in this one process (each pair after waiting up
+to ``--wait-quiet`` s for other processes to go idle); each line prints the medians of both rates
+and their ratio (quiet / busy: how many times slower the busy machine is), plus the CPU time other
+processes used meanwhile (median and max over the runs, cores, from ``/proc/stat``: the machine may
+be shared; "steal" is time the hypervisor took), the numba threading layer, thread count and
+OpenMP wait settings. ``--compare`` runs this
 script in child processes for several threading configurations (environment variables set before
 numba starts its threads) and prints one summary table. No timing assertions: a measurement script.
 """
@@ -40,11 +42,11 @@ WAIT_VARS = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "KMP_BLOCKTIME", "NUMBA_THREAD
 #: removes the variable from the child's environment.
 CONFIGS = (
     ("default", {}, []),
-    ("passive", {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "0"}, []),
-    ("spin1e3", {"GOMP_SPINCOUNT": "1000"}, []),
-    ("spin1e4", {"GOMP_SPINCOUNT": "10000"}, []),
-    ("spin1e5", {"GOMP_SPINCOUNT": "100000"}, []),
+    # libgomp's own default (no wait policy: ~3 ms spin after each parallel region), as before issue 11
+    ("omp-spin", {"GOMP_SPINCOUNT": "300000", "KMP_BLOCKTIME": "200"}, []),
+    ("omp-passive", {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "0"}, []),
     ("workqueue", {"NUMBA_THREADING_LAYER": "workqueue"}, []),
+    ("tbb", {"NUMBA_THREADING_LAYER": "tbb"}, []),  # needs `pip install tbb`
     ("serial", {}, ["--threads", "1"]),
 )
 
@@ -263,7 +265,10 @@ def compare(args, argv: list[str]) -> None:
                 env[k] = v
         print(f"\n## {name}: {' '.join(f'{k}={v}' for k, v in env_over.items())} {' '.join(extra)}", flush=True)
         cmd = [sys.executable, os.path.abspath(__file__), *argv, *extra, "--json"]
-        out = subprocess.run(cmd, env=env, stdout=subprocess.PIPE, text=True, check=True).stdout
+        proc = subprocess.run(cmd, env=env, stdout=subprocess.PIPE, text=True)
+        out = proc.stdout
+        if proc.returncode != 0:
+            print(f"   (failed with exit code {proc.returncode}: layer not available?)", flush=True)
         for line in out.splitlines():
             if line.startswith("RESULT "):
                 rows.extend(dict(r, option=name) for r in json.loads(line[7:]))

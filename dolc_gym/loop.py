@@ -36,9 +36,10 @@ from .physics import _fk, _jac, _rk4
 #: first threaded kernel call: idle OpenMP workers sleep at once instead of spinning (libgomp spins
 #: ~3 ms after every parallel region by default, Intel's runtime 200 ms). Spinning workers compete
 #: with the main thread for the cores: on 2 cores beside one busy process the threaded kernel ran
-#: 2.4-4x slower (the learning-controller sweep 15-20x); with sleeping workers 1.1-1.7x
-#: (``benchmarks/contention.py``). The price is a futex wake-up per call: small batches (64 arms)
-#: run ~25 % slower on a quiet machine. Set ``OMP_WAIT_POLICY=ACTIVE`` first to spin instead.
+#: 2.4-4x slower (the 1000-seed learning-controller sweep 3x, 15-27x with more load beside it);
+#: with sleeping workers 0.8-1.7x (``benchmarks/contention.py``). The price is a wake-up per call:
+#: small batches (64 arms) run up to ~30 % slower on a quiet machine (larger ones and the sweep
+#: do not). Set ``OMP_WAIT_POLICY=ACTIVE`` (or ``GOMP_SPINCOUNT``) first to spin instead.
 OPENMP_DEFAULTS = {"OMP_WAIT_POLICY": "PASSIVE", "KMP_BLOCKTIME": "0"}
 for _name, _value in OPENMP_DEFAULTS.items():
     os.environ.setdefault(_name, _value)
