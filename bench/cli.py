@@ -46,7 +46,17 @@ from dolc_gym.sim import BENCHMARK_LIMITS, PAPER_LITERAL_LIMITS
 
 from .executor import Item, Outcome, install_signal_handlers, run_items
 from .methods import DEFAULT_METHODS, METHODS, resolve_method
-from .units import FolderError, FolderLock, check_name, code_hash, load_unit, prepare_folder, settings_hash, unit_path, unit_record
+from .units import (
+    FolderError,
+    FolderLock,
+    check_name,
+    code_hash,
+    load_unit,
+    prepare_folder,
+    settings_hash,
+    unit_path,
+    unit_record,
+)
 
 DEFAULT_SCENARIOS = ("nominal", "payload+coulomb", "nonrepeating+sensor_noise")
 DEFAULT_SEEDS = 10

@@ -23,7 +23,6 @@ from typing import Any, Callable
 import gymnasium as gym
 
 import dolc_gym
-from dolc_gym.report import rate_label
 from baselines import (
     DTypeILC,
     NormOptimalILC,
@@ -34,6 +33,7 @@ from baselines import (
     run_trials,
     run_trials_vector,
 )
+from dolc_gym.report import rate_label
 
 __all__ = ["Method", "MethodRun", "METHODS", "DEFAULT_METHODS", "RL_FRAME_SKIP", "resolve_method", "run_unit"]
 

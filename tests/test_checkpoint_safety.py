@@ -20,12 +20,12 @@ pytest.importorskip("stable_baselines3")  # the rl extra
 torch = pytest.importorskip("torch")
 yaml = pytest.importorskip("yaml")
 
-import dolc_gym
-from baselines import CheckpointError, RepetitiveLearningController, run_trials
-from train import evaluate as evaluate_mod
-from train.agents import POLICY_FILE, ResidualPolicyAgent, UnsafeCheckpointError
-from train.residual import TrainArgs, train_run
-from train.wrappers import policy_observation, residual_torque
+import dolc_gym  # noqa: E402
+from baselines import CheckpointError, RepetitiveLearningController, run_trials  # noqa: E402
+from train import evaluate as evaluate_mod  # noqa: E402
+from train.agents import POLICY_FILE, ResidualPolicyAgent, UnsafeCheckpointError  # noqa: E402
+from train.residual import TrainArgs, train_run  # noqa: E402
+from train.wrappers import policy_observation, residual_torque  # noqa: E402
 
 TINY = {
     "sac": ["policy_kwargs.net_arch=[16,16]", "learning_starts=50", "batch_size=32", "gradient_steps=1",

@@ -27,7 +27,7 @@ import pytest
 
 import bench.cli
 from bench.cli import main
-from bench.units import LOCK, MARKER, FolderLock, unit_record
+from bench.units import MARKER, FolderLock, unit_record
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--methods", "fb_dob,rlc", "--scenarios", "nominal", "--seeds", "2", "--trials", "2", "--frame-skip", "10",

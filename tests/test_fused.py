@@ -5,8 +5,14 @@ import numpy as np
 import pytest
 
 import dolc_gym
-from baselines import (DTypeILC, NormOptimalILC, PDTypeILC, RepetitiveLearningController, ZeroFeedforward,
-                       run_trials_vector)
+from baselines import (
+    DTypeILC,
+    NormOptimalILC,
+    PDTypeILC,
+    RepetitiveLearningController,
+    ZeroFeedforward,
+    run_trials_vector,
+)
 from baselines.simple import NominalFeedforward
 
 

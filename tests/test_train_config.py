@@ -8,11 +8,21 @@ pytest.importorskip("torch")
 pytest.importorskip("yaml")
 
 import torch.nn as nn
-
 import yaml
 
-from train.config import (ALGOS, ENV_ID, START_CALLBACK, WRAPPER_CALLABLE, ConfigError, LinearSchedule, load_hyperparams,
-                          parse_override, parse_value, read_entries, sb3_kwargs)
+from train.config import (
+    ALGOS,
+    ENV_ID,
+    START_CALLBACK,
+    WRAPPER_CALLABLE,
+    ConfigError,
+    LinearSchedule,
+    load_hyperparams,
+    parse_override,
+    parse_value,
+    read_entries,
+    sb3_kwargs,
+)
 
 ZOO = {"n_timesteps", "policy", "normalize", "n_envs", "env_kwargs", "env_wrapper", "callback", "noise_type", "noise_std"}
 

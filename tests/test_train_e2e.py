@@ -17,10 +17,10 @@ import dolc_gym
 from baselines import CheckpointError, RepetitiveLearningController, ZeroFeedforward, run_trials
 from baselines.runner import flatten_metrics
 from train.agents import FrozenLearner, ResidualPolicyAgent
-from train.warmup import last_policy_layer
 from train.config import load_hyperparams
 from train.evaluate import compare_baselines, evaluate
 from train.residual import TrainArgs, make_model, make_training_env, parse_args, train_run
+from train.warmup import last_policy_layer
 from train.wrappers import make_residual_env
 
 #: Small networks and short warm-ups: each run takes a few seconds.

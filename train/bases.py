@@ -148,7 +148,7 @@ def load_base(path: str | os.PathLike, spec: Any, env: Any = None) -> Agent:
     Raises:
         CheckpointError: a missing, corrupt or mismatching file; an env-bound base without ``env``.
     """
-    from baselines.agent import _read_checkpoint, MAX_CHECKPOINT_BYTES
+    from baselines.agent import MAX_CHECKPOINT_BYTES, _read_checkpoint
 
     path = Path(path)
     try:
