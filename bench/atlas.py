@@ -59,7 +59,7 @@ from baselines.convergence import GROWTH_TOL
 from baselines.ilc import PDTypeILC
 from baselines.rlc import RepetitiveLearningController
 
-from .executor import Outcome, install_signal_handlers, pinned_threads, run_items
+from .executor import Outcome, backend_problem, install_signal_handlers, pinned_threads, run_items
 
 __all__ = ["main", "run_slice", "load_grid", "validate_grid", "expand", "plan_slices", "trial_statistics",
            "GridError", "DEFAULTS", "DEFAULT_GRID", "PRESETS", "ArmGroups"]
@@ -931,13 +931,9 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
     trials = args.trials if args.trials is not None else (grid["trials"] or 300)
     if trials < 1:
         raise UsageError("--trials must be >= 1")
-    if args.address and args.backend != "ray":
-        raise UsageError("--address needs --backend ray")
-    if args.backend == "ray":
-        import importlib.util
-
-        if importlib.util.find_spec("ray") is None:
-            raise UsageError("--backend ray needs Ray: pip install 'dolc_gym[ray]'")
+    problem = backend_problem(args.backend, args.address)
+    if problem:
+        raise UsageError(problem)
     workers = args.workers if args.workers is not None else usable_cpus()
     if workers < 1:
         raise UsageError("--workers must be >= 1")

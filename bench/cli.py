@@ -44,7 +44,7 @@ from dolc_gym.provenance import provenance, read_json, usable_cpus, write_json_a
 from dolc_gym.scenarios import make_scenario
 from dolc_gym.sim import BENCHMARK_LIMITS, PAPER_LITERAL_LIMITS
 
-from .executor import Item, Outcome, install_signal_handlers, run_items
+from .executor import Item, Outcome, backend_problem, install_signal_handlers, run_items
 from .methods import DEFAULT_METHODS, METHODS, resolve_method
 from .units import (
     FolderError,
@@ -205,13 +205,9 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
     trials = args.trials if args.trials is not None else 20
     if trials < 1:
         raise UsageError("--trials must be >= 1")
-    if args.address and args.backend != "ray":
-        raise UsageError("--address needs --backend ray")
-    if args.backend == "ray":
-        import importlib.util
-
-        if importlib.util.find_spec("ray") is None:
-            raise UsageError("--backend ray needs Ray: pip install 'dolc_gym[ray]'")
+    problem = backend_problem(args.backend, args.address)
+    if problem:
+        raise UsageError(problem)
     if args.frame_skip < 1 or 2000 % args.frame_skip:
         raise UsageError("--frame-skip must be a positive divisor of the 2000 steps of a trial")
     workers = args.workers if args.workers is not None else usable_cpus()

@@ -30,7 +30,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-__all__ = ["Item", "Outcome", "run_items", "execute_item", "pinned_threads", "install_signal_handlers"]
+__all__ = ["Item", "Outcome", "backend_problem", "run_items", "execute_item", "pinned_threads", "install_signal_handlers"]
 
 #: One work item: (method label, scenario, seeds).
 Item = tuple[str, str, tuple[int, ...]]
@@ -160,6 +160,18 @@ def _blame(pending: list[Any], running: dict[int, Any], exits: dict[int, int | N
     live = {item for item in running.values() if item in pending}
     dead = {running[pid] for pid, code in exits.items() if pid in running and code != -signal.SIGTERM}
     return (dead & live) or live or set(pending)
+
+
+def backend_problem(backend: str, address: str | None) -> str | None:
+    """What is wrong with a ``--backend`` / ``--address`` choice (one line), or ``None``."""
+    if address and backend != "ray":
+        return "--address needs --backend ray"
+    if backend == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            return "--backend ray needs Ray: pip install 'dolc_gym[ray]'"
+    return None
 
 
 def run_items(items: list[Any], cfg: dict[str, Any], workers: int, on_done: Callable[[Any, Outcome], None],
