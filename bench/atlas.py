@@ -900,6 +900,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="dolc-atlas", description=__doc__.split("\n\n")[0],
                  formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--version", action="version", version=f"dolc-atlas {__import__('dolc_gym').__version__}")
     src = ap.add_mutually_exclusive_group()
     src.add_argument("--preset", choices=tuple(PRESETS), default=None,
                      help="default: the default grid (308 configurations, 2-5 min on 2 cores); tiny: Kl {20, 500} x DOB "

@@ -192,3 +192,17 @@ def test_wheel_packages_are_exactly_the_project_packages():
     assert {p.split(".")[0] for p in found} == {"dolc_gym", "baselines", "train", "bench"}
     assert "dolc_gym.envs" in found and "benchmarks" not in found and "tests" not in found
     assert "py.typed" in cfg["package-data"]["dolc_gym"]
+
+
+@pytest.mark.parametrize("module, prog", [("bench", "dolc-bench"), ("bench.atlas", "dolc-atlas"),
+                                          ("bench.reproduce", "dolc-reproduce"), ("train.residual", "dolc-train"),
+                                          ("train.evaluate", "dolc-evaluate")])
+def test_every_command_has_version(module, prog):
+    """Every console script answers --version with its name and the package version."""
+    import subprocess
+    import sys
+
+    import dolc_gym
+
+    out = subprocess.run([sys.executable, "-m", module, "--version"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == f"{prog} {dolc_gym.__version__}"

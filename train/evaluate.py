@@ -228,6 +228,7 @@ def main(argv: list[str] | None = None) -> None:
     from .agents import UnsafeCheckpointError
 
     p = argparse.ArgumentParser(prog="dolc-evaluate", description=__doc__.split("\n\n")[0])
+    p.add_argument("--version", action="version", version=f"dolc-evaluate {__import__('dolc_gym').__version__}")
     p.add_argument("run_dir")
     p.add_argument("--trials", type=int, default=10, help="evaluation trials K")
     p.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the run's seed + 10000)")

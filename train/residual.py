@@ -350,6 +350,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The CLI's argument parser."""
     d = TrainArgs()
     p = argparse.ArgumentParser(prog="dolc-train", description=__doc__.split("\n\n")[0])
+    p.add_argument("--version", action="version", version=f"dolc-train {__import__('dolc_gym').__version__}")
     p.add_argument("--algo", choices=ALGOS, default=d.algo)
     p.add_argument("--scenario", default=None, help="scenario spec (default: the file's env_kwargs.scenario, nominal)")
     p.add_argument("--variant", default=None, help="variant entry of the hyperparameter file, e.g. hybrid")
