@@ -198,8 +198,24 @@ def run_items(items: list[Any], cfg: dict[str, Any], workers: int, on_done: Call
         for item in items:
             on_done(item, fn(item, cfg))
         return
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        os.environ.setdefault(var, "1")  # inherited by the spawned workers before they import anything
+    # one thread per worker, inherited by the spawned workers before they import anything; set only
+    # while the pools live, so this process's own numba/BLAS settings are left as they were
+    pins = {var: "1" for var in WORKER_THREAD_ENV if var not in os.environ}
+    os.environ.update(pins)
+    try:
+        _run_pool(items, cfg, workers, on_done, fn)
+    finally:
+        for var in pins:
+            os.environ.pop(var, None)
+
+
+#: Thread-count variables every worker process starts with (at 1 unless already set).
+WORKER_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+def _run_pool(items: list[Any], cfg: dict[str, Any], workers: int, on_done: Callable[[Any, Outcome], None],
+              fn: Callable[[Any, dict[str, Any]], Outcome]) -> None:
+    """The process-pool loop of :func:`run_items` (retries after a worker's death)."""
     attempts = {item: 0 for item in items}
     pending = list(items)
     ctx = mp.get_context("spawn")
