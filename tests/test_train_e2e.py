@@ -267,3 +267,12 @@ def test_frozen_learner_restores_state():
     assert log.metrics[0]["cartesian_rms_m"] == ref.metrics[2]["cartesian_rms_m"]
     np.testing.assert_array_equal(FrozenLearner(rlc)._state["memory"], rlc.memory)
     assert before.shape == rlc.memory.shape
+
+
+@pytest.mark.parametrize("algo", ["sac", "tqc", "crossq", "ppo"])
+def test_gsde_is_reachable_and_starts_at_the_base(algo, tmp_path):
+    """use_sde: true (gSDE) trains; the zero-initialised greedy trial 1 is still feedback + DOB exactly."""
+    res = train_run(tiny_args(algo, tmp_path, trials=1, override=["use_sde=true"]))
+    ref = run_trials(gym.make(dolc_gym.ENV_ID, frame_skip=10), ZeroFeedforward(), 1, seed=0).metrics[0]
+    assert res.log.metrics[0]["greedy_cartesian_rms_m"] == ref["cartesian_rms_m"]
+    assert res.model.use_sde
