@@ -162,7 +162,7 @@ def feedback_torque(gains: FeedbackGains, dob: DOBConfig, e: Any, de: Any) -> np
 # ---------------------------------------------------------------------------------------------
 
 
-def q_filter_tf(order: int, cutoff_hz: float, zeta: float = 1.0 / math.sqrt(2.0)):
+def q_filter_tf(order: int, cutoff_hz: float, zeta: float = 1.0 / math.sqrt(2.0)) -> tuple[np.ndarray, np.ndarray]:
     """Continuous Q filter ``(num, den)`` (descending powers of s) with unit DC gain."""
     wc = 2.0 * math.pi * cutoff_hz
     if order == 1:
@@ -172,13 +172,14 @@ def q_filter_tf(order: int, cutoff_hz: float, zeta: float = 1.0 / math.sqrt(2.0)
     raise ValueError(f"Q-filter order must be 1 or 2, got {order!r}")
 
 
-def q_pn_inverse_tf(order: int, cutoff_hz: float, mn: float, bn: float, zeta: float = 1.0 / math.sqrt(2.0)):
+def q_pn_inverse_tf(order: int, cutoff_hz: float, mn: float, bn: float,
+                    zeta: float = 1.0 / math.sqrt(2.0)) -> tuple[np.ndarray, np.ndarray]:
     """Continuous ``Q(s) Pn(s)^-1 = Q(s) (Mn s + Bn)``, the velocity branch of the observer."""
     num, den = q_filter_tf(order, cutoff_hz, zeta)
     return np.polymul(num, [mn, bn]), den
 
 
-def dirty_derivative_tf(cutoff_hz: float):
+def dirty_derivative_tf(cutoff_hz: float) -> tuple[np.ndarray, np.ndarray]:
     """Band-limited differentiator ``wv s / (s + wv)`` for velocity estimation from positions."""
     wv = 2.0 * math.pi * cutoff_hz
     return np.array([wv, 0.0]), np.array([1.0, wv])

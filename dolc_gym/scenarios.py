@@ -28,7 +28,7 @@ import dataclasses
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from scipy import signal
@@ -109,6 +109,8 @@ class Disturbance:
     name: ClassVar[str] = ""
     #: Whether the component produces time-varying torques or noise (needs per-step storage).
     time_varying: ClassVar[bool] = False
+    if TYPE_CHECKING:  # what @dataclass adds to every subclass: lets mypy accept dataclasses.asdict/fields
+        __dataclass_fields__: ClassVar[dict[str, dataclasses.Field[Any]]]
 
     def draw_constants(self, rng: np.random.Generator) -> dict[str, Any]:
         """Values drawn once per seed and kept across trials (default: none)."""

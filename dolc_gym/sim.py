@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence, TypeVar, overload
 
 import numpy as np
 
@@ -21,6 +21,9 @@ from .metrics import metrics_from_sums, trial_metrics
 from .physics import ArmParams, _fk, _holding_terms
 from .scenarios import Realisation, Scenario, TrialContext, make_scenario
 from .task import CircleTask
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["SimSettings", "BatchSim", "RESET_MODES", "OBS_SLICES", "OBS_DIM", "BENCHMARK_LIMITS", "PAPER_LITERAL_LIMITS",
            "INFO_PAIRS", "INFO_NAMES"]
@@ -60,7 +63,10 @@ assert sorted(i for _, i in INFO_PAIRS) == list(range(0, 2 * len(INFO_PAIRS), 2)
 PARALLEL_MIN_BATCH = 64
 
 
-def _coerce(value: Any, cls: type, name: str):
+_T = TypeVar("_T")
+
+
+def _coerce(value: Any, cls: type[_T], name: str) -> _T:
     if value is None:
         return cls()
     if isinstance(value, cls):
@@ -437,14 +443,25 @@ class BatchSim:
         return logbuf if log else None
 
     # --------------------------------------------------------------- accessors
-    def set_feedforward(self, tau_ff: np.ndarray, b: Any = slice(None)) -> None:
+    def set_feedforward(self, tau_ff: ArrayLike, b: Any = slice(None)) -> None:
         """Feed-forward torque (N m) of arm(s) ``b`` for the next :meth:`step` (clipped there)."""
         self.tau_ff[b] = tau_ff
+
+    # one arm (an integer index): a bool; several (default: all): a (n,) bool array
+    @overload
+    def running(self, b: int | np.integer) -> bool: ...
+    @overload
+    def running(self, b: slice | np.ndarray = ...) -> np.ndarray: ...
 
     def running(self, b: Any = slice(None)) -> np.ndarray | bool:
         """Whether arm(s) ``b`` are still running (not stopped by divergence)."""
         r = self.status[b] == L.STATUS_OK
         return bool(r) if np.ndim(r) == 0 else r
+
+    @overload
+    def diverged(self, b: int | np.integer) -> bool: ...
+    @overload
+    def diverged(self, b: slice | np.ndarray = ...) -> np.ndarray: ...
 
     def diverged(self, b: Any = slice(None)) -> np.ndarray | bool:
         """Whether arm(s) ``b`` stopped by divergence (non-finite state or a stop bound)."""
