@@ -20,12 +20,15 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, cast
 
 import gymnasium as gym
 import numpy as np
 
 from . import ENV_ID, __version__
+
+if TYPE_CHECKING:
+    from .envs.two_link_dob import TwoLinkDOBEnv
 
 CONFIGS = (
     ("feedback + DOB, smooth law", {"time_law": "smooth"}),
@@ -67,13 +70,19 @@ def render_every_for(fps: float, **env_kwargs: Any) -> int:
     return max(1, round(1.0 / (fps * SimSettings.build(**env_kwargs).control_dt)))
 
 
+def _base_env(env: gym.Env) -> TwoLinkDOBEnv:
+    """The :class:`~dolc_gym.envs.two_link_dob.TwoLinkDOBEnv` under the wrappers of ``gym.make(ENV_ID)``
+    (``gym.Env.unwrapped`` is typed as a plain ``gym.Env``)."""
+    return cast("TwoLinkDOBEnv", env.unwrapped)
+
+
 def run_and_record(env: gym.Env, n_trials: int, record: Callable[[int], bool], seed: int | None = 0,
                    agent: Any = None) -> tuple[list[list[np.ndarray]], list[dict[str, Any]]]:
     """Run ``n_trials`` trials of an ``rgb_array`` env; frames (at reset and every ``render_every``
     agent steps) of the trials ``k`` (0-based) with ``record(k)``. ``agent``: a
     :class:`baselines.agent.Agent`, or ``None`` for zero feed-forward. Returns the frames per trial
     (empty lists for unrecorded trials) and each trial's ``trial_metrics``."""
-    every = env.unwrapped.render_every
+    every = _base_env(env).render_every
     zero = np.zeros(2)
     frames: list[list[np.ndarray]] = []
     metrics: list[dict[str, Any]] = []
@@ -82,13 +91,14 @@ def run_and_record(env: gym.Env, n_trials: int, record: Callable[[int], bool], s
         if agent is not None:
             agent.begin_trial(info)
         rec = record(k)
-        shots = [env.render()] if rec else []
+        # rgb_array mode: render() returns one (H, W, 3) frame (gymnasium types it for every mode)
+        shots = [cast(np.ndarray, env.render())] if rec else []
         n = 0
         while True:
             obs, _, terminated, truncated, info = env.step(zero if agent is None else agent.act(obs, info))
             n += 1
             if rec and (n % every == 0 or terminated):
-                shots.append(env.render())
+                shots.append(cast(np.ndarray, env.render()))
             if terminated or truncated:
                 break
         if agent is not None:
@@ -119,18 +129,21 @@ def write_video(path: str | Path, frames: list[np.ndarray], fps: float) -> Path:
     except ImportError as e:  # pragma: no cover - depends on the install
         raise RuntimeError(f"writing {path.suffix} needs imageio and imageio-ffmpeg "
                            "(pip install imageio imageio-ffmpeg); .gif needs only Pillow") from e
-    with imageio.get_writer(path, fps=fps, macro_block_size=2, quality=8) as w:
+    writer = imageio.get_writer(path, fps=fps, macro_block_size=2, quality=8)
+    with writer:  # (not `as w`: imageio's stub types __enter__ as returning the Reader/Writer base class)
         for f in frames:
-            w.append_data(f)
+            writer.append_data(f)
     return path
 
 
 def record_demo(path: str | Path, n_trials: int = 1, seed: int = 0, scenario: str = "nominal",
                 size: tuple[int, int] = (768, 432), fps: float = 50.0) -> list[dict[str, Any]]:
     """Record ``n_trials`` consecutive trials of feedback + DOB with zero feed-forward into ``path``."""
-    kw = {"scenario": scenario}
+    kw: dict[str, Any] = {"scenario": scenario}
     env = gym.make(ENV_ID, render_mode="rgb_array", render_size=size, render_every=render_every_for(fps, **kw), **kw)
-    env.unwrapped.render_view.label = "feedback + DOB, zero feed-forward"
+    view = _base_env(env).render_view
+    assert view is not None  # built for a render mode
+    view.label = "feedback + DOB, zero feed-forward"
     frames, metrics = run_and_record(env, n_trials, lambda k: True, seed=seed)
     write_video(path, [f for shots in frames for f in shots], env.metadata["render_fps"])
     env.close()
@@ -145,11 +158,13 @@ def record_learning(path: str | Path | None, n_trials: int = 20, seed: int = 0, 
 
     from .render import side_by_side
 
-    kw = {"scenario": scenario}
+    kw: dict[str, Any] = {"scenario": scenario}
     mode = "rgb_array" if path is not None else None
     env = gym.make(ENV_ID, render_mode=mode, render_size=size, render_every=render_every_for(fps, **kw), **kw)
     if path is not None:
-        env.unwrapped.render_view.label = "learning law eq. (16), Kl = 20"
+        view = _base_env(env).render_view
+        assert view is not None  # built for a render mode
+        view.label = "learning law eq. (16), Kl = 20"
     last = n_trials - 1
     frames, metrics = run_and_record(env, n_trials, lambda k: path is not None and k in (0, last), seed=seed,
                                      agent=RepetitiveLearningController())

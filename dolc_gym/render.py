@@ -179,8 +179,9 @@ def make_layout(fit_xy: np.ndarray, size: tuple[int, int] = DEFAULT_SIZE, margin
         vx0, vy0 = mx0 + pad + 0.5 * free_w, my0 + pad
     else:
         vx0, vy0 = mx0 + pad + 0.5 * free_w, my0 + pad + 0.5 * free_h
-    base = dict(size=(W, H), text_box=(0, 0, W, tb), view_box=(mx0, my0, mx1, my1), scale_px_per_m=float(s),
-                world_origin_m=(float(lo[0]), float(hi[1])), view_origin_px=(float(vx0), float(vy0)))
+    base: dict[str, Any] = dict(size=(W, H), text_box=(0, 0, W, tb), view_box=(mx0, my0, mx1, my1),
+                                scale_px_per_m=float(s), world_origin_m=(float(lo[0]), float(hi[1])),
+                                view_origin_px=(float(vx0), float(vy0)))
     plot_box: Box | None = None
     if column:
         cx0, cx1 = int(math.ceil(vx0 + s * ww + pad)), W - pad
@@ -212,7 +213,8 @@ def make_layout(fit_xy: np.ndarray, size: tuple[int, int] = DEFAULT_SIZE, margin
         ph = int(min(prow[0][0] - keep, 0.35 * mh))
         if ph >= 40:
             plot_box = _corner_box(area, prow[0][1], int(aspect * ph), ph)
-    return Layout(**base, inset_box=tuple(int(v) for v in inset), plot_box=plot_box)
+    ix0, iy0, ix1, iy1 = (int(v) for v in inset)
+    return Layout(**base, inset_box=(ix0, iy0, ix1, iy1), plot_box=plot_box)
 
 
 def _nice_ceiling(v: float) -> float:
@@ -371,7 +373,7 @@ class ArmRenderer:
         hw = self.inset_half_width_mm(err_mm)
         self._draw_inset(img, xd, tip, hw, traced_path_xy)
         if lay.plot_box is not None and error_trace is not None:
-            self._draw_plot(img, error_trace)
+            self._draw_plot(img, lay.plot_box, error_trace)
         out = img.reduce(F)
         self._draw_text(out, trial, time_s, err_mm, scenario, label, hw, error_trace)
         return np.array(out)
@@ -436,11 +438,11 @@ class ArmRenderer:
         d.line([(0.06 * n, by), (0.06 * n + bar, by)], fill=C["text"], width=max(2, round(1.5 * F)))
         img.paste(sub, ((x0 + 1) * F, (y0 + 1) * F))
 
-    def _draw_plot(self, img: Image.Image, error_trace: tuple[np.ndarray, np.ndarray]) -> None:
+    def _draw_plot(self, img: Image.Image, plot_box: Box, error_trace: tuple[np.ndarray, np.ndarray]) -> None:
         from PIL import ImageDraw
 
         F, C = _SS, COLORS
-        x0, y0, x1, y1 = self.layout.plot_box
+        x0, y0, x1, y1 = plot_box
         t = np.asarray(error_trace[0], dtype=np.float64).ravel()
         e = 1e3 * np.asarray(error_trace[1], dtype=np.float64).ravel()
         if len(t) < 2:
@@ -553,7 +555,7 @@ class SimView:
         """The frame of arm ``b`` now (trial number shown as ``trial_index + 1``)."""
         sim = self.sim
         key = (b, int(trial_index), sim.state_key(b))
-        if key == self._key:
+        if key == self._key and self._frame is not None:
             return self._frame
         k = int(sim.sample_index[b])
         joints = sim.arm_points(b)

@@ -378,10 +378,11 @@ def plot_curves(df, records: list[dict[str, Any]], out: Path) -> list[str]:
     fig, ax = plt.subplots(figsize=(max(7.0, 0.55 * len(methods) * len(groups)), 4.5))
     width = 0.8 / max(1, len(groups))
     for k, (scenario, law) in enumerate(groups):
-        vals, err = [], [[], []]
+        vals: list[float] = []
+        err: list[list[float]] = [[], []]
         for m in methods:
-            r = next((r for r in records if (r["method"], r["scenario"], r["time_law"]) == (m, scenario, law)), None)
-            c = r["trials"][str(r["n_trials"])] if r else None
+            rec = next((r for r in records if (r["method"], r["scenario"], r["time_law"]) == (m, scenario, law)), None)
+            c = rec["trials"][str(rec["n_trials"])] if rec else None
             v = 1e3 * c["iqm"] if c else np.nan
             vals.append(v)
             err[0].append(v - 1e3 * c["ci_low"] if c else 0.0)

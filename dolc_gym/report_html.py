@@ -161,7 +161,7 @@ def curve_figures(records: list[dict[str, Any]]) -> list[tuple[str, dict[str, An
                              "hovertemplate": "<b>%{fullData.name}</b><br>trial %{x}<br>explored IQM %{y:.4g} mm"
                                               "<extra></extra>"})
         title = f"{scenario}{f', {law} law' if multi_law else ''}"
-        layout = {
+        layout: dict[str, Any] = {
             "title": {"text": f"{html.escape(title, quote=False)}: greedy IQM over seeds, 95 % CI"},
             "xaxis": {"title": {"text": "trial"}, "rangemode": "tozero"},
             "yaxis": {"title": {"text": "Cartesian RMS error (mm)"}, "type": "log"},

@@ -104,7 +104,7 @@ from __future__ import annotations
 
 import copy
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -112,6 +112,9 @@ from gymnasium import spaces
 
 from .._checks import real_array
 from ..sim import INFO_NAMES, OBS_DIM, OBS_SLICES, RESET_MODES, BatchSim, SimSettings
+
+if TYPE_CHECKING:
+    from ..render import SimView
 
 __all__ = ["TwoLinkDOBEnv", "OBS_SLICES", "RESET_MODES"]
 
@@ -203,11 +206,12 @@ class TwoLinkDOBEnv(gym.Env):
         if options:
             raise ValueError(f"reset options are not supported, got {sorted(options)}")
         super().reset(seed=seed)
-        fresh = seed is not None or self._scenario_constants is None
-        if fresh:
+        if seed is not None or self._scenario_constants is None:
+            fresh = True
             self._scenario_constants = self.scenario.draw_constants(self.np_random)
             self.trial_index = 0
         else:
+            fresh = False
             self.trial_index += 1
         real = self.sim.draw(0, self._scenario_constants, self.np_random)
         continuing = (self.reset_mode == "continuous" and not fresh and self._started and self.sim.running(0))
@@ -285,7 +289,7 @@ class TwoLinkDOBEnv(gym.Env):
 
         self.render_every, fps = render_timing(self.control_dt, render_every)
         self.metadata = dict(type(self).metadata, render_fps=fps)
-        self.render_view = None
+        self.render_view: SimView | None = None
         if self.render_mode is None:
             return
         from ..render import SimView
@@ -294,17 +298,20 @@ class TwoLinkDOBEnv(gym.Env):
         if self.render_mode == "rgb_array_list":
             # frames are taken by these wrappers of step/reset, set on this instance only
             self._frames: list[np.ndarray] = []
-            self.step = self._step_and_collect
-            self.reset = self._reset_and_collect
+            # (per-instance overrides of the methods, on purpose: mypy forbids assigning to a method)
+            self.step = self._step_and_collect  # type: ignore[method-assign]
+            self.reset = self._reset_and_collect  # type: ignore[method-assign]
 
     def _reset_and_collect(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         out = TwoLinkDOBEnv.reset(self, seed=seed, options=options)
+        assert self.render_view is not None  # built by _setup_render, which installs this method
         self._frames = [self.render_view.frame(0, self.trial_index)]
         return out
 
     def _step_and_collect(self, action: Any):
         out = TwoLinkDOBEnv.step(self, action)
         if (int(self.sim.sample_index[0]) // self.frame_skip) % self.render_every == 0 or out[2]:
+            assert self.render_view is not None  # built by _setup_render, which installs this method
             self._frames.append(self.render_view.frame(0, self.trial_index))
         return out
 
@@ -318,6 +325,7 @@ class TwoLinkDOBEnv(gym.Env):
         if self.render_mode == "rgb_array_list":
             frames, self._frames = self._frames, []
             return frames
+        assert self.render_view is not None  # built by _setup_render whenever there is a render mode
         return self.render_view.frame(0, self.trial_index)
 
     def config(self) -> dict[str, Any]:

@@ -126,7 +126,8 @@ class TwoLinkDOBVectorEnv(VectorEnv):
     def _reset_envs(self, idx: np.ndarray, seeds: list[int | None]) -> None:
         st = self.settings
         sim = self.sim
-        at_rest, cont = [], []
+        at_rest: list[int] = []
+        cont: list[int] = []
         for i in idx:
             seed = seeds[i]
             fresh = seed is not None or self._rngs[i] is None
@@ -250,7 +251,8 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         """The (shared) reference at samples k = 0..N."""
         return self.sim.reference()
 
-    def render(self) -> np.ndarray | None:
+    # one frame (of sub-env render_arm), not VectorEnv's tuple of frames: a deliberate, documented override
+    def render(self) -> np.ndarray | None:  # type: ignore[override]
         """The frame ``(H, W, 3)`` uint8 of sub-env ``render_arm`` now (``render_mode="rgb_array"``)."""
         if self.render_view is None:
             return None
