@@ -232,7 +232,8 @@ class Agent(ABC):
         tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
         try:
             with open(tmp, "xb") as fh:
-                np.savez(fh, **payload)
+                # numpy's stub has `allow_pickle: bool` beside `**kwds`, and mypy checks **payload against both
+                np.savez(fh, **payload)  # type: ignore[arg-type]
             os.replace(tmp, path)
         except BaseException:
             tmp.unlink(missing_ok=True)
@@ -378,6 +379,7 @@ def memory_state(memory: np.ndarray | None, timing: TrialTiming | None) -> dict[
     """The checkpoint entries of a time-indexed learning memory ``(n, 2)`` or ``(B, n, 2)``."""
     if memory is None:
         return {}
+    assert timing is not None  # a memory is allocated (begin_trial) or restored together with its timing
     return {"memory": memory.copy(), "steps_per_trial": timing.steps_per_trial, "control_dt_s": timing.control_dt_s,
             "period_s": timing.period_s, "reset_mode": timing.reset_mode, "env_settings": dict(timing.settings)}
 

@@ -114,6 +114,7 @@ class _TrialILC(Agent):
         """
         self._check_trial(TrialTiming.from_info(info))
         super().begin_trial(info)
+        assert self.timing is not None  # set by Agent.begin_trial
         self.memory = trial_memory(self.memory, info, self.timing.steps_per_trial)
         shape = self.memory.shape
         self._prepare_trial()
@@ -129,10 +130,12 @@ class _TrialILC(Agent):
     def _check_timing(self, timing: TrialTiming, mismatch: str) -> None:
         """Refuse an env whose timing or learning settings differ from the memory's (a checkpoint's:
         :class:`~baselines.agent.CheckpointError`)."""
+        assert self.timing is not None  # Agent.begin_trial calls this only with a timing to compare against
         self.timing.refuse(timing, mismatch)
 
     def _record(self, j: int, obs: np.ndarray) -> None:
         """Store ``e``, ``de`` of sample ``j`` (1..n) at row ``j - 1``."""
+        assert self._e is not None and self._de is not None  # allocated by begin_trial
         o = np.asarray(obs, dtype=np.float64)
         self._e[..., j - 1, :] = o[..., OBS_SLICES["e"]]
         self._de[..., j - 1, :] = o[..., OBS_SLICES["de"]]
@@ -140,7 +143,7 @@ class _TrialILC(Agent):
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         """The stored feed-forward ``u_k(i)`` (N m) at the current step; records the observation."""
         i = self.step_index
-        if self._e is None or i >= self.memory.shape[-2]:
+        if self._e is None or self.memory is None or i >= self.memory.shape[-2]:
             raise RuntimeError("act() called outside a trial or past its end; call begin_trial() first")
         if i >= 1:
             self._record(i, obs)
@@ -155,6 +158,8 @@ class _TrialILC(Agent):
         return FusedPlan(self.memory, log=True)
 
     def fused_replay(self, log: np.ndarray | None) -> None:
+        # a fused trial follows begin_trial, with the log this agent's plan asks for
+        assert self.memory is not None and self._e is not None and self._de is not None and log is not None
         n = self.memory.shape[-2]
         self._e[...] = log[:, 1:n + 1, 0:2]  # samples 1..n, as act() records them
         self._de[...] = log[:, 1:n + 1, 2:4]
@@ -163,7 +168,7 @@ class _TrialILC(Agent):
     def end_trial(self, obs: np.ndarray, info: dict[str, Any]) -> None:
         """Record sample ``n`` (``obs``) and update the memory; a diverged trial leaves it unchanged."""
         super().end_trial(obs, info)
-        if self._e is None:
+        if self._e is None or self._de is None or self.memory is None:
             raise RuntimeError("end_trial() called without begin_trial()")
         n = self.memory.shape[-2]
         if self.step_index != n:
@@ -423,6 +428,7 @@ class NormOptimalILC(_TrialILC):
         return np.stack([scipy.linalg.toeplitz(h[:, j], np.zeros(n)) for j in range(2)])
 
     def _prepare_trial(self) -> None:
+        assert self.timing is not None  # set by Agent.begin_trial
         key = (self.timing.steps_per_trial, self.timing.control_dt_s)
         if self._model_key != key:
             g = self.lifted_model(*key)

@@ -256,6 +256,7 @@ class OracleFeedforward(Agent):
     def begin_trial(self, info: dict[str, Any]) -> None:
         """Recompute the feed-forward from the env's current ``realisation`` (call after ``reset``)."""
         super().begin_trial(info)
+        assert self.timing is not None  # set by Agent.begin_trial
         u = self.env
         if u.realisation is None:
             raise RuntimeError("begin_trial() before the env's reset(): no realisation to read")

@@ -101,6 +101,7 @@ class RepetitiveLearningController(Agent):
         With a vector env (``info["num_envs"] = B``) the memory is ``(B, n, 2)``, one per arm.
         """
         super().begin_trial(info)
+        assert self.timing is not None  # set by Agent.begin_trial
         self.memory = trial_memory(self.memory, info, self.timing.steps_per_trial)
         if self.kl.ndim == 2 and self.memory.shape[:-2] != self.kl.shape[:1]:
             arms = f"{self.memory.shape[0]} arms" if self.memory.ndim == 3 else "a single arm"
@@ -112,12 +113,13 @@ class RepetitiveLearningController(Agent):
     def _check_timing(self, timing: TrialTiming, mismatch: str) -> None:
         """Refuse an env whose timing or learning settings differ from the memory's (a checkpoint's:
         :class:`~baselines.agent.CheckpointError`)."""
+        assert self.timing is not None  # Agent.begin_trial calls this only with a timing to compare against
         self.timing.refuse(timing, mismatch)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         """``tau_l(t) = tau_l(t - T) + Kl r(t)`` (eq. 16) or the stored memory (ilc mode), N m."""
         i = self.step_index
-        if self.memory is None or i >= self.memory.shape[-2]:
+        if self.memory is None or self._r is None or i >= self.memory.shape[-2]:
             raise RuntimeError("act() called outside a trial or past its end; call begin_trial() first")
         r = filtered_error(obs[..., OBS_SLICES["e"]], obs[..., OBS_SLICES["de"]])  # eq. (15)
         self._r[..., i, :] = r
@@ -139,6 +141,7 @@ class RepetitiveLearningController(Agent):
         return FusedPlan(self.memory, log=True)
 
     def fused_replay(self, log: np.ndarray | None) -> None:
+        assert self.memory is not None and self._r is not None  # a fused trial follows begin_trial
         n = self.memory.shape[-2]
         if log is not None:
             self._r[...] = filtered_error(log[:, :n, 0:2], log[:, :n, 2:4])  # eq. (15), as act() stores it
@@ -151,8 +154,9 @@ class RepetitiveLearningController(Agent):
         trial would leave the time-indexed memory inconsistent.
         """
         super().end_trial(obs, info)
+        assert self.memory is not None and self._r is not None and self.timing is not None  # set by begin_trial
         metrics = info.get("trial_metrics") or {}
-        diverged = np.asarray(metrics.get("diverged", info.get("diverged", False)), dtype=bool)
+        diverged: np.ndarray | bool = np.asarray(metrics.get("diverged", info.get("diverged", False)), dtype=bool)
         batch = self.memory.shape[:-2]
         diverged = np.broadcast_to(diverged, batch) if batch else bool(np.all(diverged))
         if self.step_index != self.memory.shape[-2] and not np.all(diverged):

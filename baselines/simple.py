@@ -26,15 +26,17 @@ class ZeroFeedforward(Agent):
 
     def fused_plan(self) -> FusedPlan | None:
         """Vector envs: a zero table (no per-step work)."""
-        if self.timing is None or getattr(self, "_batch", None) is None:
+        batch = getattr(self, "_batch", None)
+        if self.timing is None or batch is None:
             return None
-        return FusedPlan(np.zeros((self._batch, self.timing.steps_per_trial, 2)))
+        return FusedPlan(np.zeros((batch, self.timing.steps_per_trial, 2)))
 
     def begin_trial(self, info: dict[str, Any]) -> None:
         super().begin_trial(info)
         self._batch = info.get("num_envs")
 
     def fused_replay(self, log: np.ndarray | None) -> None:
+        assert self.timing is not None  # a fused trial follows begin_trial
         self.step_index = self.timing.steps_per_trial
 
 
