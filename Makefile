@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 # CPU build available from local disk here; override elsewhere, e.g. TORCH_SPEC="torch>=2.3".
 TORCH_SPEC ?= torch==2.13.0
 
-.PHONY: install test test-all bench reproduce demo speed clean
+.PHONY: install test test-all typecheck bench reproduce demo speed clean
 
 $(BIN)/.installed: pyproject.toml
 	@echo "== make: creating $(VENV) (first use only)"
@@ -28,6 +28,10 @@ test: $(BIN)/.installed
 
 test-all: $(BIN)/.installed
 	$(BIN)/python -m pytest -q -m "slow or not slow"
+
+# static type check (configuration in pyproject.toml, [tool.mypy]); CI runs it after `make test`
+typecheck: $(BIN)/.installed
+	$(BIN)/mypy dolc_gym
 
 bench: $(BIN)/.installed
 	$(BIN)/dolc-bench --overwrite
