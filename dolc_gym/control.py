@@ -109,25 +109,25 @@ class FeedbackGains:
         object.__setattr__(self, "kv", _vec2(self.kv, "kv", positive=False, unit="N m/rad"))
 
 
-@register_jitable
+@register_jitable(inline="always")
 def _filtered_error(e, de):
     """Filtered tracking error of eq. (15): ``r = e + de`` (rad and rad/s added, as the paper does)."""
     return e + de
 
 
-@register_jitable
+@register_jitable(inline="always")
 def _feedback(kp, kv, mn, bn, e, de):
     """Feedback law eq. (14) for one joint: ``Kv r + Kp e + (Mn - Bn) de`` with ``r`` of eq. (15), N m."""
     return kv * _filtered_error(e, de) + kp * e + (mn - bn) * de
 
 
-@register_jitable
+@register_jitable(inline="always")
 def _command(tau_ff, tau_fb):
     """Command torque of eq. (17): the feed-forward (learning) torque plus the feedback, N m."""
     return tau_ff + tau_fb
 
 
-@register_jitable
+@register_jitable(inline="always")
 def _lumped_disturbance(tau, ddq, dq, mn, bn):
     """Lumped disturbance of eq. (3)-(4) against the nominal model ``Mn ddq + Bn dq`` (eq. 48), N m."""
     return tau - mn * ddq - bn * dq
@@ -262,29 +262,30 @@ def design_dob(config: DOBConfig, dt: float) -> tuple[list[DiscreteFilter], list
     return q_f, qpn_f
 
 
-@register_jitable
-def _ss_out(f, x, u):
-    """Output ``C x + D u`` of a packed filter ``f`` (9-vector) at state ``x`` (2)."""
-    return f[6] * x[0] + f[7] * x[1] + f[8] * u
+@register_jitable(inline="always")
+def _ss_step(f, x0, x1, u):
+    """One sample of a packed second-order filter ``f`` (9 numbers: A row-major, B, C, D) at state
+    ``(x0, x1)`` and input ``u``: returns the output ``C x + D u`` and the next state ``A x + B u``."""
+    return (f[6] * x0 + f[7] * x1 + f[8] * u,
+            f[0] * x0 + f[1] * x1 + f[4] * u, f[2] * x0 + f[3] * x1 + f[5] * u)
 
 
-@register_jitable
-def _ss_update(f, x, u):
-    """In-place state update ``x <- A x + B u`` of a packed filter ``f``."""
-    x0 = f[0] * x[0] + f[1] * x[1] + f[4] * u
-    x[1] = f[2] * x[0] + f[3] * x[1] + f[5] * u
-    x[0] = x0
+@register_jitable(inline="always")
+def _dob_joint(fq, fqp, xq0, xq1, xqp0, xqp1, tau_c, dq, tau_max):
+    """One observer sample for one joint (Fig. 2, filters of eq. 48).
 
+    ``fq``/``fqp`` are the packed ``Q`` and ``Q Pn^-1`` filters (see :func:`_ss_step`), ``xq``/``xqp``
+    their states, ``tau_c`` the command (N m), ``dq`` the measured velocity (rad/s), ``tau_max``
+    the actuator limit (N m). The algebraic loop through ``D_Q`` is solved exactly::
 
-@register_jitable
-def _dob_joint(fq, fqp, xq, xqp, tau_c, dq, tau_max):
-    """One observer sample for one joint (Fig. 2); returns ``(tau, d_hat, saturated)``.
+        tau = (tau_c + C_Q x_Q - Q Pn^-1[dq]) / (1 - D_Q),  clipped to +-tau_max
+        d_hat = Q[tau] - Q Pn^-1[dq]
 
-    ``fq``/``fqp`` are the packed ``Q`` and ``Q Pn^-1`` filters, ``xq``/``xqp`` their states
-    (updated in place). The algebraic loop through ``D_Q`` is solved exactly.
+    Returns ``(tau, d_hat, saturated, xq0', xq1', xqp0', xqp1')`` (a pure function: the next
+    filter states are returned, nothing is written).
     """
-    w = fq[6] * xq[0] + fq[7] * xq[1]
-    y = _ss_out(fqp, xqp, dq)
+    w = fq[6] * xq0 + fq[7] * xq1
+    y, xqp0n, xqp1n = _ss_step(fqp, xqp0, xqp1, dq)
     tau = (tau_c + w - y) / (1.0 - fq[8])
     sat = False
     if tau > tau_max:
@@ -292,9 +293,8 @@ def _dob_joint(fq, fqp, xq, xqp, tau_c, dq, tau_max):
     elif tau < -tau_max:
         tau, sat = -tau_max, True
     d_hat = fq[8] * tau + w - y
-    _ss_update(fq, xq, tau)
-    _ss_update(fqp, xqp, dq)
-    return tau, d_hat, sat
+    _, xq0n, xq1n = _ss_step(fq, xq0, xq1, tau)
+    return tau, d_hat, sat, xq0n, xq1n, xqp0n, xqp1n
 
 
 class DisturbanceObserver:
@@ -332,8 +332,9 @@ class DisturbanceObserver:
             return np.clip(tau_c, -self.torque_limit, self.torque_limit), np.zeros(2)
         tau, d_hat = np.empty(2), np.empty(2)
         for j in range(2):
-            tau[j], d_hat[j], _ = _dob_joint(
-                self._fq[j], self._fqp[j], self.xq[j], self.xqp[j], float(tau_c[j]), float(dq[j]),
+            xq, xqp = self.xq[j], self.xqp[j]
+            tau[j], d_hat[j], _, xq[0], xq[1], xqp[0], xqp[1] = _dob_joint(
+                self._fq[j], self._fqp[j], xq[0], xq[1], xqp[0], xqp[1], float(tau_c[j]), float(dq[j]),
                 float(self.torque_limit[j]),
             )
         return tau, d_hat

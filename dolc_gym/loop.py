@@ -9,9 +9,18 @@ Data flow of one step ``k -> k+1`` (``sim_dt`` s), for every arm ``b`` of a batc
     plant RK4 over [t_k, t_k+1] with tau + tau_ext held (zero-order hold)       (eq. 1-2)
     measure qm = q + noise, dqm = dq (or a band-limited derivative of qm)
 
-All arrays are batch-first. The kernel keeps every per-arm quantity in one float64 row of
-``state`` (named offsets ``S_*``), writes the quantities of the last sub-step into ``out``
-(offsets ``O_*``) and, if asked, one row per sample into ``rec`` (offsets ``R_*``).
+Layout: blocks of :data:`LANES` arms, structure of arrays inside a block (the arm index
+innermost). Every per-arm quantity is one float64 row of a block of ``state (C, NS, LANES)``
+(named offsets ``S_*``), the quantities of the last sub-step rows of ``out (C, NO, LANES)``
+(offsets ``O_*``), the parameters rows of ``pv (C, P, LANES)``; so the kernel's loops over the
+arms of a block read and write contiguous rows of one small piece of memory (and the sines and
+cosines are plain arithmetic, :func:`dolc_gym.physics._sincos`), the shape a compiler can turn
+into SIMD instructions across arms. Today LLVM vectorises the gathers and the extra RK4 pass but
+not yet the two main passes (``control``, ``measure``: "cannot identify array bounds" for the
+per-arm ``status``/``tau_ff`` rows); the gain so far is the cheaper sin/cos, the blocked memory and
+the fused trial's arm-outer loop (``benchmarks/speed_suite.py``). The Gymnasium-facing arrays stay batch-first:
+actions ``tau_ff (B, 2)``, observations ``obs (B, NOBS)`` and, if asked, one record row per sample
+``rec (B, N+1, NR)`` (offsets ``R_*``).
 """
 
 from __future__ import annotations
@@ -22,13 +31,16 @@ import os
 import site
 import sys
 import types
+import warnings
+from typing import Any, Callable
 
 import numba
 import numpy as np
 from numba import njit, prange
+from numba.extending import register_jitable
 
 from ._checks import integer
-from .control import _command, _dob_joint, _feedback, _filtered_error, _lumped_disturbance, _ss_out, _ss_update
+from .control import _command, _dob_joint, _feedback, _filtered_error, _lumped_disturbance, _ss_step
 from .physics import _fk, _jac, _rk4
 
 #: OpenMP settings applied (``os.environ.setdefault``: a value set before importing this module
@@ -74,6 +86,12 @@ def _load_pip_tbb() -> str | None:
 
 TBB_LOADED = _load_pip_tbb()
 
+# numba's inliner (``inline="always"``, used for the physics so that the loops over arms vectorise)
+# trips its own internal "pedantic" IR check, which asks to be reported upstream; the compiled code
+# is unaffected (every kernel is tested bit for bit against the step API and the NumPy physics).
+warnings.filterwarnings("ignore", message=r"variable '.*' is not in scope",
+                        category=numba.core.errors.NumbaIRAssumptionWarning)
+
 # state row
 S_Q, S_DQ, S_QM, S_DQM, S_XQ, S_XQP, S_XV, S_K = 0, 2, 4, 6, 8, 12, 16, 20
 # per-trial accumulators (true errors, samples t_1..t_k): sum |ex|^2, sum |ex|, max |ex| (m),
@@ -111,209 +129,412 @@ REWARD_SCALE_M = 1e-3
 STATUS_OK, STATUS_NONFINITE, STATUS_BOUND, STATUS_HELD = 0, 1, 2, 3
 
 
-def _run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, obs, rec, record, status):
-    """Advance every arm of the batch by ``n_sub`` simulation steps with feed-forward ``tau_ff``.
-
-    ``tau_ff (B, 2)`` is clipped in place to ``+-cfg[C_AMAX]`` (N m); clipped joints are flagged in
-    ``out[:, O_FFSAT]`` and counted in ``state[:, S_FFSAT]``. ``obs (B, NOBS)`` receives the
-    observations after the step.
-
-    Shapes: ``pv (B, P)`` parameters, ``state (B, NS)``, ``tau_ff (B, 2)`` N m, ``ref (N+1, NREF)``,
-    ``dist (Bd, Nd, ND)`` with ``Bd`` in {1, B} and ``Nd`` in {1, N+1} (broadcast: a batch without
-    time-varying disturbances passes one zero row), ``filt (3, 2, 9)`` packed filters (Q,
-    Q Pn^-1, velocity estimator), ``cfg (NC,)``, ``out (B, NO)``, ``rec (B, N+1, NR)`` (written only
-    if ``record``), ``status (B,)``. Arms with a non-zero ``status`` are skipped; an arm whose next
-    state would be non-finite or beyond the bounds is not advanced and gets ``status`` 1
-    (non-finite) or 2 (bound). Compiled twice: :func:`run_substeps` (serial) and
-    :func:`run_substeps_parallel` (threads over the batch).
-    """
-    nb = state.shape[0]
-    d_per_env = 1 if dist.shape[0] > 1 else 0  # index multipliers for the broadcast rows
-    d_per_step = 1 if dist.shape[1] > 1 else 0
-    dt = cfg[C_DT]
-    n_rk = int(cfg[C_RK4])
-    h = dt / n_rk
-    use_dob = cfg[C_DOB] != 0.0
-    use_est = cfg[C_EST] != 0.0
-    max_err = cfg[C_MAXERR]
-    max_vel = cfg[C_MAXVEL]
-    w_rew = 1.0 / (REWARD_SCALE_M * REWARD_SCALE_M)
-    for b in prange(nb):
-        if status[b] != 0:
-            continue
-        s = state[b]
-        o = out[b]
-        p = pv[b]
-        db = b * d_per_env
-        o[O_FFSAT] = 0.0
-        o[O_FFSAT + 1] = 0.0
-        if n_sub > 0:
-            for j in range(2):
-                lim = cfg[C_AMAX + j]
-                if tau_ff[b, j] > lim:
-                    tau_ff[b, j] = lim
-                    o[O_FFSAT + j] = 1.0
-                elif tau_ff[b, j] < -lim:
-                    tau_ff[b, j] = -lim
-                    o[O_FFSAT + j] = 1.0
-            if o[O_FFSAT] != 0.0 or o[O_FFSAT + 1] != 0.0:
-                s[S_FFSAT] += 1.0
-        rew_sum = 0.0
-        n_sat = 0
-        n_done = 0
-        for _ in range(n_sub):
-            k = int(s[S_K])
-            # feedback on measurements (eq. 14-15) and the command (eq. 17)
-            e1 = ref[k, REF_Q] - s[S_QM]
-            e2 = ref[k, REF_Q + 1] - s[S_QM + 1]
-            de1 = ref[k, REF_DQ] - s[S_DQM]
-            de2 = ref[k, REF_DQ + 1] - s[S_DQM + 1]
-            fb1 = _feedback(cfg[C_KP], cfg[C_KV], cfg[C_MN], cfg[C_BN], e1, de1)
-            fb2 = _feedback(cfg[C_KP + 1], cfg[C_KV + 1], cfg[C_MN + 1], cfg[C_BN + 1], e2, de2)
-            tc1 = _command(tau_ff[b, 0], fb1)
-            tc2 = _command(tau_ff[b, 1], fb2)
-            # disturbance observer (Fig. 2)
-            if use_dob:
-                t1, dh1, sat1 = _dob_joint(filt[0, 0], filt[1, 0], s[S_XQ:S_XQ + 2], s[S_XQP:S_XQP + 2],
-                                           tc1, s[S_DQM], cfg[C_TMAX])
-                t2, dh2, sat2 = _dob_joint(filt[0, 1], filt[1, 1], s[S_XQ + 2:S_XQ + 4], s[S_XQP + 2:S_XQP + 4],
-                                           tc2, s[S_DQM + 1], cfg[C_TMAX + 1])
-            else:
-                dh1 = 0.0
-                dh2 = 0.0
-                t1 = min(max(tc1, -cfg[C_TMAX]), cfg[C_TMAX])
-                t2 = min(max(tc2, -cfg[C_TMAX + 1]), cfg[C_TMAX + 1])
-                sat1 = t1 != tc1
-                sat2 = t2 != tc2
-            dk = k * d_per_step
-            te1 = dist[db, dk, D_TEXT]
-            te2 = dist[db, dk, D_TEXT + 1]
-            # plant (eq. 1-2), RK4 with zero-order-hold torque
-            q1, q2, dq1, dq2 = s[S_Q], s[S_Q + 1], s[S_DQ], s[S_DQ + 1]
-            a1, a2, acc1, acc2 = 0.0, 0.0, 0.0, 0.0
-            for i in range(n_rk):
-                q1, q2, dq1, dq2, a1, a2, _, _ = _rk4(p, q1, q2, dq1, dq2, t1 + te1, t2 + te2, h)
-                if i == 0:
-                    acc1, acc2 = a1, a2
-            # lumped disturbance of eq. (3)-(4) at t_k: tau_d = tau - Mn ddq - Bn dq
-            td1 = _lumped_disturbance(t1, acc1, s[S_DQ], cfg[C_MN], cfg[C_BN])
-            td2 = _lumped_disturbance(t2, acc2, s[S_DQ + 1], cfg[C_MN + 1], cfg[C_BN + 1])
-            kn = k + 1
-            finite = (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(dq1) and math.isfinite(dq2))
-            if not finite:
-                status[b] = STATUS_NONFINITE
-                break
-            if (abs(ref[kn, REF_Q] - q1) > max_err or abs(ref[kn, REF_Q + 1] - q2) > max_err
-                    or abs(dq1) > max_vel or abs(dq2) > max_vel):
-                status[b] = STATUS_BOUND
-                break
-            # measurement at t_k+1
-            dkn = kn * d_per_step
-            qm1 = q1 + dist[db, dkn, D_NOISE]
-            qm2 = q2 + dist[db, dkn, D_NOISE + 1]
-            if use_est:
-                dqm1 = _ss_out(filt[2, 0], s[S_XV:S_XV + 2], qm1)
-                dqm2 = _ss_out(filt[2, 1], s[S_XV + 2:S_XV + 4], qm2)
-                _ss_update(filt[2, 0], s[S_XV:S_XV + 2], qm1)
-                _ss_update(filt[2, 1], s[S_XV + 2:S_XV + 4], qm2)
-            else:
-                dqm1 = dq1
-                dqm2 = dq2
-            s[S_Q], s[S_Q + 1], s[S_DQ], s[S_DQ + 1] = q1, q2, dq1, dq2
-            s[S_QM], s[S_QM + 1], s[S_DQM], s[S_DQM + 1] = qm1, qm2, dqm1, dqm2
-            s[S_K] = kn
-            # true Cartesian tracking error at t_k+1
-            x1, x2 = _fk(p, q1, q2)
-            j11, j12, j21, j22 = _jac(p, q1, q2)
-            ex1 = x1 - ref[kn, REF_X]
-            ex2 = x2 - ref[kn, REF_X + 1]
-            ex_sq = ex1 * ex1 + ex2 * ex2
-            rew_sum -= ex_sq * w_rew
-            eq1 = ref[kn, REF_Q] - q1
-            eq2 = ref[kn, REF_Q + 1] - q2
-            s[S_SEX2] += ex_sq
-            ex_norm = math.sqrt(ex_sq)
-            s[S_SEX] += ex_norm
-            if ex_norm > s[S_MEX]:
-                s[S_MEX] = ex_norm
-            s[S_SEQ2] += eq1 * eq1
-            s[S_SEQ2 + 1] += eq2 * eq2
-            s[S_STAU2] += t1 * t1
-            s[S_STAU2 + 1] += t2 * t2
-            s[S_N] += 1.0
-            if sat1 or sat2:
-                n_sat += 1
-                s[S_NSAT] += 1.0
-            n_done += 1
-            if record:
-                r = rec[b, kn]
-                r[R_EX], r[R_EX + 1] = ex1, ex2
-                r[R_DEX] = j11 * dq1 + j12 * dq2 - ref[kn, REF_DX]
-                r[R_DEX + 1] = j21 * dq1 + j22 * dq2 - ref[kn, REF_DX + 1]
-                r[R_EQ], r[R_EQ + 1] = eq1, eq2
-                r[R_TAU], r[R_TAU + 1] = t1, t2
-                r[R_TFF], r[R_TFF + 1] = tau_ff[b, 0], tau_ff[b, 1]
-                r[R_TFB], r[R_TFB + 1] = fb1, fb2
-                r[R_DHAT], r[R_DHAT + 1] = dh1, dh2
-                r[R_TD], r[R_TD + 1] = td1, td2
-                r[R_Q], r[R_Q + 1] = q1, q2
-                r[R_DQ], r[R_DQ + 1] = dq1, dq2
-                r[R_TSAT] = 1.0 if (sat1 or sat2) else 0.0
-            # quantities of this sub-step for info
-            o[O_X], o[O_X + 1] = x1, x2
-            o[O_TFB], o[O_TFB + 1] = fb1, fb2
-            o[O_TFF], o[O_TFF + 1] = tau_ff[b, 0], tau_ff[b, 1]
-            o[O_TAU], o[O_TAU + 1] = t1, t2
-            o[O_DHAT], o[O_DHAT + 1] = dh1, dh2
-            o[O_TD], o[O_TD + 1] = td1, td2
-            o[O_TEXT], o[O_TEXT + 1] = te1, te2
-        # state-derived outputs (valid also when the arm did not move)
-        k = int(s[S_K])
-        for j in range(2):
-            o[O_Q + j] = s[S_Q + j]
-            o[O_DQ + j] = s[S_DQ + j]
-            o[O_QM + j] = s[S_QM + j]
-            o[O_DQM + j] = s[S_DQM + j]
-            o[O_QD + j] = ref[k, REF_Q + j]
-            o[O_DQD + j] = ref[k, REF_DQ + j]
-            o[O_XD + j] = ref[k, REF_X + j]
-            o[O_E + j] = ref[k, REF_Q + j] - s[S_QM + j]
-            o[O_DE + j] = ref[k, REF_DQ + j] - s[S_DQM + j]
-            o[O_R + j] = _filtered_error(o[O_E + j], o[O_DE + j])
-        if n_done == 0:
-            x1, x2 = _fk(p, s[S_Q], s[S_Q + 1])
-            o[O_X], o[O_X + 1] = x1, x2
-        o[O_REW] = rew_sum / n_done if n_done > 0 else 0.0
-        o[O_NSUB] = n_done
-        o[O_TSAT] = n_sat
-        o[O_SIN] = ref[k, REF_SIN]
-        o[O_COS] = ref[k, REF_COS]
-        ob = obs[b]
-        for j in range(2):
-            ob[0 + j] = o[O_E + j]
-            ob[2 + j] = o[O_DE + j]
-            ob[4 + j] = o[O_QM + j]
-            ob[6 + j] = o[O_DQM + j]
-            ob[8 + j] = o[O_QD + j]
-            ob[10 + j] = o[O_DQD + j]
-        ob[12] = o[O_SIN]
-        ob[13] = o[O_COS]
-
-
 def _renamed(fn, name: str):
     """A copy of ``fn`` under another name: numba's on-disk cache is keyed by the function's name,
-    so the serial and the threaded compilations of one source need distinct names."""
+    so the compilations of one source (serial, threaded, with and without Coulomb friction) need
+    distinct names."""
     copy = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
     copy.__qualname__ = name
     copy.__doc__ = fn.__doc__
     return copy
 
 
-_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
-run_substeps = njit(**_JIT)(_renamed(_run_substeps, "run_substeps_serial"))
-run_substeps_parallel = njit(parallel=True, **_JIT)(_renamed(_run_substeps, "run_substeps_threaded"))
+_JIT: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+#: Arms per chunk: the kernel works through the batch in chunks of this many arms (its scratch
+#: rows, 32 arms x ~60 rows x 8 B, stay in the L1 cache); the threaded kernel hands chunks to threads.
+LANES = 32
+# scratch rows per chunk (arm index innermost): the reference and disturbance samples of the step
+(G_QD, G_DQD, G_QN, G_XN, G_TE, G_NZ) = range(0, 12, 2)
+# ... the quantities of the step carried from one pass to the next, and per-call accumulators
+(X_Q, X_DQ, X_T, X_TFB, X_DHAT, X_ACC, X_TAPP) = range(12, 26, 2)
+X_SAT, X_RUN0, X_REW, X_NDONE, X_NSAT, X_OK = 26, 27, 28, 29, 30, 31
+NSCRATCH = 32
 
 
+@register_jitable(inline="always")
+def _lane_params(p, i):
+    """The parameter vector of lane ``i`` of a block ``p (P, LANES)`` as a tuple of floats (a view
+    would need reference counting, which stops the loop over arms from vectorising)."""
+    return (p[0 * LANES + i], p[1 * LANES + i], p[2 * LANES + i], p[3 * LANES + i], p[4 * LANES + i], p[5 * LANES + i], p[6 * LANES + i], p[7 * LANES + i], p[8 * LANES + i], p[9 * LANES + i],
+            p[10 * LANES + i], p[11 * LANES + i], p[12 * LANES + i], p[13 * LANES + i], p[14 * LANES + i], p[15 * LANES + i], p[16 * LANES + i])
+
+
+def _make_kernels(coulomb: bool):
+    """The step kernel's passes over one block of arms, for batches with (``coulomb=True``) or
+    without Coulomb/Stribeck friction (a compile-time constant: without it the friction's
+    ``exp``/``tanh`` library calls are compiled out of the loops over arms)."""
+
+    def begin(c, lo, hi, state, tau_ff, cfg, n_sub, out, status, sc):
+        """Per call: which arms run, the feed-forward clip to ``+-cfg[C_AMAX]`` (flags in ``out``)."""
+        st, o = state[c], out[c]
+        for b in range(lo, hi):
+            i = b - lo
+            sc[X_RUN0 * LANES + i] = 1.0 if status[b] == 0 else 0.0
+            sc[X_REW * LANES + i] = 0.0
+            sc[X_NDONE * LANES + i] = 0.0
+            sc[X_NSAT * LANES + i] = 0.0
+            if status[b] != 0:
+                continue
+            o[O_FFSAT * LANES + i] = 0.0
+            o[(O_FFSAT + 1) * LANES + i] = 0.0
+            if n_sub > 0:
+                for j in range(2):
+                    lim = cfg[C_AMAX + j]
+                    if tau_ff[b, j] > lim:
+                        tau_ff[b, j] = lim
+                        o[(O_FFSAT + j) * LANES + i] = 1.0
+                    elif tau_ff[b, j] < -lim:
+                        tau_ff[b, j] = -lim
+                        o[(O_FFSAT + j) * LANES + i] = 1.0
+                if o[O_FFSAT * LANES + i] != 0.0 or o[(O_FFSAT + 1) * LANES + i] != 0.0:
+                    st[S_FFSAT * LANES + i] += 1.0
+
+    def control(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
+        """Pass 1 over the arms of a block (written to vectorise): feedback, command, observer, first RK4 step."""
+        # -- settings of the step, loaded once (kept out of the loops over arms)
+        kp1, kp2, kv1, kv2 = cfg[C_KP], cfg[C_KP + 1], cfg[C_KV], cfg[C_KV + 1]
+        mn1, mn2, bn1, bn2 = cfg[C_MN], cfg[C_MN + 1], cfg[C_BN], cfg[C_BN + 1]
+        tmax1, tmax2 = cfg[C_TMAX], cfg[C_TMAX + 1]
+        max_err, max_vel = cfg[C_MAXERR], cfg[C_MAXVEL]
+        n_rk = int(cfg[C_RK4])
+        h = cfg[C_DT] / n_rk
+        use_dob = cfg[C_DOB] != 0.0
+        use_est = cfg[C_EST] != 0.0
+        w_rew = 1.0 / (REWARD_SCALE_M * REWARD_SCALE_M)
+        fq1 = (filt[0, 0, 0], filt[0, 0, 1], filt[0, 0, 2], filt[0, 0, 3], filt[0, 0, 4], filt[0, 0, 5],
+               filt[0, 0, 6], filt[0, 0, 7], filt[0, 0, 8])
+        fq2 = (filt[0, 1, 0], filt[0, 1, 1], filt[0, 1, 2], filt[0, 1, 3], filt[0, 1, 4], filt[0, 1, 5],
+               filt[0, 1, 6], filt[0, 1, 7], filt[0, 1, 8])
+        fp1 = (filt[1, 0, 0], filt[1, 0, 1], filt[1, 0, 2], filt[1, 0, 3], filt[1, 0, 4], filt[1, 0, 5],
+               filt[1, 0, 6], filt[1, 0, 7], filt[1, 0, 8])
+        fp2 = (filt[1, 1, 0], filt[1, 1, 1], filt[1, 1, 2], filt[1, 1, 3], filt[1, 1, 4], filt[1, 1, 5],
+               filt[1, 1, 6], filt[1, 1, 7], filt[1, 1, 8])
+        fv1 = (filt[2, 0, 0], filt[2, 0, 1], filt[2, 0, 2], filt[2, 0, 3], filt[2, 0, 4], filt[2, 0, 5],
+               filt[2, 0, 6], filt[2, 0, 7], filt[2, 0, 8])
+        fv2 = (filt[2, 1, 0], filt[2, 1, 1], filt[2, 1, 2], filt[2, 1, 3], filt[2, 1, 4], filt[2, 1, 5],
+               filt[2, 1, 6], filt[2, 1, 7], filt[2, 1, 8])
+        # -- pass 1 (written to vectorise): feedback (eq. 14-15), command (eq. 17), observer (Fig. 2) and the
+        #    first RK4 step of the plant (eq. 1-2) with the torque held
+        for b in range(lo, hi):
+            i = b - lo
+            run = status[b] == 0
+            e1 = sc[G_QD * LANES + i] - st[S_QM * LANES + i]
+            e2 = sc[(G_QD + 1) * LANES + i] - st[(S_QM + 1) * LANES + i]
+            de1 = sc[G_DQD * LANES + i] - st[S_DQM * LANES + i]
+            de2 = sc[(G_DQD + 1) * LANES + i] - st[(S_DQM + 1) * LANES + i]
+            fb1 = _feedback(kp1, kv1, mn1, bn1, e1, de1)
+            fb2 = _feedback(kp2, kv2, mn2, bn2, e2, de2)
+            tc1 = _command(tau_ff[b, 0], fb1)
+            tc2 = _command(tau_ff[b, 1], fb2)
+            xq1, xq2, xq3, xq4 = st[S_XQ * LANES + i], st[(S_XQ + 1) * LANES + i], st[(S_XQ + 2) * LANES + i], st[(S_XQ + 3) * LANES + i]
+            xp1, xp2, xp3, xp4 = st[S_XQP * LANES + i], st[(S_XQP + 1) * LANES + i], st[(S_XQP + 2) * LANES + i], st[(S_XQP + 3) * LANES + i]
+            if use_dob:
+                t1, dh1, sat1, xq1, xq2, xp1, xp2 = _dob_joint(fq1, fp1, xq1, xq2, xp1, xp2, tc1,
+                                                               st[S_DQM * LANES + i], tmax1)
+                t2, dh2, sat2, xq3, xq4, xp3, xp4 = _dob_joint(fq2, fp2, xq3, xq4, xp3, xp4, tc2,
+                                                               st[(S_DQM + 1) * LANES + i], tmax2)
+            else:
+                dh1 = 0.0
+                dh2 = 0.0
+                t1 = min(max(tc1, -tmax1), tmax1)
+                t2 = min(max(tc2, -tmax2), tmax2)
+                sat1 = t1 != tc1
+                sat2 = t2 != tc2
+            # the observer's state advances for every running arm (also one stopped by this step)
+            st[S_XQ * LANES + i] = xq1 if run else st[S_XQ * LANES + i]
+            st[(S_XQ + 1) * LANES + i] = xq2 if run else st[(S_XQ + 1) * LANES + i]
+            st[(S_XQ + 2) * LANES + i] = xq3 if run else st[(S_XQ + 2) * LANES + i]
+            st[(S_XQ + 3) * LANES + i] = xq4 if run else st[(S_XQ + 3) * LANES + i]
+            st[S_XQP * LANES + i] = xp1 if run else st[S_XQP * LANES + i]
+            st[(S_XQP + 1) * LANES + i] = xp2 if run else st[(S_XQP + 1) * LANES + i]
+            st[(S_XQP + 2) * LANES + i] = xp3 if run else st[(S_XQP + 2) * LANES + i]
+            st[(S_XQP + 3) * LANES + i] = xp4 if run else st[(S_XQP + 3) * LANES + i]
+            ta1 = t1 + sc[G_TE * LANES + i]
+            ta2 = t2 + sc[(G_TE + 1) * LANES + i]
+            q1, q2, dq1, dq2, a1, a2, _, _ = _rk4(_lane_params(p, i), st[S_Q * LANES + i], st[(S_Q + 1) * LANES + i], st[S_DQ * LANES + i],
+                                                  st[(S_DQ + 1) * LANES + i], ta1, ta2, h, coulomb)
+            sc[X_Q * LANES + i], sc[(X_Q + 1) * LANES + i], sc[X_DQ * LANES + i], sc[(X_DQ + 1) * LANES + i] = q1, q2, dq1, dq2
+            sc[X_ACC * LANES + i], sc[(X_ACC + 1) * LANES + i] = a1, a2
+            sc[X_T * LANES + i], sc[(X_T + 1) * LANES + i] = t1, t2
+            sc[X_TAPP * LANES + i], sc[(X_TAPP + 1) * LANES + i] = ta1, ta2
+            sc[X_TFB * LANES + i], sc[(X_TFB + 1) * LANES + i] = fb1, fb2
+            sc[X_DHAT * LANES + i], sc[(X_DHAT + 1) * LANES + i] = dh1, dh2
+            sc[X_SAT * LANES + i] = 1.0 if (sat1 or sat2) else 0.0
+
+    def integrate(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
+        """The further RK4 steps of this simulation step (``rk4_substeps > 1``)."""
+        # -- settings of the step, loaded once (kept out of the loops over arms)
+        kp1, kp2, kv1, kv2 = cfg[C_KP], cfg[C_KP + 1], cfg[C_KV], cfg[C_KV + 1]
+        mn1, mn2, bn1, bn2 = cfg[C_MN], cfg[C_MN + 1], cfg[C_BN], cfg[C_BN + 1]
+        tmax1, tmax2 = cfg[C_TMAX], cfg[C_TMAX + 1]
+        max_err, max_vel = cfg[C_MAXERR], cfg[C_MAXVEL]
+        n_rk = int(cfg[C_RK4])
+        h = cfg[C_DT] / n_rk
+        use_dob = cfg[C_DOB] != 0.0
+        use_est = cfg[C_EST] != 0.0
+        w_rew = 1.0 / (REWARD_SCALE_M * REWARD_SCALE_M)
+        fq1 = (filt[0, 0, 0], filt[0, 0, 1], filt[0, 0, 2], filt[0, 0, 3], filt[0, 0, 4], filt[0, 0, 5],
+               filt[0, 0, 6], filt[0, 0, 7], filt[0, 0, 8])
+        fq2 = (filt[0, 1, 0], filt[0, 1, 1], filt[0, 1, 2], filt[0, 1, 3], filt[0, 1, 4], filt[0, 1, 5],
+               filt[0, 1, 6], filt[0, 1, 7], filt[0, 1, 8])
+        fp1 = (filt[1, 0, 0], filt[1, 0, 1], filt[1, 0, 2], filt[1, 0, 3], filt[1, 0, 4], filt[1, 0, 5],
+               filt[1, 0, 6], filt[1, 0, 7], filt[1, 0, 8])
+        fp2 = (filt[1, 1, 0], filt[1, 1, 1], filt[1, 1, 2], filt[1, 1, 3], filt[1, 1, 4], filt[1, 1, 5],
+               filt[1, 1, 6], filt[1, 1, 7], filt[1, 1, 8])
+        fv1 = (filt[2, 0, 0], filt[2, 0, 1], filt[2, 0, 2], filt[2, 0, 3], filt[2, 0, 4], filt[2, 0, 5],
+               filt[2, 0, 6], filt[2, 0, 7], filt[2, 0, 8])
+        fv2 = (filt[2, 1, 0], filt[2, 1, 1], filt[2, 1, 2], filt[2, 1, 3], filt[2, 1, 4], filt[2, 1, 5],
+               filt[2, 1, 6], filt[2, 1, 7], filt[2, 1, 8])
+        # -- the further RK4 steps of this simulation step (rk4_substeps > 1)
+        for _ in range(n_rk - 1):
+            for b in range(lo, hi):
+                i = b - lo
+                q1, q2, dq1, dq2, _, _, _, _ = _rk4(_lane_params(p, i), sc[X_Q * LANES + i], sc[(X_Q + 1) * LANES + i], sc[X_DQ * LANES + i],
+                                                    sc[(X_DQ + 1) * LANES + i], sc[X_TAPP * LANES + i], sc[(X_TAPP + 1) * LANES + i], h, coulomb)
+                sc[X_Q * LANES + i], sc[(X_Q + 1) * LANES + i], sc[X_DQ * LANES + i], sc[(X_DQ + 1) * LANES + i] = q1, q2, dq1, dq2
+
+    def measure(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
+        """Pass 2 (written to vectorise): stop checks, measurement, commit, tracking error, accumulators."""
+        # -- settings of the step, loaded once (kept out of the loops over arms)
+        kp1, kp2, kv1, kv2 = cfg[C_KP], cfg[C_KP + 1], cfg[C_KV], cfg[C_KV + 1]
+        mn1, mn2, bn1, bn2 = cfg[C_MN], cfg[C_MN + 1], cfg[C_BN], cfg[C_BN + 1]
+        tmax1, tmax2 = cfg[C_TMAX], cfg[C_TMAX + 1]
+        max_err, max_vel = cfg[C_MAXERR], cfg[C_MAXVEL]
+        n_rk = int(cfg[C_RK4])
+        h = cfg[C_DT] / n_rk
+        use_dob = cfg[C_DOB] != 0.0
+        use_est = cfg[C_EST] != 0.0
+        w_rew = 1.0 / (REWARD_SCALE_M * REWARD_SCALE_M)
+        fq1 = (filt[0, 0, 0], filt[0, 0, 1], filt[0, 0, 2], filt[0, 0, 3], filt[0, 0, 4], filt[0, 0, 5],
+               filt[0, 0, 6], filt[0, 0, 7], filt[0, 0, 8])
+        fq2 = (filt[0, 1, 0], filt[0, 1, 1], filt[0, 1, 2], filt[0, 1, 3], filt[0, 1, 4], filt[0, 1, 5],
+               filt[0, 1, 6], filt[0, 1, 7], filt[0, 1, 8])
+        fp1 = (filt[1, 0, 0], filt[1, 0, 1], filt[1, 0, 2], filt[1, 0, 3], filt[1, 0, 4], filt[1, 0, 5],
+               filt[1, 0, 6], filt[1, 0, 7], filt[1, 0, 8])
+        fp2 = (filt[1, 1, 0], filt[1, 1, 1], filt[1, 1, 2], filt[1, 1, 3], filt[1, 1, 4], filt[1, 1, 5],
+               filt[1, 1, 6], filt[1, 1, 7], filt[1, 1, 8])
+        fv1 = (filt[2, 0, 0], filt[2, 0, 1], filt[2, 0, 2], filt[2, 0, 3], filt[2, 0, 4], filt[2, 0, 5],
+               filt[2, 0, 6], filt[2, 0, 7], filt[2, 0, 8])
+        fv2 = (filt[2, 1, 0], filt[2, 1, 1], filt[2, 1, 2], filt[2, 1, 3], filt[2, 1, 4], filt[2, 1, 5],
+               filt[2, 1, 6], filt[2, 1, 7], filt[2, 1, 8])
+        # -- pass 2 (written to vectorise): stop checks, measurement, commit, tracking error and accumulators
+        for b in range(lo, hi):
+            i = b - lo
+            run = status[b] == 0
+            q1, q2, dq1, dq2 = sc[X_Q * LANES + i], sc[(X_Q + 1) * LANES + i], sc[X_DQ * LANES + i], sc[(X_DQ + 1) * LANES + i]
+            t1, t2 = sc[X_T * LANES + i], sc[(X_T + 1) * LANES + i]
+            # lumped disturbance of eq. (3)-(4) at t_k: tau_d = tau - Mn ddq - Bn dq
+            td1 = _lumped_disturbance(t1, sc[X_ACC * LANES + i], st[S_DQ * LANES + i], mn1, bn1)
+            td2 = _lumped_disturbance(t2, sc[(X_ACC + 1) * LANES + i], st[(S_DQ + 1) * LANES + i], mn2, bn2)
+            finite = math.isfinite(q1) and math.isfinite(q2) and math.isfinite(dq1) and math.isfinite(dq2)
+            bound = (abs(sc[G_QN * LANES + i] - q1) > max_err or abs(sc[(G_QN + 1) * LANES + i] - q2) > max_err
+                     or abs(dq1) > max_vel or abs(dq2) > max_vel)
+            ok = run and finite and not bound
+            status[b] = STATUS_NONFINITE if (run and not finite) else (STATUS_BOUND if (run and finite and bound)
+                                                                       else status[b])
+            # measurement at t_k+1
+            qm1 = q1 + sc[G_NZ * LANES + i]
+            qm2 = q2 + sc[(G_NZ + 1) * LANES + i]
+            xv1, xv2, xv3, xv4 = st[S_XV * LANES + i], st[(S_XV + 1) * LANES + i], st[(S_XV + 2) * LANES + i], st[(S_XV + 3) * LANES + i]
+            if use_est:
+                dqm1, xv1, xv2 = _ss_step(fv1, xv1, xv2, qm1)
+                dqm2, xv3, xv4 = _ss_step(fv2, xv3, xv4, qm2)
+            else:
+                dqm1 = dq1
+                dqm2 = dq2
+            # true Cartesian tracking error at t_k+1
+            x1, x2 = _fk(_lane_params(p, i), q1, q2)
+            ex1 = x1 - sc[G_XN * LANES + i]
+            ex2 = x2 - sc[(G_XN + 1) * LANES + i]
+            ex_sq = ex1 * ex1 + ex2 * ex2
+            ex_norm = math.sqrt(ex_sq)
+            eq1 = sc[G_QN * LANES + i] - q1
+            eq2 = sc[(G_QN + 1) * LANES + i] - q2
+            sat = sc[X_SAT * LANES + i]
+            # commit the arms that stepped (the others keep their state)
+            st[S_Q * LANES + i] = q1 if ok else st[S_Q * LANES + i]
+            st[(S_Q + 1) * LANES + i] = q2 if ok else st[(S_Q + 1) * LANES + i]
+            st[S_DQ * LANES + i] = dq1 if ok else st[S_DQ * LANES + i]
+            st[(S_DQ + 1) * LANES + i] = dq2 if ok else st[(S_DQ + 1) * LANES + i]
+            st[S_QM * LANES + i] = qm1 if ok else st[S_QM * LANES + i]
+            st[(S_QM + 1) * LANES + i] = qm2 if ok else st[(S_QM + 1) * LANES + i]
+            st[S_DQM * LANES + i] = dqm1 if ok else st[S_DQM * LANES + i]
+            st[(S_DQM + 1) * LANES + i] = dqm2 if ok else st[(S_DQM + 1) * LANES + i]
+            st[S_XV * LANES + i] = xv1 if ok else st[S_XV * LANES + i]
+            st[(S_XV + 1) * LANES + i] = xv2 if ok else st[(S_XV + 1) * LANES + i]
+            st[(S_XV + 2) * LANES + i] = xv3 if ok else st[(S_XV + 2) * LANES + i]
+            st[(S_XV + 3) * LANES + i] = xv4 if ok else st[(S_XV + 3) * LANES + i]
+            st[S_K * LANES + i] = st[S_K * LANES + i] + 1.0 if ok else st[S_K * LANES + i]
+            st[S_SEX2 * LANES + i] = st[S_SEX2 * LANES + i] + ex_sq if ok else st[S_SEX2 * LANES + i]
+            st[S_SEX * LANES + i] = st[S_SEX * LANES + i] + ex_norm if ok else st[S_SEX * LANES + i]
+            st[S_MEX * LANES + i] = ex_norm if (ok and ex_norm > st[S_MEX * LANES + i]) else st[S_MEX * LANES + i]
+            st[S_SEQ2 * LANES + i] = st[S_SEQ2 * LANES + i] + eq1 * eq1 if ok else st[S_SEQ2 * LANES + i]
+            st[(S_SEQ2 + 1) * LANES + i] = st[(S_SEQ2 + 1) * LANES + i] + eq2 * eq2 if ok else st[(S_SEQ2 + 1) * LANES + i]
+            st[S_STAU2 * LANES + i] = st[S_STAU2 * LANES + i] + t1 * t1 if ok else st[S_STAU2 * LANES + i]
+            st[(S_STAU2 + 1) * LANES + i] = st[(S_STAU2 + 1) * LANES + i] + t2 * t2 if ok else st[(S_STAU2 + 1) * LANES + i]
+            st[S_N * LANES + i] = st[S_N * LANES + i] + 1.0 if ok else st[S_N * LANES + i]
+            st[S_NSAT * LANES + i] = st[S_NSAT * LANES + i] + sat if ok else st[S_NSAT * LANES + i]
+            sc[X_REW * LANES + i] = sc[X_REW * LANES + i] - ex_sq * w_rew if ok else sc[X_REW * LANES + i]
+            sc[X_NSAT * LANES + i] = sc[X_NSAT * LANES + i] + sat if ok else sc[X_NSAT * LANES + i]
+            sc[X_NDONE * LANES + i] = sc[X_NDONE * LANES + i] + 1.0 if ok else sc[X_NDONE * LANES + i]
+            sc[X_OK * LANES + i] = 1.0 if ok else 0.0
+            # quantities of this simulation step for info
+            o[O_X * LANES + i] = x1 if ok else o[O_X * LANES + i]
+            o[(O_X + 1) * LANES + i] = x2 if ok else o[(O_X + 1) * LANES + i]
+            o[O_TFB * LANES + i] = sc[X_TFB * LANES + i] if ok else o[O_TFB * LANES + i]
+            o[(O_TFB + 1) * LANES + i] = sc[(X_TFB + 1) * LANES + i] if ok else o[(O_TFB + 1) * LANES + i]
+            o[O_TFF * LANES + i] = tau_ff[b, 0] if ok else o[O_TFF * LANES + i]
+            o[(O_TFF + 1) * LANES + i] = tau_ff[b, 1] if ok else o[(O_TFF + 1) * LANES + i]
+            o[O_TAU * LANES + i] = t1 if ok else o[O_TAU * LANES + i]
+            o[(O_TAU + 1) * LANES + i] = t2 if ok else o[(O_TAU + 1) * LANES + i]
+            o[O_DHAT * LANES + i] = sc[X_DHAT * LANES + i] if ok else o[O_DHAT * LANES + i]
+            o[(O_DHAT + 1) * LANES + i] = sc[(X_DHAT + 1) * LANES + i] if ok else o[(O_DHAT + 1) * LANES + i]
+            o[O_TD * LANES + i] = td1 if ok else o[O_TD * LANES + i]
+            o[(O_TD + 1) * LANES + i] = td2 if ok else o[(O_TD + 1) * LANES + i]
+            o[O_TEXT * LANES + i] = sc[G_TE * LANES + i] if ok else o[O_TEXT * LANES + i]
+            o[(O_TEXT + 1) * LANES + i] = sc[(G_TE + 1) * LANES + i] if ok else o[(O_TEXT + 1) * LANES + i]
+
+    def record_rows(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
+        """The record rows of the arms that stepped."""
+        # -- settings of the step, loaded once (kept out of the loops over arms)
+        kp1, kp2, kv1, kv2 = cfg[C_KP], cfg[C_KP + 1], cfg[C_KV], cfg[C_KV + 1]
+        mn1, mn2, bn1, bn2 = cfg[C_MN], cfg[C_MN + 1], cfg[C_BN], cfg[C_BN + 1]
+        tmax1, tmax2 = cfg[C_TMAX], cfg[C_TMAX + 1]
+        max_err, max_vel = cfg[C_MAXERR], cfg[C_MAXVEL]
+        n_rk = int(cfg[C_RK4])
+        h = cfg[C_DT] / n_rk
+        use_dob = cfg[C_DOB] != 0.0
+        use_est = cfg[C_EST] != 0.0
+        w_rew = 1.0 / (REWARD_SCALE_M * REWARD_SCALE_M)
+        fq1 = (filt[0, 0, 0], filt[0, 0, 1], filt[0, 0, 2], filt[0, 0, 3], filt[0, 0, 4], filt[0, 0, 5],
+               filt[0, 0, 6], filt[0, 0, 7], filt[0, 0, 8])
+        fq2 = (filt[0, 1, 0], filt[0, 1, 1], filt[0, 1, 2], filt[0, 1, 3], filt[0, 1, 4], filt[0, 1, 5],
+               filt[0, 1, 6], filt[0, 1, 7], filt[0, 1, 8])
+        fp1 = (filt[1, 0, 0], filt[1, 0, 1], filt[1, 0, 2], filt[1, 0, 3], filt[1, 0, 4], filt[1, 0, 5],
+               filt[1, 0, 6], filt[1, 0, 7], filt[1, 0, 8])
+        fp2 = (filt[1, 1, 0], filt[1, 1, 1], filt[1, 1, 2], filt[1, 1, 3], filt[1, 1, 4], filt[1, 1, 5],
+               filt[1, 1, 6], filt[1, 1, 7], filt[1, 1, 8])
+        fv1 = (filt[2, 0, 0], filt[2, 0, 1], filt[2, 0, 2], filt[2, 0, 3], filt[2, 0, 4], filt[2, 0, 5],
+               filt[2, 0, 6], filt[2, 0, 7], filt[2, 0, 8])
+        fv2 = (filt[2, 1, 0], filt[2, 1, 1], filt[2, 1, 2], filt[2, 1, 3], filt[2, 1, 4], filt[2, 1, 5],
+               filt[2, 1, 6], filt[2, 1, 7], filt[2, 1, 8])
+        # -- the record (per-sample rows of the arms that stepped; single envs and tests)
+        for b in range(lo, hi):
+            i = b - lo
+            if sc[X_OK * LANES + i] == 0.0:
+                continue
+            kn = int(st[S_K * LANES + i])
+            pa = _lane_params(p, i)
+            q1, q2, dq1, dq2 = st[S_Q * LANES + i], st[(S_Q + 1) * LANES + i], st[S_DQ * LANES + i], st[(S_DQ + 1) * LANES + i]
+            j11, j12, j21, j22 = _jac(pa, q1, q2)
+            r = rec[b, kn]
+            r[R_EX], r[R_EX + 1] = o[O_X * LANES + i] - ref[kn, REF_X], o[(O_X + 1) * LANES + i] - ref[kn, REF_X + 1]
+            r[R_DEX] = j11 * dq1 + j12 * dq2 - ref[kn, REF_DX]
+            r[R_DEX + 1] = j21 * dq1 + j22 * dq2 - ref[kn, REF_DX + 1]
+            r[R_EQ], r[R_EQ + 1] = ref[kn, REF_Q] - q1, ref[kn, REF_Q + 1] - q2
+            r[R_TAU], r[R_TAU + 1] = o[O_TAU * LANES + i], o[(O_TAU + 1) * LANES + i]
+            r[R_TFF], r[R_TFF + 1] = tau_ff[b, 0], tau_ff[b, 1]
+            r[R_TFB], r[R_TFB + 1] = o[O_TFB * LANES + i], o[(O_TFB + 1) * LANES + i]
+            r[R_DHAT], r[R_DHAT + 1] = o[O_DHAT * LANES + i], o[(O_DHAT + 1) * LANES + i]
+            r[R_TD], r[R_TD + 1] = o[O_TD * LANES + i], o[(O_TD + 1) * LANES + i]
+            r[R_Q], r[R_Q + 1] = q1, q2
+            r[R_DQ], r[R_DQ + 1] = dq1, dq2
+            r[R_TSAT] = sc[X_SAT * LANES + i]
+
+
+    def substep(c, lo, hi, pv, state, tau_ff, ref, dist, filt, cfg, out, rec, record, status, sc):
+        """One simulation step ``k -> k+1`` of the running arms ``lo..hi-1`` (module docstring)."""
+        st, o, p = state[c], out[c], pv[c]
+        n_ref = ref.shape[0] - 1
+        d_per_env = 1 if dist.shape[0] > 1 else 0
+        d_per_step = 1 if dist.shape[1] > 1 else 0
+        # -- gather: reference and disturbance samples (one row per arm; a broadcast fill when
+        #    every arm of the chunk is at the same sample, the usual case)
+        k0 = st[S_K * LANES]
+        n_other_k = 0
+        for i in range(hi - lo):
+            n_other_k += 1 if st[S_K * LANES + i] != k0 else 0
+        if n_other_k == 0 and d_per_env == 0:
+            k = min(int(k0), n_ref)
+            kn = min(k + 1, n_ref)
+            dk, dkn = k * d_per_step, kn * d_per_step
+            for j in range(2):
+                v_qd, v_dqd, v_qn, v_xn = ref[k, REF_Q + j], ref[k, REF_DQ + j], ref[kn, REF_Q + j], ref[kn, REF_X + j]
+                v_te, v_nz = dist[0, dk, D_TEXT + j], dist[0, dkn, D_NOISE + j]
+                for i in range(hi - lo):
+                    sc[(G_QD + j) * LANES + i] = v_qd
+                    sc[(G_DQD + j) * LANES + i] = v_dqd
+                    sc[(G_QN + j) * LANES + i] = v_qn
+                    sc[(G_XN + j) * LANES + i] = v_xn
+                    sc[(G_TE + j) * LANES + i] = v_te
+                    sc[(G_NZ + j) * LANES + i] = v_nz
+        else:
+            for b in range(lo, hi):
+                i = b - lo
+                k = min(int(st[S_K * LANES + i]), n_ref)
+                kn = min(k + 1, n_ref)
+                db, dk, dkn = b * d_per_env, k * d_per_step, kn * d_per_step
+                for j in range(2):
+                    sc[(G_QD + j) * LANES + i] = ref[k, REF_Q + j]
+                    sc[(G_DQD + j) * LANES + i] = ref[k, REF_DQ + j]
+                    sc[(G_QN + j) * LANES + i] = ref[kn, REF_Q + j]
+                    sc[(G_XN + j) * LANES + i] = ref[kn, REF_X + j]
+                    sc[(G_TE + j) * LANES + i] = dist[db, dk, D_TEXT + j]
+                    sc[(G_NZ + j) * LANES + i] = dist[db, dkn, D_NOISE + j]
+        control(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
+        if int(cfg[C_RK4]) > 1:
+            integrate(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
+        measure(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
+        if record:
+            record_rows(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
+
+    def finish(c, lo, hi, pv, state, ref, out, obs, sc):
+        """Per call: the state-derived outputs and the observation of every arm that ran."""
+        st, o, p = state[c], out[c], pv[c]
+        for b in range(lo, hi):
+            i = b - lo
+            if sc[X_RUN0 * LANES + i] == 0.0:
+                continue
+            k = int(st[S_K * LANES + i])
+            for j in range(2):
+                o[(O_Q + j) * LANES + i] = st[(S_Q + j) * LANES + i]
+                o[(O_DQ + j) * LANES + i] = st[(S_DQ + j) * LANES + i]
+                o[(O_QM + j) * LANES + i] = st[(S_QM + j) * LANES + i]
+                o[(O_DQM + j) * LANES + i] = st[(S_DQM + j) * LANES + i]
+                o[(O_QD + j) * LANES + i] = ref[k, REF_Q + j]
+                o[(O_DQD + j) * LANES + i] = ref[k, REF_DQ + j]
+                o[(O_XD + j) * LANES + i] = ref[k, REF_X + j]
+                o[(O_E + j) * LANES + i] = ref[k, REF_Q + j] - st[(S_QM + j) * LANES + i]
+                o[(O_DE + j) * LANES + i] = ref[k, REF_DQ + j] - st[(S_DQM + j) * LANES + i]
+                o[(O_R + j) * LANES + i] = _filtered_error(o[(O_E + j) * LANES + i], o[(O_DE + j) * LANES + i])
+            n_done = sc[X_NDONE * LANES + i]
+            if n_done == 0.0:
+                x1, x2 = _fk(_lane_params(p, i), st[S_Q * LANES + i], st[(S_Q + 1) * LANES + i])
+                o[O_X * LANES + i], o[(O_X + 1) * LANES + i] = x1, x2
+            o[O_REW * LANES + i] = sc[X_REW * LANES + i] / n_done if n_done > 0.0 else 0.0
+            o[O_NSUB * LANES + i] = n_done
+            o[O_TSAT * LANES + i] = sc[X_NSAT * LANES + i]
+            o[O_SIN * LANES + i] = ref[k, REF_SIN]
+            o[O_COS * LANES + i] = ref[k, REF_COS]
+            for j in range(2):
+                obs[b, 0 + j] = o[(O_E + j) * LANES + i]
+                obs[b, 2 + j] = o[(O_DE + j) * LANES + i]
+                obs[b, 4 + j] = o[(O_QM + j) * LANES + i]
+                obs[b, 6 + j] = o[(O_DQM + j) * LANES + i]
+                obs[b, 8 + j] = o[(O_QD + j) * LANES + i]
+                obs[b, 10 + j] = o[(O_DQD + j) * LANES + i]
+            obs[b, 12] = o[O_SIN * LANES + i]
+            obs[b, 13] = o[O_COS * LANES + i]
+
+    # each pass its own compiled function: a loop over arms whose values do not outlive it
+    # (numba would otherwise carry them out of the loop, which stops it from vectorising)
+    tag = "_coulomb" if coulomb else ""
+    control = njit(**_JIT)(_renamed(control, f"control{tag}"))
+    integrate = njit(**_JIT)(_renamed(integrate, f"integrate{tag}"))
+    measure = njit(**_JIT)(_renamed(measure, f"measure{tag}"))
+    record_rows = njit(**_JIT)(_renamed(record_rows, f"record_rows{tag}"))
+    return begin, substep, finish
 def check_threads(threads) -> int | None:
     """Validate a kernel thread count: ``None`` (automatic) or an integer from 1 to numba's
     ``NUMBA_NUM_THREADS`` (the size of its thread pool, every core by default)."""
@@ -335,42 +556,123 @@ def run_on_threads(threads: int, kernel, args: tuple) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# Fused trials: the agent's per-step work inside the compiled loop (no per-step Python)
+# The kernels: the step API's (some simulation steps of every arm) and the fused trial (the agent's
+# per-step work inside the compiled loop, no per-step Python); each serial and threaded, each with
+# and without Coulomb friction. One source for all: the passes of :func:`_make_kernels`.
 # ---------------------------------------------------------------------------------------------
-def _make_fused(step_kernel):
-    """A whole-trial loop around ``step_kernel`` (serial or threaded :func:`_run_substeps`).
+def _make_step(begin, substep, finish):
+    def run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, obs, rec, record, status):
+        """Advance every running arm by ``n_sub`` simulation steps with feed-forward ``tau_ff``.
 
-    Per agent step ``i`` and arm ``b``, from the observation ``obs`` of sample ``i`` (rows of the
-    env's layout: ``e`` at 0:2, ``de`` at 2:4): optionally log ``e``, ``de`` (``log (B, n+1, 4)``,
-    row ``i``), then the feed-forward ``tau_ff = table[b, i]``, or, with ``literal``, the learning
-    law eq. (16) applied as ``r`` is measured, ``table[b, i] = table[b, i] + gain[b] * r`` with
-    ``r = e + de`` (eq. 15), written back into the table (the memory); then ``fs`` simulation
-    steps. The arithmetic is the step API's, operation for operation, so results are bit-identical.
-    The observation after the last step is logged in row ``n``.
-    """
+        ``tau_ff (B, 2)`` (N m) is clipped in place to ``+-cfg[C_AMAX]``; clipped joints are
+        flagged in ``out[O_FFSAT]`` and counted in ``state[S_FFSAT]``. ``obs (B, NOBS)`` receives
+        the observations after the step.
 
+        Shapes (blocks of :data:`LANES` arms, arm index last, except the Gymnasium-facing
+        ``tau_ff`` and ``obs``; ``C = ceil(B / LANES)``; row ``j`` of a block at ``j * LANES``):
+        ``pv (C, P * LANES)`` parameters, ``state (C, NS * LANES)``, ``out (C, NO * LANES)``,
+        ``ref (N+1, NREF)``,
+        ``dist (Bd, Nd, ND)`` with ``Bd`` in {1, B} and ``Nd`` in {1, N+1} (broadcast), ``filt
+        (3, 2, 9)`` packed filters (Q, Q Pn^-1, velocity estimator), ``cfg (NC,)``, ``rec (B, N+1,
+        NR)`` (written only if ``record``), ``status (B,)``. Arms with a non-zero ``status`` are
+        skipped; an arm whose next state would be non-finite or beyond the bounds is not advanced
+        and gets ``status`` 1 (non-finite) or 2 (bound).
+        """
+        nb = tau_ff.shape[0]
+        for c in prange(state.shape[0]):
+            lo = c * LANES
+            hi = min(lo + LANES, nb)
+            sc = np.empty(NSCRATCH * LANES)
+            begin(c, lo, hi, state, tau_ff, cfg, n_sub, out, status, sc)
+            for _ in range(n_sub):
+                substep(c, lo, hi, pv, state, tau_ff, ref, dist, filt, cfg, out, rec, record, status, sc)
+            finish(c, lo, hi, pv, state, ref, out, obs, sc)
+
+    return run_substeps
+
+
+def _make_fused(begin, substep, finish):
     def fused(pv, state, table, gain, literal, ref, dist, filt, cfg, fs, out, obs, rec, record, status,
               log, do_log):
-        nb = state.shape[0]
+        """A whole trial: per agent step ``i`` and arm ``b``, from the observation ``obs`` of
+        sample ``i`` (the env's layout: ``e`` at 0:2, ``de`` at 2:4), optionally log ``e``, ``de``
+        (``log (B, n+1, 4)``, row ``i``), then the feed-forward ``tau_ff = table[b, i]``, or, with
+        ``literal``, the learning law eq. (16) applied as ``r`` is measured, ``table[b, i] =
+        table[b, i] + gain[b] * r`` with ``r = e + de`` (eq. 15), written back into the table (the
+        learner's memory); then ``fs`` simulation steps. The arithmetic is the step API's, operation
+        for operation, so results are bit-identical. The observation after the last step is logged
+        in row ``n``. Each chunk of arms plays the whole trial on one thread.
+        """
+        nb = table.shape[0]
         n = table.shape[1]
-        tau = np.empty((nb, 2))
-        for i in range(n):
-            for b in range(nb):
-                e1, e2, de1, de2 = obs[b, 0], obs[b, 1], obs[b, 2], obs[b, 3]
-                if do_log:
-                    log[b, i, 0], log[b, i, 1], log[b, i, 2], log[b, i, 3] = e1, e2, de1, de2
-                if literal:
-                    table[b, i, 0] = table[b, i, 0] + gain[b, 0] * _filtered_error(e1, de1)
-                    table[b, i, 1] = table[b, i, 1] + gain[b, 1] * _filtered_error(e2, de2)
-                tau[b, 0] = table[b, i, 0]
-                tau[b, 1] = table[b, i, 1]
-            step_kernel(pv, state, tau, ref, dist, filt, cfg, fs, out, obs, rec, record, status)
-        if do_log:
-            for b in range(nb):
-                log[b, n, 0], log[b, n, 1], log[b, n, 2], log[b, n, 3] = obs[b, 0], obs[b, 1], obs[b, 2], obs[b, 3]
+        tau = np.zeros((nb, 2))
+        for c in prange(state.shape[0]):
+            lo = c * LANES
+            hi = min(lo + LANES, nb)
+            sc = np.empty(NSCRATCH * LANES)
+            for i in range(n):
+                for b in range(lo, hi):
+                    e1, e2, de1, de2 = obs[b, 0], obs[b, 1], obs[b, 2], obs[b, 3]
+                    if do_log:
+                        log[b, i, 0], log[b, i, 1], log[b, i, 2], log[b, i, 3] = e1, e2, de1, de2
+                    if literal:
+                        table[b, i, 0] = table[b, i, 0] + gain[b, 0] * _filtered_error(e1, de1)
+                        table[b, i, 1] = table[b, i, 1] + gain[b, 1] * _filtered_error(e2, de2)
+                    tau[b, 0] = table[b, i, 0]
+                    tau[b, 1] = table[b, i, 1]
+                begin(c, lo, hi, state, tau, cfg, fs, out, status, sc)
+                for _ in range(fs):
+                    substep(c, lo, hi, pv, state, tau, ref, dist, filt, cfg, out, rec, record, status, sc)
+                finish(c, lo, hi, pv, state, ref, out, obs, sc)
+            if do_log:
+                for b in range(lo, hi):
+                    log[b, n, 0], log[b, n, 1], log[b, n, 2], log[b, n, 3] = obs[b, 0], obs[b, 1], obs[b, 2], obs[b, 3]
 
     return fused
 
 
-fused_trial = njit(**_JIT)(_renamed(_make_fused(run_substeps), "fused_trial_serial"))
-fused_trial_parallel = njit(**_JIT)(_renamed(_make_fused(run_substeps_parallel), "fused_trial_threaded"))
+#: The compiled passes (begin, substep, finish) without and with Coulomb friction, shared by the
+#: serial and the threaded kernels.
+_PASSES = {coulomb: tuple(njit(**_JIT)(_renamed(f, f"{f.__name__}{'_coulomb' if coulomb else ''}"))
+                          for f in _make_kernels(coulomb)) for coulomb in (False, True)}
+
+
+class Kernels:
+    """The compiled kernels of one threading mode (``serial`` or ``threaded``).
+
+    ``step`` / ``fused`` are the step API's and the fused trial's kernels for batches without
+    Coulomb/Stribeck friction (no library calls in the loops over arms), ``step_coulomb`` / ``fused_coulomb`` those for batches
+    with it (the friction's ``exp``/``tanh`` are library calls, so that loop runs one arm at a time;
+    for arms without Coulomb friction both give the same numbers).
+    """
+
+    step: Callable[..., None]
+    fused: Callable[..., None]
+    step_coulomb: Callable[..., None]
+    fused_coulomb: Callable[..., None]
+
+    def __init__(self, mode: str) -> None:
+        self.__name__ = f"run_substeps_{mode}"
+        jit = njit(parallel=mode == "threaded", **_JIT)
+        p, pc = _PASSES[False], _PASSES[True]
+        self.step = jit(_renamed(_make_step(*p), f"run_substeps_{mode}"))
+        self.fused = jit(_renamed(_make_fused(*p), f"fused_trial_{mode}"))
+        self.step_coulomb = jit(_renamed(_make_step(*pc), f"run_substeps_{mode}_coulomb"))
+        self.fused_coulomb = jit(_renamed(_make_fused(*pc), f"fused_trial_{mode}_coulomb"))
+
+    def __repr__(self) -> str:
+        return f"<dolc_gym.loop.Kernels {self.__name__}>"
+
+    # compiled code is shared, never copied: copies and pickles refer to the module's instances
+    def __deepcopy__(self, memo: dict) -> "Kernels":
+        return self
+
+    def __copy__(self) -> "Kernels":
+        return self
+
+    def __reduce__(self) -> str:
+        return "run_substeps" if self.__name__.endswith("serial") else "run_substeps_parallel"
+
+
+run_substeps = Kernels("serial")
+run_substeps_parallel = Kernels("threaded")

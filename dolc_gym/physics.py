@@ -24,10 +24,13 @@ centres of mass at ``p1 = lg1 (c1, s1)`` and ``p2 = l1 (c1, s1) + lg2 (c12, s12)
     C = [[-h dq2, -h (dq1 + dq2)], [h dq1, 0]],  so v = (-h (2 dq1 dq2 + dq2^2),  h dq1^2).
 
 Implementation note: every formula is written once, in a scalar-component function decorated
-with :func:`numba.extending.register_jitable`. The public functions below call those functions on
-NumPy arrays of shape ``(..., 2)`` (batch first, broadcasting), and the compiled closed-loop kernel
-(:mod:`dolc_gym.loop`) calls the very same functions on floats: one physics for single and batched
-environments.
+with :func:`numba.extending.register_jitable` (inlined into the caller, so that the compiled kernel's
+loop over arms is one straight-line body the compiler can vectorise). The public functions below
+call those functions on NumPy arrays of shape ``(..., 2)`` (batch first, broadcasting), and the
+compiled closed-loop kernel (:mod:`dolc_gym.loop`) calls the very same functions on floats: one
+physics for single and batched environments. Sines and cosines come from :func:`_sincos`, plain
+arithmetic (no call into the C library), about 2.5x faster than the library's and vectorisable;
+within 1 ulp of the C library's ``sin``/``cos`` (tested).
 """
 
 from __future__ import annotations
@@ -162,44 +165,92 @@ class ArmParams:
 
 
 # ---------------------------------------------------------------------------------------------
+# sin and cos in plain arithmetic (vectorisable): fdlibm's kernels after a Cody-Waite reduction
+# ---------------------------------------------------------------------------------------------
+_TWO_OVER_PI = 6.36619772367581382433e-01
+_PIO2_HI = 1.57079632673412561417e+00  # first 33 bits of pi/2: k * _PIO2_HI is exact for |k| < 2^20
+_PIO2_LO = 6.07710050650619224932e-11  # pi/2 - _PIO2_HI
+_S1, _S2, _S3, _S4, _S5, _S6 = (-1.66666666666666324348e-01, 8.33333333332248946124e-03,
+                                -1.98412698298579493134e-04, 2.75573137070700676789e-06,
+                                -2.50507602534068634195e-08, 1.58969099521155010221e-10)
+_C1, _C2, _C3, _C4, _C5, _C6 = (4.16666666666666019037e-02, -1.38888888888741095749e-03,
+                                2.48015872894767294178e-05, -2.75573143513906633035e-07,
+                                2.08757232129817482790e-09, -1.13596475577881948265e-11)
+
+
+@register_jitable
+def _sincos(x):
+    """``(sin x, cos x)`` of an angle ``x`` (rad) in plain floating-point arithmetic.
+
+    ``x = k pi/2 + r`` with ``|r| <= pi/4`` (Cody-Waite, ``r`` carried as ``r + t`` to ~2^-100),
+    then fdlibm's minimax polynomials for ``sin r`` and ``cos r`` and the quadrant ``k mod 4`` chosen
+    by exact multiplications by 0 and +-1 (no branches, so a loop over arms vectorises). Within
+    1 ulp of the C library's ``sin``/``cos`` (the same number ~97 % of the time), or within ~1e-25
+    absolute next to their zeros (the reduction carries pi/2 to 86 bits), for ``|x| < 2^20 pi/2``
+    (joint angles are a few rad). Works on floats (compiled) and NumPy arrays, bit for bit alike.
+    """
+    k = np.rint(x * _TWO_OVER_PI)
+    hi = x - k * _PIO2_HI
+    r = hi - k * _PIO2_LO
+    t = (hi - r) - k * _PIO2_LO
+    z = r * r
+    v = z * r
+    ps = _S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))
+    s = r - ((z * (0.5 * t - v * ps) - t) - v * _S1)
+    w = z * z
+    pc = z * (_C1 + z * (_C2 + z * _C3)) + w * w * (_C4 + z * (_C5 + z * _C6))
+    hz = 0.5 * z
+    u = 1.0 - hz
+    c = u + (((1.0 - u) - hz) + (z * pc - r * t))
+    n = np.int64(k)
+    odd = np.float64(n & 1)
+    even = 1.0 - odd
+    sign_s = 1.0 - 2.0 * np.float64((n >> 1) & 1)
+    sign_c = 1.0 - 2.0 * np.float64(((n + 1) >> 1) & 1)
+    return sign_s * (s * even + c * odd), sign_c * (c * even + s * odd)
+
+
+# ---------------------------------------------------------------------------------------------
 # Scalar-component formulas (one source for NumPy and the compiled kernel).
 # ``pv`` is the flat parameter vector (ArmParams.to_vector()).
 # ---------------------------------------------------------------------------------------------
 
 
-@register_jitable
+@register_jitable(inline="always")
 def _mass_terms(pv, q2):
     """Inertia matrix entries (M11, M12, M22) in kg m^2 (module docstring)."""
     m1, m2, I1, I2, l1, lg1, lg2 = pv[0], pv[1], pv[2], pv[3], pv[4], pv[6], pv[7]
-    c2 = np.cos(q2)
+    _, c2 = _sincos(q2)
     m22 = I2 + m2 * lg2 * lg2
     m12 = m22 + m2 * l1 * lg2 * c2
     m11 = I1 + m1 * lg1 * lg1 + m2 * l1 * l1 + 2.0 * m12 - m22
     return m11, m12, m22
 
 
-@register_jitable
+@register_jitable(inline="always")
 def _coriolis_terms(pv, q2, dq1, dq2):
     """Centrifugal/Coriolis vector v(q, dq) of eq. (2), N m."""
-    h = pv[1] * pv[4] * pv[7] * np.sin(q2)
+    s2, _ = _sincos(q2)
+    h = pv[1] * pv[4] * pv[7] * s2
     return -h * (2.0 * dq1 * dq2 + dq2 * dq2), h * dq1 * dq1
 
 
-@register_jitable
+@register_jitable(inline="always")
 def _gravity_terms(pv, q1, q2):
     """Gravity vector g(q) of eq. (2), N m (gravity along -y).
 
     ``cos(q1 + q2)`` is formed by the addition rule so that one stage of the dynamics needs only
-    the sines and cosines of ``q1`` and ``q2`` (two ``sincos`` calls once compiled).
+    the sines and cosines of ``q1`` and ``q2`` (two :func:`_sincos`, shared with the other terms).
     """
     m1, m2, l1, lg1, lg2, g = pv[0], pv[1], pv[4], pv[6], pv[7], pv[10]
-    c1 = np.cos(q1)
-    c12 = c1 * np.cos(q2) - np.sin(q1) * np.sin(q2)
+    s1, c1 = _sincos(q1)
+    s2, c2 = _sincos(q2)
+    c12 = c1 * c2 - s1 * s2
     g2 = g * m2 * lg2 * c12
     return g * (m1 * lg1 + m2 * l1) * c1 + g2, g2
 
 
-@register_jitable
+@register_jitable(inline="always")
 def _holding_terms(pv, q1, q2, te1, te2):
     """Torque that holds the arm at rest at ``q`` against gravity and an external torque ``tau_ext``
     (eq. 1 with dq = ddq = 0, where the smoothed friction vanishes): ``g(q) - tau_ext``, N m."""
@@ -207,65 +258,71 @@ def _holding_terms(pv, q1, q2, te1, te2):
     return g1 - te1, g2 - te2
 
 
-@register_jitable
-def _friction_terms(pv, dq1, dq2):
-    """Joint friction torques (viscous B dq of eq. 2 plus optional Coulomb/Stribeck), N m."""
+@register_jitable(inline="always")
+def _friction_terms(pv, dq1, dq2, coulomb):
+    """Joint friction torques (viscous B dq of eq. 2 plus optional Coulomb/Stribeck), N m.
+
+    ``coulomb``: evaluate the Coulomb/Stribeck terms where their parameters are non-zero; the
+    kernel passes a compile-time ``False`` for batches without them (their ``exp``/``tanh`` calls
+    would stop the loop over arms from vectorising), which gives the same numbers there.
+    """
     vs, ve = pv[15], pv[16]
     f1 = pv[8] * dq1
     f2 = pv[9] * dq2
-    if pv[11] != 0.0 or pv[13] != 0.0:
+    if coulomb and (pv[11] != 0.0 or pv[13] != 0.0):
         f1 = f1 + (pv[11] + (pv[13] - pv[11]) * np.exp(-(dq1 / vs) ** 2)) * np.tanh(dq1 / ve)
-    if pv[12] != 0.0 or pv[14] != 0.0:
+    if coulomb and (pv[12] != 0.0 or pv[14] != 0.0):
         f2 = f2 + (pv[12] + (pv[14] - pv[12]) * np.exp(-(dq2 / vs) ** 2)) * np.tanh(dq2 / ve)
     return f1, f2
 
 
-@register_jitable
-def _accel_friction(pv, q1, q2, dq1, dq2, t1, t2):
+@register_jitable(inline="always")
+def _accel_friction(pv, q1, q2, dq1, dq2, t1, t2, coulomb):
     """Forward dynamics ddq = M^-1 (tau - v - f - g) (rad/s^2, eq. 1-2, Cramer's rule) and f (N m)."""
     m11, m12, m22 = _mass_terms(pv, q2)
     v1, v2 = _coriolis_terms(pv, q2, dq1, dq2)
     g1, g2 = _gravity_terms(pv, q1, q2)
-    f1, f2 = _friction_terms(pv, dq1, dq2)
+    f1, f2 = _friction_terms(pv, dq1, dq2, coulomb)
     r1 = t1 - v1 - f1 - g1
     r2 = t2 - v2 - f2 - g2
     det = m11 * m22 - m12 * m12
     return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det, f1, f2
 
 
-@register_jitable
+@register_jitable(inline="always")
 def _accel(pv, q1, q2, dq1, dq2, t1, t2):
     """Forward dynamics ddq = M^-1 (tau - v - f - g), rad/s^2 (eq. 1-2)."""
-    a1, a2, _, _ = _accel_friction(pv, q1, q2, dq1, dq2, t1, t2)
+    a1, a2, _, _ = _accel_friction(pv, q1, q2, dq1, dq2, t1, t2, True)
     return a1, a2
 
 
-@register_jitable
-def _rk4(pv, q1, q2, dq1, dq2, t1, t2, h):
-    """One classical RK4 step of length ``h`` (s) with torque held constant (zero-order hold).
+@register_jitable(inline="always")
+def _rk4(pv, q1, q2, dq1, dq2, t1, t2, h, coulomb):
+    """One classical RK4 step of length ``h`` (s) with torque held constant (zero-order hold);
+    ``coulomb`` as in :func:`_friction_terms`.
 
     Returns the new (q1, q2, dq1, dq2), the acceleration at the step's start (a1, a2) and, by the
     same RK4 quadrature, the energy dissipated by friction and the work done by ``tau`` (J).
     """
-    a1, a2, f1, f2 = _accel_friction(pv, q1, q2, dq1, dq2, t1, t2)
+    a1, a2, f1, f2 = _accel_friction(pv, q1, q2, dq1, dq2, t1, t2, coulomb)
     wf = dq1 * f1 + dq2 * f2
     wi = dq1 * t1 + dq2 * t2
     hh = 0.5 * h
     # stage 2
     x1, x2, v1, v2 = q1 + hh * dq1, q2 + hh * dq2, dq1 + hh * a1, dq2 + hh * a2
-    b1, b2, f1, f2 = _accel_friction(pv, x1, x2, v1, v2, t1, t2)
+    b1, b2, f1, f2 = _accel_friction(pv, x1, x2, v1, v2, t1, t2, coulomb)
     wf += 2.0 * (v1 * f1 + v2 * f2)
     wi += 2.0 * (v1 * t1 + v2 * t2)
     kq1, kq2, kv1, kv2 = dq1 + 2.0 * v1, dq2 + 2.0 * v2, a1 + 2.0 * b1, a2 + 2.0 * b2
     # stage 3
     x1, x2, v1, v2 = q1 + hh * v1, q2 + hh * v2, dq1 + hh * b1, dq2 + hh * b2
-    b1, b2, f1, f2 = _accel_friction(pv, x1, x2, v1, v2, t1, t2)
+    b1, b2, f1, f2 = _accel_friction(pv, x1, x2, v1, v2, t1, t2, coulomb)
     wf += 2.0 * (v1 * f1 + v2 * f2)
     wi += 2.0 * (v1 * t1 + v2 * t2)
     kq1, kq2, kv1, kv2 = kq1 + 2.0 * v1, kq2 + 2.0 * v2, kv1 + 2.0 * b1, kv2 + 2.0 * b2
     # stage 4
     x1, x2, v1, v2 = q1 + h * v1, q2 + h * v2, dq1 + h * b1, dq2 + h * b2
-    b1, b2, f1, f2 = _accel_friction(pv, x1, x2, v1, v2, t1, t2)
+    b1, b2, f1, f2 = _accel_friction(pv, x1, x2, v1, v2, t1, t2, coulomb)
     wf += v1 * f1 + v2 * f2
     wi += v1 * t1 + v2 * t2
     kq1, kq2, kv1, kv2 = kq1 + v1, kq2 + v2, kv1 + b1, kv2 + b2
@@ -273,21 +330,23 @@ def _rk4(pv, q1, q2, dq1, dq2, t1, t2, h):
     return (q1 + s * kq1, q2 + s * kq2, dq1 + s * kv1, dq2 + s * kv2, a1, a2, s * wf, s * wi)
 
 
-@register_jitable
+@register_jitable(inline="always")
 def _fk(pv, q1, q2):
     """End-effector position (x, y) in m."""
     l1, l2 = pv[4], pv[5]
-    c1, s1, c2, s2 = np.cos(q1), np.sin(q1), np.cos(q2), np.sin(q2)
+    s1, c1 = _sincos(q1)
+    s2, c2 = _sincos(q2)
     c12 = c1 * c2 - s1 * s2
     s12 = s1 * c2 + c1 * s2
     return l1 * c1 + l2 * c12, l1 * s1 + l2 * s12
 
 
-@register_jitable
+@register_jitable(inline="always")
 def _jac(pv, q1, q2):
     """End-effector Jacobian entries (J11, J12, J21, J22) of d(x, y)/d(q1, q2), m/rad."""
     l1, l2 = pv[4], pv[5]
-    c1, s1, c2, s2 = np.cos(q1), np.sin(q1), np.cos(q2), np.sin(q2)
+    s1, c1 = _sincos(q1)
+    s2, c2 = _sincos(q2)
     s12 = l2 * (s1 * c2 + c1 * s2)
     c12 = l2 * (c1 * c2 - s1 * s2)
     return -l1 * s1 - s12, -s12, l1 * c1 + c12, c12
@@ -351,7 +410,7 @@ def gravity(p: ArmParams, q: Any) -> np.ndarray:
 def friction(p: ArmParams, dq: Any) -> np.ndarray:
     """Joint friction torque (viscous ``B dq`` of eq. 2 plus Coulomb/Stribeck terms), N m."""
     dq = _pair(dq, "dq")
-    return _stack2(*_friction_terms(_params(p), dq[..., 0], dq[..., 1]))
+    return _stack2(*_friction_terms(_params(p), dq[..., 0], dq[..., 1], True))
 
 
 def inverse_dynamics(p: ArmParams, q: Any, dq: Any, ddq: Any) -> np.ndarray:
@@ -474,7 +533,7 @@ def _integrate(p: ArmParams, q: Any, dq: Any, tau: Any, dt: float, substeps: int
     wi = np.zeros(q.shape[:-1])
     h = dt / substeps
     for _ in range(int(substeps)):
-        q1, q2, d1, d2, _, _, dwf, dwi = _rk4(pv, q1, q2, d1, d2, tau[..., 0], tau[..., 1], h)
+        q1, q2, d1, d2, _, _, dwf, dwi = _rk4(pv, q1, q2, d1, d2, tau[..., 0], tau[..., 1], h, True)
         wf = wf + dwf
         wi = wi + dwi
     return _stack2(q1, q2), _stack2(d1, d2), wf, wi

@@ -61,6 +61,45 @@ INFO_NAMES = tuple(name for name, _ in sorted(INFO_PAIRS, key=lambda p: p[1]))
 assert sorted(i for _, i in INFO_PAIRS) == list(range(0, 2 * len(INFO_PAIRS), 2))
 #: Batch size from which the kernel runs threaded by default (``BatchSim(threads=None)``).
 PARALLEL_MIN_BATCH = 64
+# rows of the parameter vector (ArmParams.to_vector) holding the Coulomb/Stribeck friction levels
+_COULOMB_ROWS = slice(11, 15)
+
+
+class _Blocked:
+    """Batch-first ``(B, K)`` indexing of a kernel array stored in blocks ``(C, K, LANES)``.
+
+    ``a[rows, cols]`` and ``a[rows] = value`` take what a ``(B, K)`` array would (an arm index, a
+    slice, an index array or a mask; a column index or slice) and give and take the same shapes;
+    reads return copies.
+    """
+
+    def __init__(self, blocks: np.ndarray, num: int) -> None:
+        self.blocks, self.num = blocks, num
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.num, self.blocks.shape[1]
+
+    def _key(self, key: Any) -> tuple[Any, Any, Any]:
+        rows, cols = key if isinstance(key, tuple) else (key, slice(None))
+        idx = np.arange(self.num)[rows]
+        return idx // L.LANES, cols, idx % L.LANES
+
+    def __getitem__(self, key: Any) -> Any:
+        rows, cols = key if isinstance(key, tuple) else (key, slice(None))
+        if isinstance(rows, slice) and rows == slice(None):  # the whole batch: one strided copy
+            part = self.blocks[:, cols, :]
+            if part.ndim == 2:
+                return part.reshape(-1)[:self.num]
+            return part.transpose(0, 2, 1).reshape(-1, part.shape[1])[:self.num]
+        return self.blocks[self._key(key)]
+
+    def __setitem__(self, key: Any, value: Any) -> None:
+        self.blocks[self._key(key)] = value
+
+    def copy(self) -> np.ndarray:
+        """The whole batch as a ``(B, K)`` array."""
+        return self[:, :]
 
 
 _T = TypeVar("_T")
@@ -295,11 +334,19 @@ class BatchSim:
         cfg[L.C_AMAX:L.C_AMAX + 2] = st.action_limit_nm
         self.cfg = cfg
         B = self.num
-        self.state = np.zeros((B, L.NS))
-        self.out = np.zeros((B, L.NO))
+        # the kernel's arrays come in blocks of LANES arms (structure of arrays inside a block,
+        # :mod:`dolc_gym.loop`); ``state``, ``out`` and ``pv`` index them batch-first, (B, ...)
+        n_blocks = -(-B // L.LANES)
+        self._state_t = np.zeros((n_blocks, L.NS, L.LANES))
+        self._out_t = np.zeros((n_blocks, L.NO, L.LANES))
+        self.state = _Blocked(self._state_t, B)
+        self.out = _Blocked(self._out_t, B)
         self.rec = np.zeros((B, n + 1, L.NR)) if self.record else np.zeros((1, 1, L.NR))
         self.dist = (np.zeros((B, n + 1, L.ND)) if st.scenario.time_varying else np.zeros((1, 1, L.ND)))
-        self.pv = np.stack([p.to_vector() for p in params])
+        self._pv_t = np.zeros((n_blocks, len(params[0].to_vector()), L.LANES))
+        self.pv = _Blocked(self._pv_t, B)
+        self.pv[:] = np.stack([p.to_vector() for p in params])
+        self._coulomb = bool(np.any(self.pv[:, _COULOMB_ROWS] != 0.0))
         self.tau_ff = np.zeros((B, 2))
         self.status = np.zeros(B, dtype=np.int64)
         self.obs = np.zeros((B, OBS_DIM))
@@ -325,6 +372,9 @@ class BatchSim:
                 self._nominal_cache = real
         self.realisations[b] = real
         self.pv[b] = real.params.to_vector()
+        # the kernel with Coulomb/Stribeck friction once any arm has it (it gives the same numbers
+        # for arms without; the one without is the vectorised one)
+        self._coulomb = self._coulomb or bool(np.any(self.pv[b, _COULOMB_ROWS] != 0.0))
         if st.scenario.time_varying:
             self.dist[b, :st.n_steps, L.D_TEXT:L.D_TEXT + 2] = real.tau_ext
             self.dist[b, st.n_steps, L.D_TEXT:L.D_TEXT + 2] = 0.0
@@ -388,6 +438,12 @@ class BatchSim:
         return self.step(0)
 
     # -------------------------------------------------------------------- step
+    def _kernel_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Parameters, state and outputs as the kernel takes them: one flat row per block of arms."""
+        n_blocks = self._state_t.shape[0]
+        return (self._pv_t.reshape(n_blocks, -1), self._state_t.reshape(n_blocks, -1),
+                self._out_t.reshape(n_blocks, -1))
+
     def step(self, n_sub: int, hold: np.ndarray | None = None) -> np.ndarray:
         """Advance every running arm by ``n_sub`` simulation steps with ``tau_ff`` (clipped in place).
 
@@ -400,13 +456,14 @@ class BatchSim:
             saved = self.status[hold].copy()
             self.status[hold] = L.STATUS_HELD
         obs = self.obs.copy()
-        args = (self.pv, self.state, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, n_sub, self.out,
-                obs, self.rec, self.record and n_sub > 0, self.status)
+        pv, state, out = self._kernel_views()
+        args = (pv, state, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, n_sub, out, obs, self.rec, self.record and n_sub > 0, self.status)
+        kernel = self._kernel.step_coulomb if self._coulomb else self._kernel.step
         try:
             if self.threads is not None and self.threads > 1:
-                L.run_on_threads(self.threads, self._kernel, args)
+                L.run_on_threads(self.threads, kernel, args)
             else:
-                self._kernel(*args)
+                kernel(*args)
         finally:
             if saved is not None:
                 self.status[hold] = saved
@@ -415,7 +472,8 @@ class BatchSim:
 
     def run_trial_fused(self, table: np.ndarray, gain: np.ndarray | None = None,
                         log: bool = False) -> np.ndarray | None:
-        """Play the rest of the current trial of every arm in one compiled call (:func:`dolc_gym.loop.fused_trial`).
+        """Play the rest of the current trial of every arm in one compiled call (the fused kernel of
+        :class:`dolc_gym.loop.Kernels`).
 
         ``table (B, n, 2)``: the feed-forward (N m) of each agent step, ``n = steps_per_trial``;
         with ``gain (B, 2)`` the learning law eq. (16) is applied literally as each ``r`` is
@@ -432,9 +490,10 @@ class BatchSim:
         logbuf = np.zeros((B, n + 1, 4)) if log else np.zeros((1, 1, 4))
         obs = self.obs.copy()
         threaded = self._kernel is L.run_substeps_parallel
-        kernel = L.fused_trial_parallel if threaded else L.fused_trial
-        args = (self.pv, self.state, table, g, literal, self.ref, self.dist, self.filt, self.cfg,
-                self.settings.frame_skip, self.out, obs, self.rec, self.record, self.status, logbuf, log)
+        kernel = self._kernel.fused_coulomb if self._coulomb else self._kernel.fused
+        pv, state, out = self._kernel_views()
+        args = (pv, state, table, g, literal, self.ref, self.dist, self.filt, self.cfg,
+                self.settings.frame_skip, out, obs, self.rec, self.record, self.status, logbuf, log)
         if threaded and self.threads is not None:
             L.run_on_threads(self.threads, kernel, args)
         else:

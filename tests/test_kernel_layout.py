@@ -1,0 +1,71 @@
+"""The SIMD-friendly kernel: its own sin/cos, the Coulomb/plain variants, the blocked layout."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from numba import njit
+
+import dolc_gym
+from dolc_gym import loop as L
+from dolc_gym.physics import _sincos
+from dolc_gym.sim import _Blocked
+
+
+@njit
+def _sincos_compiled(x):
+    out = np.empty((x.size, 2))
+    for i in range(x.size):
+        out[i, 0], out[i, 1] = _sincos(x[i])
+    return out
+
+
+def test_sincos_is_within_one_ulp_of_the_c_library_and_the_same_compiled_or_not():
+    x = np.concatenate([np.random.default_rng(0).uniform(-60.0, 60.0, 200_000),
+                        np.arange(-8, 9) * np.pi / 4, [0.0, 1e-300, -1e-9, 7.0e3]])
+    got = _sincos_compiled(x)
+    for col, ref in ((0, np.sin(x)), (1, np.cos(x))):
+        err = np.abs(got[:, col] - ref)
+        # 1 ulp, or near a zero of sin/cos the reduction's absolute error (pi/2 carried to 86 bits)
+        assert np.all((err <= np.spacing(np.abs(ref))) | (err <= 1e-24))
+        assert np.mean(err == 0.0) > 0.9  # and mostly the same number
+    s, c = _sincos(x)  # NumPy arrays, not compiled: the same arithmetic, bit for bit
+    assert np.array_equal(s, got[:, 0]) and np.array_equal(c, got[:, 1])
+
+
+def _run(n, scenario, force_coulomb):
+    venv = gym.make_vec(dolc_gym.ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", scenario=scenario)
+    venv.reset(seed=3)
+    sim = venv.unwrapped.sim
+    if force_coulomb:
+        sim._coulomb = True
+    rng = np.random.default_rng(1)
+    obs = []
+    for _ in range(300):
+        o, *_ = venv.step(rng.normal(0.0, 2.0, (n, 2)))
+        obs.append(o)
+    return np.array(obs), sim.state.copy()
+
+
+def test_the_coulomb_kernel_gives_the_plain_kernels_numbers_for_arms_without_coulomb_friction():
+    a, sa = _run(40, "nominal", False)
+    b, sb = _run(40, "nominal", True)
+    assert np.array_equal(a, b) and np.array_equal(sa, sb)
+
+
+def test_blocked_arrays_index_like_batch_first_arrays():
+    B, K = 37, 5  # two blocks, the second partial
+    ref = np.arange(B * K, dtype=float).reshape(B, K)
+    blocks = np.zeros((-(-B // L.LANES), K, L.LANES))
+    a = _Blocked(blocks, B)
+    a[:] = ref
+    mask = np.zeros(B, dtype=bool)
+    mask[[0, 5, 33, 36]] = True
+    for key in (3, 36, (slice(None), 2), (slice(2, 9), slice(1, 3)), np.array([0, 35, 32]), mask,
+                (mask, 4), (7, slice(0, 2)), (np.array([1, 34]), 0)):
+        assert np.array_equal(a[key], ref[key]), key
+    a[np.array([1, 34]), 2:4] = -1.0
+    ref[np.array([1, 34]), 2:4] = -1.0
+    assert np.array_equal(a.copy(), ref) and a.shape == (B, K)
+    # arms beyond the batch stay zero in the padding lanes
+    assert not blocks[-1, :, B - L.LANES:].any()
