@@ -82,6 +82,8 @@ class _Blocked:
 
     def _key(self, key: Any) -> tuple[Any, Any, Any]:
         rows, cols = key if isinstance(key, tuple) else (key, slice(None))
+        if isinstance(rows, (int, np.integer)) and not isinstance(rows, bool) and 0 <= rows < self.num:
+            return rows // L.LANES, cols, rows % L.LANES  # one arm: the single env's hot path
         idx = np.arange(self.num)[rows]
         return idx // L.LANES, cols, idx % L.LANES
 
@@ -540,9 +542,10 @@ class BatchSim:
         """What an environment reports for arm ``b`` after a step, in one call (the single env's hot
         path): ``(info row copy, reward, diverged, samples done, ff_saturated (2,), torque-saturated
         steps)``; the info row is :meth:`info_row`'s layout."""
-        o = self.out[b].copy()
+        c, i = divmod(b, L.LANES)
+        o = self._out_t[c, :, i].copy()
         st = self.status[b]
-        return (o, float(o[L.O_REW]), bool(st == L.STATUS_NONFINITE or st == L.STATUS_BOUND), int(self.state[b, L.S_K]),
+        return (o, float(o[L.O_REW]), bool(st == L.STATUS_NONFINITE or st == L.STATUS_BOUND), int(self._state_t[c, L.S_K, i]),
                 o[L.O_FFSAT:L.O_FFSAT + 2] != 0.0, int(o[L.O_TSAT]))
 
     def rewards(self) -> np.ndarray:
