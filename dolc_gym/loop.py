@@ -149,7 +149,10 @@ LANES = 32
 # ... the quantities of the step carried from one pass to the next, and per-call accumulators
 (X_Q, X_DQ, X_T, X_TFB, X_DHAT, X_ACC, X_TAPP) = range(12, 26, 2)
 X_SAT, X_RUN0, X_REW, X_NDONE, X_NSAT, X_OK = 26, 27, 28, 29, 30, 31
-NSCRATCH = 32
+# ... and the arm's running flag, status code and feed-forward (copies of ``status`` and ``tau_ff``
+# in the block, so that the passes over arms touch nothing but block rows)
+X_RUN, X_STAT, X_TFF = 32, 33, 34
+NSCRATCH = 36
 
 
 @register_jitable(inline="always")
@@ -171,6 +174,8 @@ def _make_kernels(coulomb: bool):
         for b in range(lo, hi):
             i = b - lo
             sc[X_RUN0 * LANES + i] = 1.0 if status[b] == 0 else 0.0
+            sc[X_RUN * LANES + i] = sc[X_RUN0 * LANES + i]
+            sc[X_STAT * LANES + i] = float(status[b])
             sc[X_REW * LANES + i] = 0.0
             sc[X_NDONE * LANES + i] = 0.0
             sc[X_NSAT * LANES + i] = 0.0
@@ -189,6 +194,8 @@ def _make_kernels(coulomb: bool):
                         o[(O_FFSAT + j) * LANES + i] = 1.0
                 if o[O_FFSAT * LANES + i] != 0.0 or o[(O_FFSAT + 1) * LANES + i] != 0.0:
                     st[S_FFSAT * LANES + i] += 1.0
+            sc[X_TFF * LANES + i] = tau_ff[b, 0]
+            sc[(X_TFF + 1) * LANES + i] = tau_ff[b, 1]
 
     def control(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
         """Pass 1 over the arms of a block (written to vectorise): feedback, command, observer, first RK4 step."""
@@ -216,17 +223,16 @@ def _make_kernels(coulomb: bool):
                filt[2, 1, 6], filt[2, 1, 7], filt[2, 1, 8])
         # -- pass 1 (written to vectorise): feedback (eq. 14-15), command (eq. 17), observer (Fig. 2) and the
         #    first RK4 step of the plant (eq. 1-2) with the torque held
-        for b in range(lo, hi):
-            i = b - lo
-            run = status[b] == 0
+        for i in range(hi - lo):
+            run = sc[X_RUN * LANES + i] != 0.0
             e1 = sc[G_QD * LANES + i] - st[S_QM * LANES + i]
             e2 = sc[(G_QD + 1) * LANES + i] - st[(S_QM + 1) * LANES + i]
             de1 = sc[G_DQD * LANES + i] - st[S_DQM * LANES + i]
             de2 = sc[(G_DQD + 1) * LANES + i] - st[(S_DQM + 1) * LANES + i]
             fb1 = _feedback(kp1, kv1, mn1, bn1, e1, de1)
             fb2 = _feedback(kp2, kv2, mn2, bn2, e2, de2)
-            tc1 = _command(tau_ff[b, 0], fb1)
-            tc2 = _command(tau_ff[b, 1], fb2)
+            tc1 = _command(sc[X_TFF * LANES + i], fb1)
+            tc2 = _command(sc[(X_TFF + 1) * LANES + i], fb2)
             xq1, xq2, xq3, xq4 = st[S_XQ * LANES + i], st[(S_XQ + 1) * LANES + i], st[(S_XQ + 2) * LANES + i], st[(S_XQ + 3) * LANES + i]
             xp1, xp2, xp3, xp4 = st[S_XQP * LANES + i], st[(S_XQP + 1) * LANES + i], st[(S_XQP + 2) * LANES + i], st[(S_XQP + 3) * LANES + i]
             if use_dob:
@@ -288,8 +294,7 @@ def _make_kernels(coulomb: bool):
                filt[2, 1, 6], filt[2, 1, 7], filt[2, 1, 8])
         # -- the further RK4 steps of this simulation step (rk4_substeps > 1)
         for _ in range(n_rk - 1):
-            for b in range(lo, hi):
-                i = b - lo
+            for i in range(hi - lo):
                 q1, q2, dq1, dq2, _, _, _, _ = _rk4(_lane_params(p, i), sc[X_Q * LANES + i], sc[(X_Q + 1) * LANES + i], sc[X_DQ * LANES + i],
                                                     sc[(X_DQ + 1) * LANES + i], sc[X_TAPP * LANES + i], sc[(X_TAPP + 1) * LANES + i], h, coulomb)
                 sc[X_Q * LANES + i], sc[(X_Q + 1) * LANES + i], sc[X_DQ * LANES + i], sc[(X_DQ + 1) * LANES + i] = q1, q2, dq1, dq2
@@ -319,9 +324,8 @@ def _make_kernels(coulomb: bool):
         fv2 = (filt[2, 1, 0], filt[2, 1, 1], filt[2, 1, 2], filt[2, 1, 3], filt[2, 1, 4], filt[2, 1, 5],
                filt[2, 1, 6], filt[2, 1, 7], filt[2, 1, 8])
         # -- pass 2 (written to vectorise): stop checks, measurement, commit, tracking error and accumulators
-        for b in range(lo, hi):
-            i = b - lo
-            run = status[b] == 0
+        for i in range(hi - lo):
+            run = sc[X_RUN * LANES + i] != 0.0
             q1, q2, dq1, dq2 = sc[X_Q * LANES + i], sc[(X_Q + 1) * LANES + i], sc[X_DQ * LANES + i], sc[(X_DQ + 1) * LANES + i]
             t1, t2 = sc[X_T * LANES + i], sc[(X_T + 1) * LANES + i]
             # lumped disturbance of eq. (3)-(4) at t_k: tau_d = tau - Mn ddq - Bn dq
@@ -331,8 +335,10 @@ def _make_kernels(coulomb: bool):
             bound = (abs(sc[G_QN * LANES + i] - q1) > max_err or abs(sc[(G_QN + 1) * LANES + i] - q2) > max_err
                      or abs(dq1) > max_vel or abs(dq2) > max_vel)
             ok = run and finite and not bound
-            status[b] = STATUS_NONFINITE if (run and not finite) else (STATUS_BOUND if (run and finite and bound)
-                                                                       else status[b])
+            stat = sc[X_STAT * LANES + i]
+            sc[X_STAT * LANES + i] = (float(STATUS_NONFINITE) if (run and not finite)
+                                      else (float(STATUS_BOUND) if (run and finite and bound) else stat))
+            sc[X_RUN * LANES + i] = 1.0 if ok else 0.0
             # measurement at t_k+1
             qm1 = q1 + sc[G_NZ * LANES + i]
             qm2 = q2 + sc[(G_NZ + 1) * LANES + i]
@@ -384,8 +390,8 @@ def _make_kernels(coulomb: bool):
             o[(O_X + 1) * LANES + i] = x2 if ok else o[(O_X + 1) * LANES + i]
             o[O_TFB * LANES + i] = sc[X_TFB * LANES + i] if ok else o[O_TFB * LANES + i]
             o[(O_TFB + 1) * LANES + i] = sc[(X_TFB + 1) * LANES + i] if ok else o[(O_TFB + 1) * LANES + i]
-            o[O_TFF * LANES + i] = tau_ff[b, 0] if ok else o[O_TFF * LANES + i]
-            o[(O_TFF + 1) * LANES + i] = tau_ff[b, 1] if ok else o[(O_TFF + 1) * LANES + i]
+            o[O_TFF * LANES + i] = sc[X_TFF * LANES + i] if ok else o[O_TFF * LANES + i]
+            o[(O_TFF + 1) * LANES + i] = sc[(X_TFF + 1) * LANES + i] if ok else o[(O_TFF + 1) * LANES + i]
             o[O_TAU * LANES + i] = t1 if ok else o[O_TAU * LANES + i]
             o[(O_TAU + 1) * LANES + i] = t2 if ok else o[(O_TAU + 1) * LANES + i]
             o[O_DHAT * LANES + i] = sc[X_DHAT * LANES + i] if ok else o[O_DHAT * LANES + i]
@@ -489,13 +495,14 @@ def _make_kernels(coulomb: bool):
         if record:
             record_rows(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
 
-    def finish(c, lo, hi, pv, state, ref, out, obs, sc):
-        """Per call: the state-derived outputs and the observation of every arm that ran."""
+    def finish(c, lo, hi, pv, state, ref, out, obs, status, sc):
+        """Per call: the status, the state-derived outputs and the observation of every arm that ran."""
         st, o, p = state[c], out[c], pv[c]
         for b in range(lo, hi):
             i = b - lo
             if sc[X_RUN0 * LANES + i] == 0.0:
                 continue
+            status[b] = int(sc[X_STAT * LANES + i])
             k = int(st[S_K * LANES + i])
             for j in range(2):
                 o[(O_Q + j) * LANES + i] = st[(S_Q + j) * LANES + i]
@@ -586,7 +593,7 @@ def _make_step(begin, substep, finish):
             begin(c, lo, hi, state, tau_ff, cfg, n_sub, out, status, sc)
             for _ in range(n_sub):
                 substep(c, lo, hi, pv, state, tau_ff, ref, dist, filt, cfg, out, rec, record, status, sc)
-            finish(c, lo, hi, pv, state, ref, out, obs, sc)
+            finish(c, lo, hi, pv, state, ref, out, obs, status, sc)
 
     return run_substeps
 
@@ -623,7 +630,7 @@ def _make_fused(begin, substep, finish):
                 begin(c, lo, hi, state, tau, cfg, fs, out, status, sc)
                 for _ in range(fs):
                     substep(c, lo, hi, pv, state, tau, ref, dist, filt, cfg, out, rec, record, status, sc)
-                finish(c, lo, hi, pv, state, ref, out, obs, sc)
+                finish(c, lo, hi, pv, state, ref, out, obs, status, sc)
             if do_log:
                 for b in range(lo, hi):
                     log[b, n, 0], log[b, n, 1], log[b, n, 2], log[b, n, 3] = obs[b, 0], obs[b, 1], obs[b, 2], obs[b, 3]
