@@ -80,7 +80,7 @@ def section_vector(quick: bool) -> None:
     print("\n## 2. Native vector environments (env-steps/s)")
     print(f"{'N':>6s} {'CartPole-v1 vector':>20s} {'TwoLinkDOB-v0 vector':>22s} {'ratio':>7s}")
     for n in (1, 64, 1024, 16384):
-        steps = max(10, (20_000 if quick else 200_000) // n)
+        steps = max(60, (20_000 if quick else 200_000) // n)  # >= 60 batched steps: a few ms of work at large N
         cp = gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")
         ours = gym.make_vec(dolc_gym.ENV_ID, num_envs=n, vectorization_mode="vector_entry_point")
         a_cp = np.zeros(n, dtype=np.int64)

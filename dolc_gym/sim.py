@@ -66,19 +66,25 @@ _COULOMB_ROWS = slice(11, 15)
 
 
 class _Blocked:
-    """Batch-first ``(B, K)`` indexing of a kernel array stored in blocks ``(C, K, LANES)``.
+    """Batch-first ``(B, K)`` indexing of a kernel array stored in blocks, ``flat (C, K * LANES)``
+    (row ``j`` of block ``c`` at ``flat[c, j * LANES:(j + 1) * LANES]``).
 
     ``a[rows, cols]`` and ``a[rows] = value`` take what a ``(B, K)`` array would (an arm index, a
     slice, an index array or a mask; a column index or slice) and give and take the same shapes;
     reads return copies.
     """
 
-    def __init__(self, blocks: np.ndarray, num: int) -> None:
-        self.blocks, self.num = blocks, num
+    def __init__(self, flat: np.ndarray, width: int, num: int) -> None:
+        self.flat, self.width, self.num = flat, width, num
+
+    @property
+    def blocks(self) -> np.ndarray:
+        """The ``(C, K, LANES)`` view of the flat storage."""
+        return self.flat.reshape(self.flat.shape[0], self.width, L.LANES)
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.num, self.blocks.shape[1]
+        return self.num, self.width
 
     def _key(self, key: Any) -> tuple[Any, Any, Any]:
         rows, cols = key if isinstance(key, tuple) else (key, slice(None))
@@ -339,14 +345,15 @@ class BatchSim:
         # the kernel's arrays come in blocks of LANES arms (structure of arrays inside a block,
         # :mod:`dolc_gym.loop`); ``state``, ``out`` and ``pv`` index them batch-first, (B, ...)
         n_blocks = -(-B // L.LANES)
-        self._state_t = np.zeros((n_blocks, L.NS, L.LANES))
-        self._out_t = np.zeros((n_blocks, L.NO, L.LANES))
-        self.state = _Blocked(self._state_t, B)
-        self.out = _Blocked(self._out_t, B)
+        self._state_k = np.zeros((n_blocks, L.NS * L.LANES))  # the kernel's: one flat row per block
+        self._out_k = np.zeros((n_blocks, L.NO * L.LANES))
+        self.state = _Blocked(self._state_k, L.NS, B)
+        self.out = _Blocked(self._out_k, L.NO, B)
         self.rec = np.zeros((B, n + 1, L.NR)) if self.record else np.zeros((1, 1, L.NR))
         self.dist = (np.zeros((B, n + 1, L.ND)) if st.scenario.time_varying else np.zeros((1, 1, L.ND)))
-        self._pv_t = np.zeros((n_blocks, len(params[0].to_vector()), L.LANES))
-        self.pv = _Blocked(self._pv_t, B)
+        n_params = len(params[0].to_vector())
+        self._pv_k = np.zeros((n_blocks, n_params * L.LANES))
+        self.pv = _Blocked(self._pv_k, n_params, B)
         self.pv[:] = np.stack([p.to_vector() for p in params])
         self._coulomb = bool(np.any(self.pv[:, _COULOMB_ROWS] != 0.0))
         self.tau_ff = np.zeros((B, 2))
@@ -440,12 +447,6 @@ class BatchSim:
         return self.step(0)
 
     # -------------------------------------------------------------------- step
-    def _kernel_views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Parameters, state and outputs as the kernel takes them: one flat row per block of arms."""
-        n_blocks = self._state_t.shape[0]
-        return (self._pv_t.reshape(n_blocks, -1), self._state_t.reshape(n_blocks, -1),
-                self._out_t.reshape(n_blocks, -1))
-
     def step(self, n_sub: int, hold: np.ndarray | None = None) -> np.ndarray:
         """Advance every running arm by ``n_sub`` simulation steps with ``tau_ff`` (clipped in place).
 
@@ -458,8 +459,7 @@ class BatchSim:
             saved = self.status[hold].copy()
             self.status[hold] = L.STATUS_HELD
         obs = self.obs.copy()
-        pv, state, out = self._kernel_views()
-        args = (pv, state, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, n_sub, out, obs, self.rec, self.record and n_sub > 0, self.status)
+        args = (self._pv_k, self._state_k, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, n_sub, self._out_k, obs, self.rec, self.record and n_sub > 0, self.status)
         kernel = self._kernel.step_coulomb if self._coulomb else self._kernel.step
         try:
             if self.threads is not None and self.threads > 1:
@@ -493,9 +493,8 @@ class BatchSim:
         obs = self.obs.copy()
         threaded = self._kernel is L.run_substeps_parallel
         kernel = self._kernel.fused_coulomb if self._coulomb else self._kernel.fused
-        pv, state, out = self._kernel_views()
-        args = (pv, state, table, g, literal, self.ref, self.dist, self.filt, self.cfg,
-                self.settings.frame_skip, out, obs, self.rec, self.record, self.status, logbuf, log)
+        args = (self._pv_k, self._state_k, table, g, literal, self.ref, self.dist, self.filt, self.cfg,
+                self.settings.frame_skip, self._out_k, obs, self.rec, self.record, self.status, logbuf, log)
         if threaded and self.threads is not None:
             L.run_on_threads(self.threads, kernel, args)
         else:
@@ -543,9 +542,9 @@ class BatchSim:
         path): ``(info row copy, reward, diverged, samples done, ff_saturated (2,), torque-saturated
         steps)``; the info row is :meth:`info_row`'s layout."""
         c, i = divmod(b, L.LANES)
-        o = self._out_t[c, :, i].copy()
+        o = self._out_k[c, i::L.LANES].copy()
         st = self.status[b]
-        return (o, float(o[L.O_REW]), bool(st == L.STATUS_NONFINITE or st == L.STATUS_BOUND), int(self._state_t[c, L.S_K, i]),
+        return (o, float(o[L.O_REW]), bool(st == L.STATUS_NONFINITE or st == L.STATUS_BOUND), int(self._state_k[c, L.S_K * L.LANES + i]),
                 o[L.O_FFSAT:L.O_FFSAT + 2] != 0.0, int(o[L.O_TSAT]))
 
     def rewards(self) -> np.ndarray:

@@ -56,8 +56,9 @@ def test_the_coulomb_kernel_gives_the_plain_kernels_numbers_for_arms_without_cou
 def test_blocked_arrays_index_like_batch_first_arrays():
     B, K = 37, 5  # two blocks, the second partial
     ref = np.arange(B * K, dtype=float).reshape(B, K)
-    blocks = np.zeros((-(-B // L.LANES), K, L.LANES))
-    a = _Blocked(blocks, B)
+    flat = np.zeros((-(-B // L.LANES), K * L.LANES))
+    a = _Blocked(flat, K, B)
+    blocks = flat.reshape(-1, K, L.LANES)
     a[:] = ref
     mask = np.zeros(B, dtype=bool)
     mask[[0, 5, 33, 36]] = True
