@@ -54,7 +54,7 @@ from typing import Any
 
 import numpy as np
 
-from baselines.agent import Agent
+from baselines.agent import Agent, FusedPlan
 from baselines.convergence import GROWTH_TOL
 from baselines.ilc import PDTypeILC
 from baselines.rlc import RepetitiveLearningController
@@ -373,6 +373,37 @@ class ArmGroups(Agent):
         if self._frozen.any():
             out[self._frozen] = 0.0
         return out
+
+    def fused_plan(self) -> FusedPlan | None:
+        """The groups' plans side by side: one table of every arm (the learning controllers' rows
+        updated by eq. 16 in the compiled loop, with their gains; the others' read, gain 0, which
+        leaves them bit for bit as they are), and the error log (for the dominant frequency and the
+        ILC laws). ``None`` if a group has no fused path."""
+        plans = [agent.fused_plan() for agent, _ in self.groups]
+        if any(p is None for p in plans) or self.timing is None:
+            return None
+        table = np.empty((self.num_arms, self.timing.steps_per_trial, 2))
+        gain = np.zeros((self.num_arms, 2))
+        literal = False
+        for plan, (_, sl) in zip(plans, self.groups):
+            assert plan is not None
+            table[sl] = plan.table
+            if plan.gain is not None:
+                gain[sl] = np.broadcast_to(plan.gain, (sl.stop - sl.start, 2))
+                literal = True
+        self._plans = plans
+        self._table = table
+        return FusedPlan(table, gain=gain if literal else None, log=True)
+
+    def fused_replay(self, log: np.ndarray | None) -> None:
+        assert log is not None and self._e is not None and self.timing is not None
+        n = self.timing.steps_per_trial
+        for plan, (agent, sl) in zip(self._plans, self.groups):
+            if plan.gain is not None:
+                plan.table[...] = self._table[sl]  # the memory learned in the compiled loop
+            agent.fused_replay(log[sl] if plan.log else None)
+        self._e[...] = log[:, :n, 0:2]  # samples 0..n-1, as act() records them
+        self.step_index = n
 
     def end_trial(self, obs: np.ndarray, info: dict[str, Any]) -> None:
         super().end_trial(obs, info)
@@ -811,36 +842,22 @@ def summary_markdown(df, grid: dict[str, Any], meta: dict[str, Any]) -> str:
 # ---------------------------------------------------------------------------------------------
 
 
-def estimate(cfg: dict[str, Any], workers: int, steps: int = 150) -> tuple[float, list[float]]:
-    """Seconds the run should take: each slice's env and learners timed over ``steps`` steps (after a
-    warm-up), times its steps, plus a timed end-of-trial update; slices scheduled longest first on
-    ``workers``. Returns ``(makespan, per-slice seconds)``."""
-    from baselines.filters import zero_phase_lowpass
+def estimate(cfg: dict[str, Any], workers: int) -> tuple[float, list[float]]:
+    """Seconds the run should take: each slice's learners timed over one trial as the run plays
+    it (the compiled loop's fused trial and the end-of-trial updates; after a warm-up trial), times
+    its trials; slices scheduled longest first on ``workers``. Returns ``(makespan, per-slice s)``."""
+    from baselines.runner import run_trials_vector
 
     per = []
     with pinned_threads():
         for slc in cfg["slices"]:
             venv, agent = build_slice(slc, cfg["configs"])
-            obs, info = venv.reset(seed=SEED)
-            agent.begin_trial(info)
-            n = venv.unwrapped.steps_per_trial
-            k = min(steps, n - 20)
-            for _ in range(20):
-                obs, _, _, _, info = venv.step(agent.act(obs, info))
+            run_trials_vector(venv, agent, 1, seed=SEED)  # warm-up
             t0 = time.perf_counter()
-            for _ in range(k):
-                obs, _, _, _, info = venv.step(agent.act(obs, info))
-            step_s = (time.perf_counter() - t0) / k
-            t0 = time.perf_counter()
-            dt = venv.unwrapped.settings.control_dt
-            for learner, mf, a, b in slc["groups"]:
-                x = np.zeros((b - a, n, 2))
-                if mf is not None:
-                    zero_phase_lowpass(x, mf, dt, periodic=slc["env"]["reset_mode"] == "continuous", axis=-2)
-                np.fft.rfft(x, axis=1)
-            trial_extra = 2.0 * (time.perf_counter() - t0)
+            run_trials_vector(venv, agent, 1, seed=SEED)
+            trial_s = time.perf_counter() - t0
             venv.close()
-            per.append(cfg["trials"] * (n * step_s + trial_extra) + 0.5 + 0.05 * len(slc["arms"]))
+            per.append(cfg["trials"] * trial_s + 0.5 + 0.05 * len(slc["arms"]))
     loads = [0.0] * max(1, workers)
     for s in sorted(per, reverse=True):
         loads[loads.index(min(loads))] += s
@@ -903,7 +920,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--version", action="version", version=f"dolc-atlas {__import__('dolc_gym').__version__}")
     src = ap.add_mutually_exclusive_group()
     src.add_argument("--preset", choices=tuple(PRESETS), default=None,
-                     help="default: the default grid (308 configurations, 2-5 min on 2 cores); tiny: Kl {20, 500} x DOB "
+                     help="default: the default grid (308 configurations x 300 trials, about 20 s on 2 cores); tiny: Kl {20, 500} x DOB "
                           "cutoff {50, 100} Hz with a 20 Hz memory filter, 5 trials")
     src.add_argument("--grid", default=None, help="a YAML grid file (see the module docstring)")
     ap.add_argument("--trials", type=int, default=None, help="trials per configuration (default: the grid's, else 300)")

@@ -9,8 +9,9 @@ Usage: ``python benchmarks/speed_suite.py [--quick] [--profile]``. Prints:
 3. the 20-trial paper reproduction (``dolc-reproduce``: both time laws, 4 methods, no figures);
 4. a sweep of 1000 seeds x 20 trials of the learning controller (40 million env-steps at 1 kHz)
    through :func:`baselines.run_trials_vector` (the fused path), against the CartPole-v1 vector
-   env at N = 16384 (the issue-13 target), and the atlas's 1024 configurations x 300 trials
-   projected from the sweep's rate;
+   env at N = 16384 (the issue-13 target);
+5. the real convergence atlas (``dolc-atlas``, default grid, 308 configurations x 300 trials),
+   projected to the issue's 1024 configurations by its time per configuration;
 
 each with its rate and the ratio against the baseline run in the same process. ``--profile``
 adds a breakdown of the sweep's time (compiled kernel vs Python). No timing assertions: this is a
@@ -137,9 +138,8 @@ def section_sweep(quick: bool, profile: bool) -> None:
     if cp:
         TARGETS["1000-seed sweep vs CartPole-v1 vector N=16384"] = (steps / wall / cp, 0.5)
     atlas = 1024 * 300 * 2000 / (steps / wall)
-    print(f"atlas projection: 1024 configurations x 300 trials (614M arm-steps) at this rate: {atlas:.0f} s "
-          "(target <= 60 s; the real atlas also pays for its slices and analysis)")
-    TARGETS["atlas 1024 x 300 trials (projected s, lower is better)"] = (atlas, 60.0)
+    print(f"1024 configurations x 300 trials (614M arm-steps) at this rate: {atlas:.0f} s (at the sweep's rate; "
+          "section 5 runs the real atlas)")
     if profile:
         prof = cProfile.Profile()
         prof.enable()
@@ -151,6 +151,23 @@ def section_sweep(quick: bool, profile: bool) -> None:
         print("profile of a 5-trial sweep (self time):")
         for (file, line, fn), (_, _, tt, _, _) in rows:
             print(f"  {100 * tt / total:5.1f} %  {fn} ({os.path.basename(file)}:{line})")
+
+def section_atlas(quick: bool) -> None:
+    """The real atlas run (dolc-atlas, default grid: 308 configurations x 300 trials), projected to
+    the issue's 1024 configurations by its per-configuration time."""
+    import tempfile
+
+    from bench import atlas
+
+    trials = 30 if quick else 300
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        atlas.main(["--out", f"{tmp}/a", "--no-plots", "--quiet", "--no-estimate", "--trials", str(trials)])
+        wall = time.perf_counter() - t0
+    projected = wall * (1024 / 308) * (300 / trials)
+    print(f"\n## 5. Convergence atlas: dolc-atlas, default grid (308 configurations x {trials} trials, analysis included)")
+    print(f"wall {wall:.1f} s  ->  1024 configurations x 300 trials projected: {projected:.0f} s (target <= 60 s)")
+    TARGETS["atlas 1024 x 300 trials (projected s, lower is better)"] = (projected, 60.0)
 
 
 def main() -> None:
@@ -167,6 +184,7 @@ def main() -> None:
     section_vector(args.quick)
     section_reproduce()
     section_sweep(args.quick, args.profile)
+    section_atlas(args.quick)
     print("\n## Targets (ratios measured in this run)")
     for name, (value, target) in TARGETS.items():
         if name.startswith("_"):

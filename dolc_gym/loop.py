@@ -567,6 +567,14 @@ def run_on_threads(threads: int, kernel, args: tuple) -> None:
 # per-step work inside the compiled loop, no per-step Python); each serial and threaded, each with
 # and without Coulomb friction. One source for all: the passes of :func:`_make_kernels`.
 # ---------------------------------------------------------------------------------------------
+@njit(**_JIT)
+def _aligned_scratch():
+    """A block's scratch rows, starting on a 64-byte boundary (whole cache lines per SIMD access)."""
+    buf = np.empty(NSCRATCH * LANES + 8)
+    start = ((64 - buf.ctypes.data % 64) % 64) // 8
+    return buf[start:start + NSCRATCH * LANES]
+
+
 def _make_step(begin, substep, finish):
     def run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, obs, rec, record, status):
         """Advance every running arm by ``n_sub`` simulation steps with feed-forward ``tau_ff``.
@@ -589,7 +597,7 @@ def _make_step(begin, substep, finish):
         for c in prange(state.shape[0]):
             lo = c * LANES
             hi = min(lo + LANES, nb)
-            sc = np.empty(NSCRATCH * LANES)
+            sc = _aligned_scratch()
             begin(c, lo, hi, state, tau_ff, cfg, n_sub, out, status, sc)
             for _ in range(n_sub):
                 substep(c, lo, hi, pv, state, tau_ff, ref, dist, filt, cfg, out, rec, record, status, sc)
@@ -616,7 +624,7 @@ def _make_fused(begin, substep, finish):
         for c in prange(state.shape[0]):
             lo = c * LANES
             hi = min(lo + LANES, nb)
-            sc = np.empty(NSCRATCH * LANES)
+            sc = _aligned_scratch()
             for i in range(n):
                 for b in range(lo, hi):
                     e1, e2, de1, de2 = obs[b, 0], obs[b, 1], obs[b, 2], obs[b, 3]

@@ -65,6 +65,16 @@ PARALLEL_MIN_BATCH = 64
 _COULOMB_ROWS = slice(11, 15)
 
 
+def aligned_zeros(shape: tuple[int, ...], align_bytes: int = 64) -> np.ndarray:
+    """A C-contiguous float64 array of zeros whose data starts on an ``align_bytes`` boundary
+    (default 64 bytes, one cache line: the kernel's SIMD accesses of 8 doubles then span whole
+    lines; NumPy itself aligns to 16 bytes)."""
+    n = int(np.prod(shape))
+    buf = np.zeros(n + align_bytes // 8)
+    start = (-buf.ctypes.data % align_bytes) // 8
+    return buf[start:start + n].reshape(shape)
+
+
 class _Blocked:
     """Batch-first ``(B, K)`` indexing of a kernel array stored in blocks, ``flat (C, K * LANES)``
     (row ``j`` of block ``c`` at ``flat[c, j * LANES:(j + 1) * LANES]``).
@@ -345,20 +355,20 @@ class BatchSim:
         # the kernel's arrays come in blocks of LANES arms (structure of arrays inside a block,
         # :mod:`dolc_gym.loop`); ``state``, ``out`` and ``pv`` index them batch-first, (B, ...)
         n_blocks = -(-B // L.LANES)
-        self._state_k = np.zeros((n_blocks, L.NS * L.LANES))  # the kernel's: one flat row per block
-        self._out_k = np.zeros((n_blocks, L.NO * L.LANES))
+        self._state_k = aligned_zeros((n_blocks, L.NS * L.LANES))  # the kernel's: one flat row per block
+        self._out_k = aligned_zeros((n_blocks, L.NO * L.LANES))
         self.state = _Blocked(self._state_k, L.NS, B)
         self.out = _Blocked(self._out_k, L.NO, B)
         self.rec = np.zeros((B, n + 1, L.NR)) if self.record else np.zeros((1, 1, L.NR))
         self.dist = (np.zeros((B, n + 1, L.ND)) if st.scenario.time_varying else np.zeros((1, 1, L.ND)))
         n_params = len(params[0].to_vector())
-        self._pv_k = np.zeros((n_blocks, n_params * L.LANES))
+        self._pv_k = aligned_zeros((n_blocks, n_params * L.LANES))
         self.pv = _Blocked(self._pv_k, n_params, B)
         self.pv[:] = np.stack([p.to_vector() for p in params])
         self._coulomb = bool(np.any(self.pv[:, _COULOMB_ROWS] != 0.0))
-        self.tau_ff = np.zeros((B, 2))
+        self.tau_ff = aligned_zeros((B, 2))
         self.status = np.zeros(B, dtype=np.int64)
-        self.obs = np.zeros((B, OBS_DIM))
+        self.obs = aligned_zeros((B, OBS_DIM))
         self.realisations: list[Realisation | None] = [None] * B
         self._nominal_cache: Realisation | None = None
         self.threads = L.check_threads(threads)

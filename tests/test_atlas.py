@@ -167,3 +167,25 @@ def test_rlc_per_arm_gains_match_separate_agents():
         assert np.array_equal(single.memory[0], joint.memory[b])
     with pytest.raises(ValueError, match="kl has one pair for each of 2 arms"):
         run_trials_vector(_vec(3), RepetitiveLearningController(kl=kls), 1)
+
+
+def test_arm_groups_fused_trials_equal_the_step_api_bit_for_bit():
+    """The atlas's side-by-side learners (RLC and PD-ILC, with and without memory filter, per-arm
+    gains and payloads) give the same numbers in the compiled loop as through venv.step, including
+    an arm that diverges (a large Kl) and has its memory rolled back."""
+    grid = {"trials": 4, "blocks": [{"learner": ["rlc", "pd_ilc"], "kl": [5.0, 50.0, 3000.0],
+                                     "memory_filter_hz": [None, 20.0], "payload_kg": [0.0, 2.0]}]}
+    configs = atlas.expand(atlas.validate_grid(grid))
+    slc = atlas.plan_slices(configs)[0]
+    runs = []
+    for fused in (True, False):
+        venv, agent = atlas.build_slice(slc, configs)
+        logs = run_trials_vector(venv, agent, 4, seed=atlas.SEED, fused=fused)
+        assert hasattr(agent, "_plans") == fused  # the compiled loop played the fused run's trials
+        runs.append(([[(m["cartesian_rms_m"], m["diverged"], m["memory_restored"]) for m in log.metrics]
+                      for log in logs], np.array(agent.dominant_hz),
+                     [a.memory.copy() for a, _ in agent.groups]))
+    (m1, d1, mem1), (m2, d2, mem2) = runs
+    assert m1 == m2 and np.array_equal(d1, d2)
+    assert all(np.array_equal(a, b) for a, b in zip(mem1, mem2))
+    assert any(any(row[1] for row in arm) for arm in m1)  # the large-gain arms diverge
