@@ -1086,8 +1086,9 @@ def main(argv: list[str] | None = None) -> int:
     write_json_atomic(out / "config.json", meta)
     if len(df) and not args.quiet:
         print(text)
+    est_text = f"estimated {est:.0f} s" if math.isfinite(est) else "no estimate"
     print(f"dolc-atlas: {len(df)} of {len(configs)} configurations in {meta['wall_s']:.1f} s "
-          f"(estimated {est:.0f} s); wrote {', '.join(meta['files'])} to {out}/", file=sys.stderr)
+          f"({est_text}); wrote {', '.join(meta['files'])} to {out}/", file=sys.stderr)
     if failed:
         print(f"dolc-atlas: {len(failed)} slice(s) FAILED: {', '.join(failed)} (tracebacks in {out}/failed_slice_*.txt)",
               file=sys.stderr)

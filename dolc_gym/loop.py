@@ -141,9 +141,11 @@ def _renamed(fn, name: str):
 
 _JIT: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy"}
 
-#: Arms per chunk: the kernel works through the batch in chunks of this many arms (its scratch
-#: rows, 32 arms x ~60 rows x 8 B, stay in the L1 cache); the threaded kernel hands chunks to threads.
-LANES = 32
+#: Arms per block: the kernel works through the batch in blocks of this many arms (8 AVX-512
+#: vectors per row; a block's rows, ~150 x 64 x 8 B, stay in the L2 cache); the threaded kernel hands
+#: blocks to threads. Measured at N = 16384 (one thread per arm-step): 16 arms were slower than 32,
+#: 64 a little faster.
+LANES = 64
 # scratch rows per chunk (arm index innermost): the reference and disturbance samples of the step
 (G_QD, G_DQD, G_QN, G_XN, G_TE, G_NZ) = range(0, 12, 2)
 # ... the quantities of the step carried from one pass to the next, and per-call accumulators
