@@ -170,13 +170,15 @@ def _make_kernels(coulomb: bool):
     without Coulomb/Stribeck friction (a compile-time constant: without it the friction's
     ``exp``/``tanh`` library calls are compiled out of the loops over arms)."""
 
-    def begin(c, lo, hi, state, tau_ff, cfg, n_sub, out, status, sc):
-        """Per call: which arms run, the feed-forward clip to ``+-cfg[C_AMAX]`` (flags in ``out``)."""
+    def begin(c, lo, hi, state, tau_ff, ref, cfg, n_sub, out, status, sc):
+        """Per call: which arms run (an arm at the trial's last sample is not stepped: there is no
+        reference beyond it), the feed-forward clip to ``+-cfg[C_AMAX]`` (flags in ``out``)."""
         st, o = state[c], out[c]
+        n_ref = ref.shape[0] - 1
         for b in range(lo, hi):
             i = b - lo
             sc[X_RUN0 * LANES + i] = 1.0 if status[b] == 0 else 0.0
-            sc[X_RUN * LANES + i] = sc[X_RUN0 * LANES + i]
+            sc[X_RUN * LANES + i] = 1.0 if (status[b] == 0 and st[S_K * LANES + i] < n_ref) else 0.0
             sc[X_STAT * LANES + i] = float(status[b])
             sc[X_REW * LANES + i] = 0.0
             sc[X_NDONE * LANES + i] = 0.0
@@ -303,6 +305,7 @@ def _make_kernels(coulomb: bool):
 
     def measure(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
         """Pass 2 (written to vectorise): stop checks, measurement, commit, tracking error, accumulators."""
+        n_last = float(ref.shape[0] - 1)  # an arm that reaches the trial's last sample stops there
         # -- settings of the step, loaded once (kept out of the loops over arms)
         kp1, kp2, kv1, kv2 = cfg[C_KP], cfg[C_KP + 1], cfg[C_KV], cfg[C_KV + 1]
         mn1, mn2, bn1, bn2 = cfg[C_MN], cfg[C_MN + 1], cfg[C_BN], cfg[C_BN + 1]
@@ -340,7 +343,7 @@ def _make_kernels(coulomb: bool):
             stat = sc[X_STAT * LANES + i]
             sc[X_STAT * LANES + i] = (float(STATUS_NONFINITE) if (run and not finite)
                                       else (float(STATUS_BOUND) if (run and finite and bound) else stat))
-            sc[X_RUN * LANES + i] = 1.0 if ok else 0.0
+            sc[X_RUN * LANES + i] = 1.0 if (ok and st[S_K * LANES + i] + 1.0 < n_last) else 0.0
             # measurement at t_k+1
             qm1 = q1 + sc[G_NZ * LANES + i]
             qm2 = q2 + sc[(G_NZ + 1) * LANES + i]
@@ -600,7 +603,7 @@ def _make_step(begin, substep, finish):
             lo = c * LANES
             hi = min(lo + LANES, nb)
             sc = _aligned_scratch()
-            begin(c, lo, hi, state, tau_ff, cfg, n_sub, out, status, sc)
+            begin(c, lo, hi, state, tau_ff, ref, cfg, n_sub, out, status, sc)
             for _ in range(n_sub):
                 substep(c, lo, hi, pv, state, tau_ff, ref, dist, filt, cfg, out, rec, record, status, sc)
             finish(c, lo, hi, pv, state, ref, out, obs, status, sc)
@@ -637,7 +640,7 @@ def _make_fused(begin, substep, finish):
                         table[b, i, 1] = table[b, i, 1] + gain[b, 1] * _filtered_error(e2, de2)
                     tau[b, 0] = table[b, i, 0]
                     tau[b, 1] = table[b, i, 1]
-                begin(c, lo, hi, state, tau, cfg, fs, out, status, sc)
+                begin(c, lo, hi, state, tau, ref, cfg, fs, out, status, sc)
                 for _ in range(fs):
                     substep(c, lo, hi, pv, state, tau, ref, dist, filt, cfg, out, rec, record, status, sc)
                 finish(c, lo, hi, pv, state, ref, out, obs, status, sc)

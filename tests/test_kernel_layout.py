@@ -70,3 +70,16 @@ def test_blocked_arrays_index_like_batch_first_arrays():
     assert np.array_equal(a.copy(), ref) and a.shape == (B, K)
     # arms beyond the batch stay zero in the padding lanes
     assert not blocks[-1, :, B - L.LANES:].any()
+
+
+def test_an_arm_is_not_stepped_beyond_the_trials_last_sample():
+    env = gym.make(dolc_gym.ENV_ID)
+    env.reset(seed=0)
+    sim = env.unwrapped.sim
+    n = env.unwrapped.n_steps
+    sim.step(n - 3)
+    sim.step(10)  # only 3 samples are left: the arm stops at the last one
+    assert sim.sample_index.tolist() == [n] and sim.running(0)
+    before = sim.state[0].copy()
+    sim.step(5)
+    assert np.array_equal(sim.state[0], before)
