@@ -14,11 +14,10 @@ innermost). Every per-arm quantity is one float64 row of a block of ``state (C, 
 (named offsets ``S_*``), the quantities of the last sub-step rows of ``out (C, NO, LANES)``
 (offsets ``O_*``), the parameters rows of ``pv (C, P, LANES)``; so the kernel's loops over the
 arms of a block read and write contiguous rows of one small piece of memory (and the sines and
-cosines are plain arithmetic, :func:`dolc_gym.physics._sincos`), the shape a compiler can turn
-into SIMD instructions across arms. Today LLVM vectorises the gathers and the extra RK4 pass but
-not yet the two main passes (``control``, ``measure``: "cannot identify array bounds" for the
-per-arm ``status``/``tau_ff`` rows); the gain so far is the cheaper sin/cos, the blocked memory and
-the fused trial's arm-outer loop (``benchmarks/speed_suite.py``). The Gymnasium-facing arrays stay batch-first:
+cosines are plain arithmetic, :func:`dolc_gym.physics._sincos`), so LLVM vectorises the passes
+over a block (8 arms per AVX-512 instruction). The per-arm ``status`` and ``tau_ff`` are copied
+into block rows at the start of a call for the same reason (the status is written back at its
+end). The Gymnasium-facing arrays stay batch-first:
 actions ``tau_ff (B, 2)``, observations ``obs (B, NOBS)`` and, if asked, one record row per sample
 ``rec (B, N+1, NR)`` (offsets ``R_*``).
 """

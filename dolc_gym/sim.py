@@ -2,7 +2,7 @@
 
 :class:`SimSettings` holds every choice of an environment (task, arm, observer, gains, scenario,
 rates, limits) and validates it once. :class:`BatchSim` is the thin state of ``B`` arms around the
-compiled kernel :func:`dolc_gym.loop.run_substeps`: the single environment is a batch of one, the
+compiled kernels :class:`dolc_gym.loop.Kernels`: the single environment is a batch of one, the
 vector environment a batch of ``num_envs`` — one physics, one loop.
 """
 
