@@ -145,7 +145,10 @@ _JIT: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy"}
 #: blocks to threads. Measured at N = 16384 (one thread per arm-step): 16 arms were slower than 32,
 #: 64 a little faster.
 LANES = 64
-# scratch rows per chunk (arm index innermost): the reference and disturbance samples of the step
+#: Stride of a block's rows (doubles). Padded strides (LANES + 8, LANES + 40, against store-buffer
+#: "4K aliasing") were tried against the vector env's bimodal rate at N = 16384 and did not help.
+ROW = LANES
+# scratch rows per block (arm index innermost): the reference and disturbance samples of the step
 (G_QD, G_DQD, G_QN, G_XN, G_TE, G_NZ) = range(0, 12, 2)
 # ... the quantities of the step carried from one pass to the next, and per-call accumulators
 (X_Q, X_DQ, X_T, X_TFB, X_DHAT, X_ACC, X_TAPP) = range(12, 26, 2)
@@ -160,8 +163,8 @@ NSCRATCH = 36
 def _lane_params(p, i):
     """The parameter vector of lane ``i`` of a block ``p (P, LANES)`` as a tuple of floats (a view
     would need reference counting, which stops the loop over arms from vectorising)."""
-    return (p[0 * LANES + i], p[1 * LANES + i], p[2 * LANES + i], p[3 * LANES + i], p[4 * LANES + i], p[5 * LANES + i], p[6 * LANES + i], p[7 * LANES + i], p[8 * LANES + i], p[9 * LANES + i],
-            p[10 * LANES + i], p[11 * LANES + i], p[12 * LANES + i], p[13 * LANES + i], p[14 * LANES + i], p[15 * LANES + i], p[16 * LANES + i])
+    return (p[0 * ROW + i], p[1 * ROW + i], p[2 * ROW + i], p[3 * ROW + i], p[4 * ROW + i], p[5 * ROW + i], p[6 * ROW + i], p[7 * ROW + i], p[8 * ROW + i], p[9 * ROW + i],
+            p[10 * ROW + i], p[11 * ROW + i], p[12 * ROW + i], p[13 * ROW + i], p[14 * ROW + i], p[15 * ROW + i], p[16 * ROW + i])
 
 
 def _make_kernels(coulomb: bool):
@@ -176,29 +179,29 @@ def _make_kernels(coulomb: bool):
         n_ref = ref.shape[0] - 1
         for b in range(lo, hi):
             i = b - lo
-            sc[X_RUN0 * LANES + i] = 1.0 if status[b] == 0 else 0.0
-            sc[X_RUN * LANES + i] = 1.0 if (status[b] == 0 and st[S_K * LANES + i] < n_ref) else 0.0
-            sc[X_STAT * LANES + i] = float(status[b])
-            sc[X_REW * LANES + i] = 0.0
-            sc[X_NDONE * LANES + i] = 0.0
-            sc[X_NSAT * LANES + i] = 0.0
+            sc[X_RUN0 * ROW + i] = 1.0 if status[b] == 0 else 0.0
+            sc[X_RUN * ROW + i] = 1.0 if (status[b] == 0 and st[S_K * ROW + i] < n_ref) else 0.0
+            sc[X_STAT * ROW + i] = float(status[b])
+            sc[X_REW * ROW + i] = 0.0
+            sc[X_NDONE * ROW + i] = 0.0
+            sc[X_NSAT * ROW + i] = 0.0
             if status[b] != 0:
                 continue
-            o[O_FFSAT * LANES + i] = 0.0
-            o[(O_FFSAT + 1) * LANES + i] = 0.0
+            o[O_FFSAT * ROW + i] = 0.0
+            o[(O_FFSAT + 1) * ROW + i] = 0.0
             if n_sub > 0:
                 for j in range(2):
                     lim = cfg[C_AMAX + j]
                     if tau_ff[b, j] > lim:
                         tau_ff[b, j] = lim
-                        o[(O_FFSAT + j) * LANES + i] = 1.0
+                        o[(O_FFSAT + j) * ROW + i] = 1.0
                     elif tau_ff[b, j] < -lim:
                         tau_ff[b, j] = -lim
-                        o[(O_FFSAT + j) * LANES + i] = 1.0
-                if o[O_FFSAT * LANES + i] != 0.0 or o[(O_FFSAT + 1) * LANES + i] != 0.0:
-                    st[S_FFSAT * LANES + i] += 1.0
-            sc[X_TFF * LANES + i] = tau_ff[b, 0]
-            sc[(X_TFF + 1) * LANES + i] = tau_ff[b, 1]
+                        o[(O_FFSAT + j) * ROW + i] = 1.0
+                if o[O_FFSAT * ROW + i] != 0.0 or o[(O_FFSAT + 1) * ROW + i] != 0.0:
+                    st[S_FFSAT * ROW + i] += 1.0
+            sc[X_TFF * ROW + i] = tau_ff[b, 0]
+            sc[(X_TFF + 1) * ROW + i] = tau_ff[b, 1]
 
     def control(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
         """Pass 1 over the arms of a block (written to vectorise): feedback, command, observer, first RK4 step."""
@@ -227,22 +230,22 @@ def _make_kernels(coulomb: bool):
         # -- pass 1 (written to vectorise): feedback (eq. 14-15), command (eq. 17), observer (Fig. 2) and the
         #    first RK4 step of the plant (eq. 1-2) with the torque held
         for i in range(hi - lo):
-            run = sc[X_RUN * LANES + i] != 0.0
-            e1 = sc[G_QD * LANES + i] - st[S_QM * LANES + i]
-            e2 = sc[(G_QD + 1) * LANES + i] - st[(S_QM + 1) * LANES + i]
-            de1 = sc[G_DQD * LANES + i] - st[S_DQM * LANES + i]
-            de2 = sc[(G_DQD + 1) * LANES + i] - st[(S_DQM + 1) * LANES + i]
+            run = sc[X_RUN * ROW + i] != 0.0
+            e1 = sc[G_QD * ROW + i] - st[S_QM * ROW + i]
+            e2 = sc[(G_QD + 1) * ROW + i] - st[(S_QM + 1) * ROW + i]
+            de1 = sc[G_DQD * ROW + i] - st[S_DQM * ROW + i]
+            de2 = sc[(G_DQD + 1) * ROW + i] - st[(S_DQM + 1) * ROW + i]
             fb1 = _feedback(kp1, kv1, mn1, bn1, e1, de1)
             fb2 = _feedback(kp2, kv2, mn2, bn2, e2, de2)
-            tc1 = _command(sc[X_TFF * LANES + i], fb1)
-            tc2 = _command(sc[(X_TFF + 1) * LANES + i], fb2)
-            xq1, xq2, xq3, xq4 = st[S_XQ * LANES + i], st[(S_XQ + 1) * LANES + i], st[(S_XQ + 2) * LANES + i], st[(S_XQ + 3) * LANES + i]
-            xp1, xp2, xp3, xp4 = st[S_XQP * LANES + i], st[(S_XQP + 1) * LANES + i], st[(S_XQP + 2) * LANES + i], st[(S_XQP + 3) * LANES + i]
+            tc1 = _command(sc[X_TFF * ROW + i], fb1)
+            tc2 = _command(sc[(X_TFF + 1) * ROW + i], fb2)
+            xq1, xq2, xq3, xq4 = st[S_XQ * ROW + i], st[(S_XQ + 1) * ROW + i], st[(S_XQ + 2) * ROW + i], st[(S_XQ + 3) * ROW + i]
+            xp1, xp2, xp3, xp4 = st[S_XQP * ROW + i], st[(S_XQP + 1) * ROW + i], st[(S_XQP + 2) * ROW + i], st[(S_XQP + 3) * ROW + i]
             if use_dob:
                 t1, dh1, sat1, xq1, xq2, xp1, xp2 = _dob_joint(fq1, fp1, xq1, xq2, xp1, xp2, tc1,
-                                                               st[S_DQM * LANES + i], tmax1)
+                                                               st[S_DQM * ROW + i], tmax1)
                 t2, dh2, sat2, xq3, xq4, xp3, xp4 = _dob_joint(fq2, fp2, xq3, xq4, xp3, xp4, tc2,
-                                                               st[(S_DQM + 1) * LANES + i], tmax2)
+                                                               st[(S_DQM + 1) * ROW + i], tmax2)
             else:
                 dh1 = 0.0
                 dh2 = 0.0
@@ -251,25 +254,25 @@ def _make_kernels(coulomb: bool):
                 sat1 = t1 != tc1
                 sat2 = t2 != tc2
             # the observer's state advances for every running arm (also one stopped by this step)
-            st[S_XQ * LANES + i] = xq1 if run else st[S_XQ * LANES + i]
-            st[(S_XQ + 1) * LANES + i] = xq2 if run else st[(S_XQ + 1) * LANES + i]
-            st[(S_XQ + 2) * LANES + i] = xq3 if run else st[(S_XQ + 2) * LANES + i]
-            st[(S_XQ + 3) * LANES + i] = xq4 if run else st[(S_XQ + 3) * LANES + i]
-            st[S_XQP * LANES + i] = xp1 if run else st[S_XQP * LANES + i]
-            st[(S_XQP + 1) * LANES + i] = xp2 if run else st[(S_XQP + 1) * LANES + i]
-            st[(S_XQP + 2) * LANES + i] = xp3 if run else st[(S_XQP + 2) * LANES + i]
-            st[(S_XQP + 3) * LANES + i] = xp4 if run else st[(S_XQP + 3) * LANES + i]
-            ta1 = t1 + sc[G_TE * LANES + i]
-            ta2 = t2 + sc[(G_TE + 1) * LANES + i]
-            q1, q2, dq1, dq2, a1, a2, _, _ = _rk4(_lane_params(p, i), st[S_Q * LANES + i], st[(S_Q + 1) * LANES + i], st[S_DQ * LANES + i],
-                                                  st[(S_DQ + 1) * LANES + i], ta1, ta2, h, coulomb)
-            sc[X_Q * LANES + i], sc[(X_Q + 1) * LANES + i], sc[X_DQ * LANES + i], sc[(X_DQ + 1) * LANES + i] = q1, q2, dq1, dq2
-            sc[X_ACC * LANES + i], sc[(X_ACC + 1) * LANES + i] = a1, a2
-            sc[X_T * LANES + i], sc[(X_T + 1) * LANES + i] = t1, t2
-            sc[X_TAPP * LANES + i], sc[(X_TAPP + 1) * LANES + i] = ta1, ta2
-            sc[X_TFB * LANES + i], sc[(X_TFB + 1) * LANES + i] = fb1, fb2
-            sc[X_DHAT * LANES + i], sc[(X_DHAT + 1) * LANES + i] = dh1, dh2
-            sc[X_SAT * LANES + i] = 1.0 if (sat1 or sat2) else 0.0
+            st[S_XQ * ROW + i] = xq1 if run else st[S_XQ * ROW + i]
+            st[(S_XQ + 1) * ROW + i] = xq2 if run else st[(S_XQ + 1) * ROW + i]
+            st[(S_XQ + 2) * ROW + i] = xq3 if run else st[(S_XQ + 2) * ROW + i]
+            st[(S_XQ + 3) * ROW + i] = xq4 if run else st[(S_XQ + 3) * ROW + i]
+            st[S_XQP * ROW + i] = xp1 if run else st[S_XQP * ROW + i]
+            st[(S_XQP + 1) * ROW + i] = xp2 if run else st[(S_XQP + 1) * ROW + i]
+            st[(S_XQP + 2) * ROW + i] = xp3 if run else st[(S_XQP + 2) * ROW + i]
+            st[(S_XQP + 3) * ROW + i] = xp4 if run else st[(S_XQP + 3) * ROW + i]
+            ta1 = t1 + sc[G_TE * ROW + i]
+            ta2 = t2 + sc[(G_TE + 1) * ROW + i]
+            q1, q2, dq1, dq2, a1, a2, _, _ = _rk4(_lane_params(p, i), st[S_Q * ROW + i], st[(S_Q + 1) * ROW + i], st[S_DQ * ROW + i],
+                                                  st[(S_DQ + 1) * ROW + i], ta1, ta2, h, coulomb)
+            sc[X_Q * ROW + i], sc[(X_Q + 1) * ROW + i], sc[X_DQ * ROW + i], sc[(X_DQ + 1) * ROW + i] = q1, q2, dq1, dq2
+            sc[X_ACC * ROW + i], sc[(X_ACC + 1) * ROW + i] = a1, a2
+            sc[X_T * ROW + i], sc[(X_T + 1) * ROW + i] = t1, t2
+            sc[X_TAPP * ROW + i], sc[(X_TAPP + 1) * ROW + i] = ta1, ta2
+            sc[X_TFB * ROW + i], sc[(X_TFB + 1) * ROW + i] = fb1, fb2
+            sc[X_DHAT * ROW + i], sc[(X_DHAT + 1) * ROW + i] = dh1, dh2
+            sc[X_SAT * ROW + i] = 1.0 if (sat1 or sat2) else 0.0
 
     def integrate(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
         """The further RK4 steps of this simulation step (``rk4_substeps > 1``)."""
@@ -298,9 +301,9 @@ def _make_kernels(coulomb: bool):
         # -- the further RK4 steps of this simulation step (rk4_substeps > 1)
         for _ in range(n_rk - 1):
             for i in range(hi - lo):
-                q1, q2, dq1, dq2, _, _, _, _ = _rk4(_lane_params(p, i), sc[X_Q * LANES + i], sc[(X_Q + 1) * LANES + i], sc[X_DQ * LANES + i],
-                                                    sc[(X_DQ + 1) * LANES + i], sc[X_TAPP * LANES + i], sc[(X_TAPP + 1) * LANES + i], h, coulomb)
-                sc[X_Q * LANES + i], sc[(X_Q + 1) * LANES + i], sc[X_DQ * LANES + i], sc[(X_DQ + 1) * LANES + i] = q1, q2, dq1, dq2
+                q1, q2, dq1, dq2, _, _, _, _ = _rk4(_lane_params(p, i), sc[X_Q * ROW + i], sc[(X_Q + 1) * ROW + i], sc[X_DQ * ROW + i],
+                                                    sc[(X_DQ + 1) * ROW + i], sc[X_TAPP * ROW + i], sc[(X_TAPP + 1) * ROW + i], h, coulomb)
+                sc[X_Q * ROW + i], sc[(X_Q + 1) * ROW + i], sc[X_DQ * ROW + i], sc[(X_DQ + 1) * ROW + i] = q1, q2, dq1, dq2
 
     def measure(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
         """Pass 2 (written to vectorise): stop checks, measurement, commit, tracking error, accumulators."""
@@ -329,24 +332,24 @@ def _make_kernels(coulomb: bool):
                filt[2, 1, 6], filt[2, 1, 7], filt[2, 1, 8])
         # -- pass 2 (written to vectorise): stop checks, measurement, commit, tracking error and accumulators
         for i in range(hi - lo):
-            run = sc[X_RUN * LANES + i] != 0.0
-            q1, q2, dq1, dq2 = sc[X_Q * LANES + i], sc[(X_Q + 1) * LANES + i], sc[X_DQ * LANES + i], sc[(X_DQ + 1) * LANES + i]
-            t1, t2 = sc[X_T * LANES + i], sc[(X_T + 1) * LANES + i]
+            run = sc[X_RUN * ROW + i] != 0.0
+            q1, q2, dq1, dq2 = sc[X_Q * ROW + i], sc[(X_Q + 1) * ROW + i], sc[X_DQ * ROW + i], sc[(X_DQ + 1) * ROW + i]
+            t1, t2 = sc[X_T * ROW + i], sc[(X_T + 1) * ROW + i]
             # lumped disturbance of eq. (3)-(4) at t_k: tau_d = tau - Mn ddq - Bn dq
-            td1 = _lumped_disturbance(t1, sc[X_ACC * LANES + i], st[S_DQ * LANES + i], mn1, bn1)
-            td2 = _lumped_disturbance(t2, sc[(X_ACC + 1) * LANES + i], st[(S_DQ + 1) * LANES + i], mn2, bn2)
+            td1 = _lumped_disturbance(t1, sc[X_ACC * ROW + i], st[S_DQ * ROW + i], mn1, bn1)
+            td2 = _lumped_disturbance(t2, sc[(X_ACC + 1) * ROW + i], st[(S_DQ + 1) * ROW + i], mn2, bn2)
             finite = math.isfinite(q1) and math.isfinite(q2) and math.isfinite(dq1) and math.isfinite(dq2)
-            bound = (abs(sc[G_QN * LANES + i] - q1) > max_err or abs(sc[(G_QN + 1) * LANES + i] - q2) > max_err
+            bound = (abs(sc[G_QN * ROW + i] - q1) > max_err or abs(sc[(G_QN + 1) * ROW + i] - q2) > max_err
                      or abs(dq1) > max_vel or abs(dq2) > max_vel)
             ok = run and finite and not bound
-            stat = sc[X_STAT * LANES + i]
-            sc[X_STAT * LANES + i] = (float(STATUS_NONFINITE) if (run and not finite)
+            stat = sc[X_STAT * ROW + i]
+            sc[X_STAT * ROW + i] = (float(STATUS_NONFINITE) if (run and not finite)
                                       else (float(STATUS_BOUND) if (run and finite and bound) else stat))
-            sc[X_RUN * LANES + i] = 1.0 if (ok and st[S_K * LANES + i] + 1.0 < n_last) else 0.0
+            sc[X_RUN * ROW + i] = 1.0 if (ok and st[S_K * ROW + i] + 1.0 < n_last) else 0.0
             # measurement at t_k+1
-            qm1 = q1 + sc[G_NZ * LANES + i]
-            qm2 = q2 + sc[(G_NZ + 1) * LANES + i]
-            xv1, xv2, xv3, xv4 = st[S_XV * LANES + i], st[(S_XV + 1) * LANES + i], st[(S_XV + 2) * LANES + i], st[(S_XV + 3) * LANES + i]
+            qm1 = q1 + sc[G_NZ * ROW + i]
+            qm2 = q2 + sc[(G_NZ + 1) * ROW + i]
+            xv1, xv2, xv3, xv4 = st[S_XV * ROW + i], st[(S_XV + 1) * ROW + i], st[(S_XV + 2) * ROW + i], st[(S_XV + 3) * ROW + i]
             if use_est:
                 dqm1, xv1, xv2 = _ss_step(fv1, xv1, xv2, qm1)
                 dqm2, xv3, xv4 = _ss_step(fv2, xv3, xv4, qm2)
@@ -355,55 +358,55 @@ def _make_kernels(coulomb: bool):
                 dqm2 = dq2
             # true Cartesian tracking error at t_k+1
             x1, x2 = _fk(_lane_params(p, i), q1, q2)
-            ex1 = x1 - sc[G_XN * LANES + i]
-            ex2 = x2 - sc[(G_XN + 1) * LANES + i]
+            ex1 = x1 - sc[G_XN * ROW + i]
+            ex2 = x2 - sc[(G_XN + 1) * ROW + i]
             ex_sq = ex1 * ex1 + ex2 * ex2
             ex_norm = math.sqrt(ex_sq)
-            eq1 = sc[G_QN * LANES + i] - q1
-            eq2 = sc[(G_QN + 1) * LANES + i] - q2
-            sat = sc[X_SAT * LANES + i]
+            eq1 = sc[G_QN * ROW + i] - q1
+            eq2 = sc[(G_QN + 1) * ROW + i] - q2
+            sat = sc[X_SAT * ROW + i]
             # commit the arms that stepped (the others keep their state)
-            st[S_Q * LANES + i] = q1 if ok else st[S_Q * LANES + i]
-            st[(S_Q + 1) * LANES + i] = q2 if ok else st[(S_Q + 1) * LANES + i]
-            st[S_DQ * LANES + i] = dq1 if ok else st[S_DQ * LANES + i]
-            st[(S_DQ + 1) * LANES + i] = dq2 if ok else st[(S_DQ + 1) * LANES + i]
-            st[S_QM * LANES + i] = qm1 if ok else st[S_QM * LANES + i]
-            st[(S_QM + 1) * LANES + i] = qm2 if ok else st[(S_QM + 1) * LANES + i]
-            st[S_DQM * LANES + i] = dqm1 if ok else st[S_DQM * LANES + i]
-            st[(S_DQM + 1) * LANES + i] = dqm2 if ok else st[(S_DQM + 1) * LANES + i]
-            st[S_XV * LANES + i] = xv1 if ok else st[S_XV * LANES + i]
-            st[(S_XV + 1) * LANES + i] = xv2 if ok else st[(S_XV + 1) * LANES + i]
-            st[(S_XV + 2) * LANES + i] = xv3 if ok else st[(S_XV + 2) * LANES + i]
-            st[(S_XV + 3) * LANES + i] = xv4 if ok else st[(S_XV + 3) * LANES + i]
-            st[S_K * LANES + i] = st[S_K * LANES + i] + 1.0 if ok else st[S_K * LANES + i]
-            st[S_SEX2 * LANES + i] = st[S_SEX2 * LANES + i] + ex_sq if ok else st[S_SEX2 * LANES + i]
-            st[S_SEX * LANES + i] = st[S_SEX * LANES + i] + ex_norm if ok else st[S_SEX * LANES + i]
-            st[S_MEX * LANES + i] = ex_norm if (ok and ex_norm > st[S_MEX * LANES + i]) else st[S_MEX * LANES + i]
-            st[S_SEQ2 * LANES + i] = st[S_SEQ2 * LANES + i] + eq1 * eq1 if ok else st[S_SEQ2 * LANES + i]
-            st[(S_SEQ2 + 1) * LANES + i] = st[(S_SEQ2 + 1) * LANES + i] + eq2 * eq2 if ok else st[(S_SEQ2 + 1) * LANES + i]
-            st[S_STAU2 * LANES + i] = st[S_STAU2 * LANES + i] + t1 * t1 if ok else st[S_STAU2 * LANES + i]
-            st[(S_STAU2 + 1) * LANES + i] = st[(S_STAU2 + 1) * LANES + i] + t2 * t2 if ok else st[(S_STAU2 + 1) * LANES + i]
-            st[S_N * LANES + i] = st[S_N * LANES + i] + 1.0 if ok else st[S_N * LANES + i]
-            st[S_NSAT * LANES + i] = st[S_NSAT * LANES + i] + sat if ok else st[S_NSAT * LANES + i]
-            sc[X_REW * LANES + i] = sc[X_REW * LANES + i] - ex_sq * w_rew if ok else sc[X_REW * LANES + i]
-            sc[X_NSAT * LANES + i] = sc[X_NSAT * LANES + i] + sat if ok else sc[X_NSAT * LANES + i]
-            sc[X_NDONE * LANES + i] = sc[X_NDONE * LANES + i] + 1.0 if ok else sc[X_NDONE * LANES + i]
-            sc[X_OK * LANES + i] = 1.0 if ok else 0.0
+            st[S_Q * ROW + i] = q1 if ok else st[S_Q * ROW + i]
+            st[(S_Q + 1) * ROW + i] = q2 if ok else st[(S_Q + 1) * ROW + i]
+            st[S_DQ * ROW + i] = dq1 if ok else st[S_DQ * ROW + i]
+            st[(S_DQ + 1) * ROW + i] = dq2 if ok else st[(S_DQ + 1) * ROW + i]
+            st[S_QM * ROW + i] = qm1 if ok else st[S_QM * ROW + i]
+            st[(S_QM + 1) * ROW + i] = qm2 if ok else st[(S_QM + 1) * ROW + i]
+            st[S_DQM * ROW + i] = dqm1 if ok else st[S_DQM * ROW + i]
+            st[(S_DQM + 1) * ROW + i] = dqm2 if ok else st[(S_DQM + 1) * ROW + i]
+            st[S_XV * ROW + i] = xv1 if ok else st[S_XV * ROW + i]
+            st[(S_XV + 1) * ROW + i] = xv2 if ok else st[(S_XV + 1) * ROW + i]
+            st[(S_XV + 2) * ROW + i] = xv3 if ok else st[(S_XV + 2) * ROW + i]
+            st[(S_XV + 3) * ROW + i] = xv4 if ok else st[(S_XV + 3) * ROW + i]
+            st[S_K * ROW + i] = st[S_K * ROW + i] + 1.0 if ok else st[S_K * ROW + i]
+            st[S_SEX2 * ROW + i] = st[S_SEX2 * ROW + i] + ex_sq if ok else st[S_SEX2 * ROW + i]
+            st[S_SEX * ROW + i] = st[S_SEX * ROW + i] + ex_norm if ok else st[S_SEX * ROW + i]
+            st[S_MEX * ROW + i] = ex_norm if (ok and ex_norm > st[S_MEX * ROW + i]) else st[S_MEX * ROW + i]
+            st[S_SEQ2 * ROW + i] = st[S_SEQ2 * ROW + i] + eq1 * eq1 if ok else st[S_SEQ2 * ROW + i]
+            st[(S_SEQ2 + 1) * ROW + i] = st[(S_SEQ2 + 1) * ROW + i] + eq2 * eq2 if ok else st[(S_SEQ2 + 1) * ROW + i]
+            st[S_STAU2 * ROW + i] = st[S_STAU2 * ROW + i] + t1 * t1 if ok else st[S_STAU2 * ROW + i]
+            st[(S_STAU2 + 1) * ROW + i] = st[(S_STAU2 + 1) * ROW + i] + t2 * t2 if ok else st[(S_STAU2 + 1) * ROW + i]
+            st[S_N * ROW + i] = st[S_N * ROW + i] + 1.0 if ok else st[S_N * ROW + i]
+            st[S_NSAT * ROW + i] = st[S_NSAT * ROW + i] + sat if ok else st[S_NSAT * ROW + i]
+            sc[X_REW * ROW + i] = sc[X_REW * ROW + i] - ex_sq * w_rew if ok else sc[X_REW * ROW + i]
+            sc[X_NSAT * ROW + i] = sc[X_NSAT * ROW + i] + sat if ok else sc[X_NSAT * ROW + i]
+            sc[X_NDONE * ROW + i] = sc[X_NDONE * ROW + i] + 1.0 if ok else sc[X_NDONE * ROW + i]
+            sc[X_OK * ROW + i] = 1.0 if ok else 0.0
             # quantities of this simulation step for info
-            o[O_X * LANES + i] = x1 if ok else o[O_X * LANES + i]
-            o[(O_X + 1) * LANES + i] = x2 if ok else o[(O_X + 1) * LANES + i]
-            o[O_TFB * LANES + i] = sc[X_TFB * LANES + i] if ok else o[O_TFB * LANES + i]
-            o[(O_TFB + 1) * LANES + i] = sc[(X_TFB + 1) * LANES + i] if ok else o[(O_TFB + 1) * LANES + i]
-            o[O_TFF * LANES + i] = sc[X_TFF * LANES + i] if ok else o[O_TFF * LANES + i]
-            o[(O_TFF + 1) * LANES + i] = sc[(X_TFF + 1) * LANES + i] if ok else o[(O_TFF + 1) * LANES + i]
-            o[O_TAU * LANES + i] = t1 if ok else o[O_TAU * LANES + i]
-            o[(O_TAU + 1) * LANES + i] = t2 if ok else o[(O_TAU + 1) * LANES + i]
-            o[O_DHAT * LANES + i] = sc[X_DHAT * LANES + i] if ok else o[O_DHAT * LANES + i]
-            o[(O_DHAT + 1) * LANES + i] = sc[(X_DHAT + 1) * LANES + i] if ok else o[(O_DHAT + 1) * LANES + i]
-            o[O_TD * LANES + i] = td1 if ok else o[O_TD * LANES + i]
-            o[(O_TD + 1) * LANES + i] = td2 if ok else o[(O_TD + 1) * LANES + i]
-            o[O_TEXT * LANES + i] = sc[G_TE * LANES + i] if ok else o[O_TEXT * LANES + i]
-            o[(O_TEXT + 1) * LANES + i] = sc[(G_TE + 1) * LANES + i] if ok else o[(O_TEXT + 1) * LANES + i]
+            o[O_X * ROW + i] = x1 if ok else o[O_X * ROW + i]
+            o[(O_X + 1) * ROW + i] = x2 if ok else o[(O_X + 1) * ROW + i]
+            o[O_TFB * ROW + i] = sc[X_TFB * ROW + i] if ok else o[O_TFB * ROW + i]
+            o[(O_TFB + 1) * ROW + i] = sc[(X_TFB + 1) * ROW + i] if ok else o[(O_TFB + 1) * ROW + i]
+            o[O_TFF * ROW + i] = sc[X_TFF * ROW + i] if ok else o[O_TFF * ROW + i]
+            o[(O_TFF + 1) * ROW + i] = sc[(X_TFF + 1) * ROW + i] if ok else o[(O_TFF + 1) * ROW + i]
+            o[O_TAU * ROW + i] = t1 if ok else o[O_TAU * ROW + i]
+            o[(O_TAU + 1) * ROW + i] = t2 if ok else o[(O_TAU + 1) * ROW + i]
+            o[O_DHAT * ROW + i] = sc[X_DHAT * ROW + i] if ok else o[O_DHAT * ROW + i]
+            o[(O_DHAT + 1) * ROW + i] = sc[(X_DHAT + 1) * ROW + i] if ok else o[(O_DHAT + 1) * ROW + i]
+            o[O_TD * ROW + i] = td1 if ok else o[O_TD * ROW + i]
+            o[(O_TD + 1) * ROW + i] = td2 if ok else o[(O_TD + 1) * ROW + i]
+            o[O_TEXT * ROW + i] = sc[G_TE * ROW + i] if ok else o[O_TEXT * ROW + i]
+            o[(O_TEXT + 1) * ROW + i] = sc[(G_TE + 1) * ROW + i] if ok else o[(O_TEXT + 1) * ROW + i]
 
     def record_rows(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
         """The record rows of the arms that stepped."""
@@ -432,25 +435,25 @@ def _make_kernels(coulomb: bool):
         # -- the record (per-sample rows of the arms that stepped; single envs and tests)
         for b in range(lo, hi):
             i = b - lo
-            if sc[X_OK * LANES + i] == 0.0:
+            if sc[X_OK * ROW + i] == 0.0:
                 continue
-            kn = int(st[S_K * LANES + i])
+            kn = int(st[S_K * ROW + i])
             pa = _lane_params(p, i)
-            q1, q2, dq1, dq2 = st[S_Q * LANES + i], st[(S_Q + 1) * LANES + i], st[S_DQ * LANES + i], st[(S_DQ + 1) * LANES + i]
+            q1, q2, dq1, dq2 = st[S_Q * ROW + i], st[(S_Q + 1) * ROW + i], st[S_DQ * ROW + i], st[(S_DQ + 1) * ROW + i]
             j11, j12, j21, j22 = _jac(pa, q1, q2)
             r = rec[b, kn]
-            r[R_EX], r[R_EX + 1] = o[O_X * LANES + i] - ref[kn, REF_X], o[(O_X + 1) * LANES + i] - ref[kn, REF_X + 1]
+            r[R_EX], r[R_EX + 1] = o[O_X * ROW + i] - ref[kn, REF_X], o[(O_X + 1) * ROW + i] - ref[kn, REF_X + 1]
             r[R_DEX] = j11 * dq1 + j12 * dq2 - ref[kn, REF_DX]
             r[R_DEX + 1] = j21 * dq1 + j22 * dq2 - ref[kn, REF_DX + 1]
             r[R_EQ], r[R_EQ + 1] = ref[kn, REF_Q] - q1, ref[kn, REF_Q + 1] - q2
-            r[R_TAU], r[R_TAU + 1] = o[O_TAU * LANES + i], o[(O_TAU + 1) * LANES + i]
+            r[R_TAU], r[R_TAU + 1] = o[O_TAU * ROW + i], o[(O_TAU + 1) * ROW + i]
             r[R_TFF], r[R_TFF + 1] = tau_ff[b, 0], tau_ff[b, 1]
-            r[R_TFB], r[R_TFB + 1] = o[O_TFB * LANES + i], o[(O_TFB + 1) * LANES + i]
-            r[R_DHAT], r[R_DHAT + 1] = o[O_DHAT * LANES + i], o[(O_DHAT + 1) * LANES + i]
-            r[R_TD], r[R_TD + 1] = o[O_TD * LANES + i], o[(O_TD + 1) * LANES + i]
+            r[R_TFB], r[R_TFB + 1] = o[O_TFB * ROW + i], o[(O_TFB + 1) * ROW + i]
+            r[R_DHAT], r[R_DHAT + 1] = o[O_DHAT * ROW + i], o[(O_DHAT + 1) * ROW + i]
+            r[R_TD], r[R_TD + 1] = o[O_TD * ROW + i], o[(O_TD + 1) * ROW + i]
             r[R_Q], r[R_Q + 1] = q1, q2
             r[R_DQ], r[R_DQ + 1] = dq1, dq2
-            r[R_TSAT] = sc[X_SAT * LANES + i]
+            r[R_TSAT] = sc[X_SAT * ROW + i]
 
 
     def substep(c, lo, hi, pv, state, tau_ff, ref, dist, filt, cfg, out, rec, record, status, sc):
@@ -461,10 +464,10 @@ def _make_kernels(coulomb: bool):
         d_per_step = 1 if dist.shape[1] > 1 else 0
         # -- gather: reference and disturbance samples (one row per arm; a broadcast fill when
         #    every arm of the chunk is at the same sample, the usual case)
-        k0 = st[S_K * LANES]
+        k0 = st[S_K * ROW]
         n_other_k = 0
         for i in range(hi - lo):
-            n_other_k += 1 if st[S_K * LANES + i] != k0 else 0
+            n_other_k += 1 if st[S_K * ROW + i] != k0 else 0
         if n_other_k == 0 and d_per_env == 0:
             k = min(int(k0), n_ref)
             kn = min(k + 1, n_ref)
@@ -473,25 +476,25 @@ def _make_kernels(coulomb: bool):
                 v_qd, v_dqd, v_qn, v_xn = ref[k, REF_Q + j], ref[k, REF_DQ + j], ref[kn, REF_Q + j], ref[kn, REF_X + j]
                 v_te, v_nz = dist[0, dk, D_TEXT + j], dist[0, dkn, D_NOISE + j]
                 for i in range(hi - lo):
-                    sc[(G_QD + j) * LANES + i] = v_qd
-                    sc[(G_DQD + j) * LANES + i] = v_dqd
-                    sc[(G_QN + j) * LANES + i] = v_qn
-                    sc[(G_XN + j) * LANES + i] = v_xn
-                    sc[(G_TE + j) * LANES + i] = v_te
-                    sc[(G_NZ + j) * LANES + i] = v_nz
+                    sc[(G_QD + j) * ROW + i] = v_qd
+                    sc[(G_DQD + j) * ROW + i] = v_dqd
+                    sc[(G_QN + j) * ROW + i] = v_qn
+                    sc[(G_XN + j) * ROW + i] = v_xn
+                    sc[(G_TE + j) * ROW + i] = v_te
+                    sc[(G_NZ + j) * ROW + i] = v_nz
         else:
             for b in range(lo, hi):
                 i = b - lo
-                k = min(int(st[S_K * LANES + i]), n_ref)
+                k = min(int(st[S_K * ROW + i]), n_ref)
                 kn = min(k + 1, n_ref)
                 db, dk, dkn = b * d_per_env, k * d_per_step, kn * d_per_step
                 for j in range(2):
-                    sc[(G_QD + j) * LANES + i] = ref[k, REF_Q + j]
-                    sc[(G_DQD + j) * LANES + i] = ref[k, REF_DQ + j]
-                    sc[(G_QN + j) * LANES + i] = ref[kn, REF_Q + j]
-                    sc[(G_XN + j) * LANES + i] = ref[kn, REF_X + j]
-                    sc[(G_TE + j) * LANES + i] = dist[db, dk, D_TEXT + j]
-                    sc[(G_NZ + j) * LANES + i] = dist[db, dkn, D_NOISE + j]
+                    sc[(G_QD + j) * ROW + i] = ref[k, REF_Q + j]
+                    sc[(G_DQD + j) * ROW + i] = ref[k, REF_DQ + j]
+                    sc[(G_QN + j) * ROW + i] = ref[kn, REF_Q + j]
+                    sc[(G_XN + j) * ROW + i] = ref[kn, REF_X + j]
+                    sc[(G_TE + j) * ROW + i] = dist[db, dk, D_TEXT + j]
+                    sc[(G_NZ + j) * ROW + i] = dist[db, dkn, D_NOISE + j]
         control(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
         if int(cfg[C_RK4]) > 1:
             integrate(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
@@ -504,39 +507,39 @@ def _make_kernels(coulomb: bool):
         st, o, p = state[c], out[c], pv[c]
         for b in range(lo, hi):
             i = b - lo
-            if sc[X_RUN0 * LANES + i] == 0.0:
+            if sc[X_RUN0 * ROW + i] == 0.0:
                 continue
-            status[b] = int(sc[X_STAT * LANES + i])
-            k = int(st[S_K * LANES + i])
+            status[b] = int(sc[X_STAT * ROW + i])
+            k = int(st[S_K * ROW + i])
             for j in range(2):
-                o[(O_Q + j) * LANES + i] = st[(S_Q + j) * LANES + i]
-                o[(O_DQ + j) * LANES + i] = st[(S_DQ + j) * LANES + i]
-                o[(O_QM + j) * LANES + i] = st[(S_QM + j) * LANES + i]
-                o[(O_DQM + j) * LANES + i] = st[(S_DQM + j) * LANES + i]
-                o[(O_QD + j) * LANES + i] = ref[k, REF_Q + j]
-                o[(O_DQD + j) * LANES + i] = ref[k, REF_DQ + j]
-                o[(O_XD + j) * LANES + i] = ref[k, REF_X + j]
-                o[(O_E + j) * LANES + i] = ref[k, REF_Q + j] - st[(S_QM + j) * LANES + i]
-                o[(O_DE + j) * LANES + i] = ref[k, REF_DQ + j] - st[(S_DQM + j) * LANES + i]
-                o[(O_R + j) * LANES + i] = _filtered_error(o[(O_E + j) * LANES + i], o[(O_DE + j) * LANES + i])
-            n_done = sc[X_NDONE * LANES + i]
+                o[(O_Q + j) * ROW + i] = st[(S_Q + j) * ROW + i]
+                o[(O_DQ + j) * ROW + i] = st[(S_DQ + j) * ROW + i]
+                o[(O_QM + j) * ROW + i] = st[(S_QM + j) * ROW + i]
+                o[(O_DQM + j) * ROW + i] = st[(S_DQM + j) * ROW + i]
+                o[(O_QD + j) * ROW + i] = ref[k, REF_Q + j]
+                o[(O_DQD + j) * ROW + i] = ref[k, REF_DQ + j]
+                o[(O_XD + j) * ROW + i] = ref[k, REF_X + j]
+                o[(O_E + j) * ROW + i] = ref[k, REF_Q + j] - st[(S_QM + j) * ROW + i]
+                o[(O_DE + j) * ROW + i] = ref[k, REF_DQ + j] - st[(S_DQM + j) * ROW + i]
+                o[(O_R + j) * ROW + i] = _filtered_error(o[(O_E + j) * ROW + i], o[(O_DE + j) * ROW + i])
+            n_done = sc[X_NDONE * ROW + i]
             if n_done == 0.0:
-                x1, x2 = _fk(_lane_params(p, i), st[S_Q * LANES + i], st[(S_Q + 1) * LANES + i])
-                o[O_X * LANES + i], o[(O_X + 1) * LANES + i] = x1, x2
-            o[O_REW * LANES + i] = sc[X_REW * LANES + i] / n_done if n_done > 0.0 else 0.0
-            o[O_NSUB * LANES + i] = n_done
-            o[O_TSAT * LANES + i] = sc[X_NSAT * LANES + i]
-            o[O_SIN * LANES + i] = ref[k, REF_SIN]
-            o[O_COS * LANES + i] = ref[k, REF_COS]
+                x1, x2 = _fk(_lane_params(p, i), st[S_Q * ROW + i], st[(S_Q + 1) * ROW + i])
+                o[O_X * ROW + i], o[(O_X + 1) * ROW + i] = x1, x2
+            o[O_REW * ROW + i] = sc[X_REW * ROW + i] / n_done if n_done > 0.0 else 0.0
+            o[O_NSUB * ROW + i] = n_done
+            o[O_TSAT * ROW + i] = sc[X_NSAT * ROW + i]
+            o[O_SIN * ROW + i] = ref[k, REF_SIN]
+            o[O_COS * ROW + i] = ref[k, REF_COS]
             for j in range(2):
-                obs[b, 0 + j] = o[(O_E + j) * LANES + i]
-                obs[b, 2 + j] = o[(O_DE + j) * LANES + i]
-                obs[b, 4 + j] = o[(O_QM + j) * LANES + i]
-                obs[b, 6 + j] = o[(O_DQM + j) * LANES + i]
-                obs[b, 8 + j] = o[(O_QD + j) * LANES + i]
-                obs[b, 10 + j] = o[(O_DQD + j) * LANES + i]
-            obs[b, 12] = o[O_SIN * LANES + i]
-            obs[b, 13] = o[O_COS * LANES + i]
+                obs[b, 0 + j] = o[(O_E + j) * ROW + i]
+                obs[b, 2 + j] = o[(O_DE + j) * ROW + i]
+                obs[b, 4 + j] = o[(O_QM + j) * ROW + i]
+                obs[b, 6 + j] = o[(O_DQM + j) * ROW + i]
+                obs[b, 8 + j] = o[(O_QD + j) * ROW + i]
+                obs[b, 10 + j] = o[(O_DQD + j) * ROW + i]
+            obs[b, 12] = o[O_SIN * ROW + i]
+            obs[b, 13] = o[O_COS * ROW + i]
 
     # each pass its own compiled function: a loop over arms whose values do not outlive it
     # (numba would otherwise carry them out of the loop, which stops it from vectorising)
@@ -571,16 +574,8 @@ def run_on_threads(threads: int, kernel, args: tuple) -> None:
 # per-step work inside the compiled loop, no per-step Python); each serial and threaded, each with
 # and without Coulomb friction. One source for all: the passes of :func:`_make_kernels`.
 # ---------------------------------------------------------------------------------------------
-@njit(**_JIT)
-def _aligned_scratch():
-    """A block's scratch rows, starting on a 64-byte boundary (whole cache lines per SIMD access)."""
-    buf = np.empty(NSCRATCH * LANES + 8)
-    start = ((64 - buf.ctypes.data % 64) % 64) // 8
-    return buf[start:start + NSCRATCH * LANES]
-
-
 def _make_step(begin, substep, finish):
-    def run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, obs, rec, record, status):
+    def run_substeps(pv, state, tau_ff, ref, dist, filt, cfg, n_sub, out, obs, rec, record, status, scratch):
         """Advance every running arm by ``n_sub`` simulation steps with feed-forward ``tau_ff``.
 
         ``tau_ff (B, 2)`` (N m) is clipped in place to ``+-cfg[C_AMAX]``; clipped joints are
@@ -588,12 +583,14 @@ def _make_step(begin, substep, finish):
         the observations after the step.
 
         Shapes (blocks of :data:`LANES` arms, arm index last, except the Gymnasium-facing
-        ``tau_ff`` and ``obs``; ``C = ceil(B / LANES)``; row ``j`` of a block at ``j * LANES``):
-        ``pv (C, P * LANES)`` parameters, ``state (C, NS * LANES)``, ``out (C, NO * LANES)``,
+        ``tau_ff`` and ``obs``; ``C = ceil(B / LANES)``; row ``j`` of a block at ``j * ROW``):
+        ``pv (C, P * ROW)`` parameters, ``state (C, NS * ROW)``, ``out (C, NO * ROW)``,
         ``ref (N+1, NREF)``,
         ``dist (Bd, Nd, ND)`` with ``Bd`` in {1, B} and ``Nd`` in {1, N+1} (broadcast), ``filt
         (3, 2, 9)`` packed filters (Q, Q Pn^-1, velocity estimator), ``cfg (NC,)``, ``rec (B, N+1,
-        NR)`` (written only if ``record``), ``status (B,)``. Arms with a non-zero ``status`` are
+        NR)`` (written only if ``record``), ``status (B,)``, ``scratch (C, NSCRATCH * ROW)`` the
+        blocks' working rows (allocated once by the caller: allocating them per call made the
+        step's time depend on how the C heap had been left by the Python code in between). Arms with a non-zero ``status`` are
         skipped; an arm whose next state would be non-finite or beyond the bounds is not advanced
         and gets ``status`` 1 (non-finite) or 2 (bound).
         """
@@ -601,7 +598,7 @@ def _make_step(begin, substep, finish):
         for c in prange(state.shape[0]):
             lo = c * LANES
             hi = min(lo + LANES, nb)
-            sc = _aligned_scratch()
+            sc = scratch[c]
             begin(c, lo, hi, state, tau_ff, ref, cfg, n_sub, out, status, sc)
             for _ in range(n_sub):
                 substep(c, lo, hi, pv, state, tau_ff, ref, dist, filt, cfg, out, rec, record, status, sc)
@@ -612,7 +609,7 @@ def _make_step(begin, substep, finish):
 
 def _make_fused(begin, substep, finish):
     def fused(pv, state, table, gain, literal, ref, dist, filt, cfg, fs, out, obs, rec, record, status,
-              log, do_log):
+              log, do_log, scratch):
         """A whole trial: per agent step ``i`` and arm ``b``, from the observation ``obs`` of
         sample ``i`` (the env's layout: ``e`` at 0:2, ``de`` at 2:4), optionally log ``e``, ``de``
         (``log (B, n+1, 4)``, row ``i``), then the feed-forward ``tau_ff = table[b, i]``, or, with
@@ -628,7 +625,7 @@ def _make_fused(begin, substep, finish):
         for c in prange(state.shape[0]):
             lo = c * LANES
             hi = min(lo + LANES, nb)
-            sc = _aligned_scratch()
+            sc = scratch[c]
             for i in range(n):
                 for b in range(lo, hi):
                     e1, e2, de1, de2 = obs[b, 0], obs[b, 1], obs[b, 2], obs[b, 3]

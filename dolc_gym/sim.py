@@ -76,8 +76,8 @@ def aligned_zeros(shape: tuple[int, ...], align_bytes: int = 64) -> np.ndarray:
 
 
 class _Blocked:
-    """Batch-first ``(B, K)`` indexing of a kernel array stored in blocks, ``flat (C, K * LANES)``
-    (row ``j`` of block ``c`` at ``flat[c, j * LANES:(j + 1) * LANES]``).
+    """Batch-first ``(B, K)`` indexing of a kernel array stored in blocks, ``flat (C, K * ROW)``
+    (row ``j`` of block ``c`` at ``flat[c, j * ROW:j * ROW + LANES]``; see :data:`dolc_gym.loop.ROW`).
 
     ``a[rows, cols]`` and ``a[rows] = value`` take what a ``(B, K)`` array would (an arm index, a
     slice, an index array or a mask; a column index or slice) and give and take the same shapes;
@@ -90,7 +90,7 @@ class _Blocked:
     @property
     def blocks(self) -> np.ndarray:
         """The ``(C, K, LANES)`` view of the flat storage."""
-        return self.flat.reshape(self.flat.shape[0], self.width, L.LANES)
+        return self.flat.reshape(self.flat.shape[0], self.width, L.ROW)[:, :, :L.LANES]
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -355,14 +355,15 @@ class BatchSim:
         # the kernel's arrays come in blocks of LANES arms (structure of arrays inside a block,
         # :mod:`dolc_gym.loop`); ``state``, ``out`` and ``pv`` index them batch-first, (B, ...)
         n_blocks = -(-B // L.LANES)
-        self._state_k = aligned_zeros((n_blocks, L.NS * L.LANES))  # the kernel's: one flat row per block
-        self._out_k = aligned_zeros((n_blocks, L.NO * L.LANES))
+        self._state_k = aligned_zeros((n_blocks, L.NS * L.ROW))  # the kernel's: one flat row per block
+        self._out_k = aligned_zeros((n_blocks, L.NO * L.ROW))
+        self._scratch_k = aligned_zeros((n_blocks, L.NSCRATCH * L.ROW))  # the kernel's working rows
         self.state = _Blocked(self._state_k, L.NS, B)
         self.out = _Blocked(self._out_k, L.NO, B)
         self.rec = np.zeros((B, n + 1, L.NR)) if self.record else np.zeros((1, 1, L.NR))
         self.dist = (np.zeros((B, n + 1, L.ND)) if st.scenario.time_varying else np.zeros((1, 1, L.ND)))
         n_params = len(params[0].to_vector())
-        self._pv_k = aligned_zeros((n_blocks, n_params * L.LANES))
+        self._pv_k = aligned_zeros((n_blocks, n_params * L.ROW))
         self.pv = _Blocked(self._pv_k, n_params, B)
         self.pv[:] = np.stack([p.to_vector() for p in params])
         self._coulomb = bool(np.any(self.pv[:, _COULOMB_ROWS] != 0.0))
@@ -469,7 +470,8 @@ class BatchSim:
             saved = self.status[hold].copy()
             self.status[hold] = L.STATUS_HELD
         obs = self.obs.copy()
-        args = (self._pv_k, self._state_k, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, n_sub, self._out_k, obs, self.rec, self.record and n_sub > 0, self.status)
+        args = (self._pv_k, self._state_k, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, n_sub,
+                self._out_k, obs, self.rec, self.record and n_sub > 0, self.status, self._scratch_k)
         kernel = self._kernel.step_coulomb if self._coulomb else self._kernel.step
         try:
             if self.threads is not None and self.threads > 1:
@@ -504,7 +506,8 @@ class BatchSim:
         threaded = self._kernel is L.run_substeps_parallel
         kernel = self._kernel.fused_coulomb if self._coulomb else self._kernel.fused
         args = (self._pv_k, self._state_k, table, g, literal, self.ref, self.dist, self.filt, self.cfg,
-                self.settings.frame_skip, self._out_k, obs, self.rec, self.record, self.status, logbuf, log)
+                self.settings.frame_skip, self._out_k, obs, self.rec, self.record, self.status, logbuf, log,
+                self._scratch_k)
         if threaded and self.threads is not None:
             L.run_on_threads(self.threads, kernel, args)
         else:
@@ -552,9 +555,9 @@ class BatchSim:
         path): ``(info row copy, reward, diverged, samples done, ff_saturated (2,), torque-saturated
         steps)``; the info row is :meth:`info_row`'s layout."""
         c, i = divmod(b, L.LANES)
-        o = self._out_k[c, i::L.LANES].copy()
+        o = self._out_k[c, i::L.ROW].copy()
         st = self.status[b]
-        return (o, float(o[L.O_REW]), bool(st == L.STATUS_NONFINITE or st == L.STATUS_BOUND), int(self._state_k[c, L.S_K * L.LANES + i]),
+        return (o, float(o[L.O_REW]), bool(st == L.STATUS_NONFINITE or st == L.STATUS_BOUND), int(self._state_k[c, L.S_K * L.ROW + i]),
                 o[L.O_FFSAT:L.O_FFSAT + 2] != 0.0, int(o[L.O_TSAT]))
 
     def rewards(self) -> np.ndarray:

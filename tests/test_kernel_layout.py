@@ -56,9 +56,9 @@ def test_the_coulomb_kernel_gives_the_plain_kernels_numbers_for_arms_without_cou
 def test_blocked_arrays_index_like_batch_first_arrays():
     B, K = 37, 5  # two blocks, the second partial
     ref = np.arange(B * K, dtype=float).reshape(B, K)
-    flat = np.zeros((-(-B // L.LANES), K * L.LANES))
+    flat = np.zeros((-(-B // L.LANES), K * L.ROW))
     a = _Blocked(flat, K, B)
-    blocks = flat.reshape(-1, K, L.LANES)
+    blocks = flat.reshape(-1, K, L.ROW)
     a[:] = ref
     mask = np.zeros(B, dtype=bool)
     mask[[0, 5, 33, 36]] = True
@@ -68,8 +68,8 @@ def test_blocked_arrays_index_like_batch_first_arrays():
     a[np.array([1, 34]), 2:4] = -1.0
     ref[np.array([1, 34]), 2:4] = -1.0
     assert np.array_equal(a.copy(), ref) and a.shape == (B, K)
-    # arms beyond the batch stay zero in the padding lanes
-    assert not blocks[-1, :, B - L.LANES:].any()
+    # arms beyond the batch stay zero in the padding lanes, and so does the rows' padding
+    assert not blocks[-1, :, B % L.LANES:].any() and not blocks[:, :, L.LANES:].any()
 
 
 def test_an_arm_is_not_stepped_beyond_the_trials_last_sample():
