@@ -160,6 +160,14 @@ NSCRATCH = 36
 
 
 @register_jitable(inline="always")
+def _packed(filt, which, joint):
+    """Packed filter ``filt[which, joint]`` (9 numbers, see :func:`dolc_gym.control._ss_step`) as
+    a tuple of floats, loaded once before a loop over arms."""
+    f = filt[which, joint]
+    return (f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8])
+
+
+@register_jitable(inline="always")
 def _lane_params(p, i):
     """The parameter vector of lane ``i`` of a block ``p (P, LANES)`` as a tuple of floats (a view
     would need reference counting, which stops the loop over arms from vectorising)."""
@@ -205,28 +213,13 @@ def _make_kernels(coulomb: bool):
 
     def control(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
         """Pass 1 over the arms of a block (written to vectorise): feedback, command, observer, first RK4 step."""
-        # -- settings of the step, loaded once (kept out of the loops over arms)
+        # settings of the step, loaded once (kept out of the loop over arms)
         kp1, kp2, kv1, kv2 = cfg[C_KP], cfg[C_KP + 1], cfg[C_KV], cfg[C_KV + 1]
         mn1, mn2, bn1, bn2 = cfg[C_MN], cfg[C_MN + 1], cfg[C_BN], cfg[C_BN + 1]
         tmax1, tmax2 = cfg[C_TMAX], cfg[C_TMAX + 1]
-        max_err, max_vel = cfg[C_MAXERR], cfg[C_MAXVEL]
-        n_rk = int(cfg[C_RK4])
-        h = cfg[C_DT] / n_rk
+        h = cfg[C_DT] / int(cfg[C_RK4])
         use_dob = cfg[C_DOB] != 0.0
-        use_est = cfg[C_EST] != 0.0
-        w_rew = 1.0 / (REWARD_SCALE_M * REWARD_SCALE_M)
-        fq1 = (filt[0, 0, 0], filt[0, 0, 1], filt[0, 0, 2], filt[0, 0, 3], filt[0, 0, 4], filt[0, 0, 5],
-               filt[0, 0, 6], filt[0, 0, 7], filt[0, 0, 8])
-        fq2 = (filt[0, 1, 0], filt[0, 1, 1], filt[0, 1, 2], filt[0, 1, 3], filt[0, 1, 4], filt[0, 1, 5],
-               filt[0, 1, 6], filt[0, 1, 7], filt[0, 1, 8])
-        fp1 = (filt[1, 0, 0], filt[1, 0, 1], filt[1, 0, 2], filt[1, 0, 3], filt[1, 0, 4], filt[1, 0, 5],
-               filt[1, 0, 6], filt[1, 0, 7], filt[1, 0, 8])
-        fp2 = (filt[1, 1, 0], filt[1, 1, 1], filt[1, 1, 2], filt[1, 1, 3], filt[1, 1, 4], filt[1, 1, 5],
-               filt[1, 1, 6], filt[1, 1, 7], filt[1, 1, 8])
-        fv1 = (filt[2, 0, 0], filt[2, 0, 1], filt[2, 0, 2], filt[2, 0, 3], filt[2, 0, 4], filt[2, 0, 5],
-               filt[2, 0, 6], filt[2, 0, 7], filt[2, 0, 8])
-        fv2 = (filt[2, 1, 0], filt[2, 1, 1], filt[2, 1, 2], filt[2, 1, 3], filt[2, 1, 4], filt[2, 1, 5],
-               filt[2, 1, 6], filt[2, 1, 7], filt[2, 1, 8])
+        fq1, fq2, fp1, fp2 = _packed(filt, 0, 0), _packed(filt, 0, 1), _packed(filt, 1, 0), _packed(filt, 1, 1)
         # -- pass 1 (written to vectorise): feedback (eq. 14-15), command (eq. 17), observer (Fig. 2) and the
         #    first RK4 step of the plant (eq. 1-2) with the torque held
         for i in range(hi - lo):
@@ -276,30 +269,9 @@ def _make_kernels(coulomb: bool):
 
     def integrate(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
         """The further RK4 steps of this simulation step (``rk4_substeps > 1``)."""
-        # -- settings of the step, loaded once (kept out of the loops over arms)
-        kp1, kp2, kv1, kv2 = cfg[C_KP], cfg[C_KP + 1], cfg[C_KV], cfg[C_KV + 1]
-        mn1, mn2, bn1, bn2 = cfg[C_MN], cfg[C_MN + 1], cfg[C_BN], cfg[C_BN + 1]
-        tmax1, tmax2 = cfg[C_TMAX], cfg[C_TMAX + 1]
-        max_err, max_vel = cfg[C_MAXERR], cfg[C_MAXVEL]
-        n_rk = int(cfg[C_RK4])
-        h = cfg[C_DT] / n_rk
-        use_dob = cfg[C_DOB] != 0.0
-        use_est = cfg[C_EST] != 0.0
-        w_rew = 1.0 / (REWARD_SCALE_M * REWARD_SCALE_M)
-        fq1 = (filt[0, 0, 0], filt[0, 0, 1], filt[0, 0, 2], filt[0, 0, 3], filt[0, 0, 4], filt[0, 0, 5],
-               filt[0, 0, 6], filt[0, 0, 7], filt[0, 0, 8])
-        fq2 = (filt[0, 1, 0], filt[0, 1, 1], filt[0, 1, 2], filt[0, 1, 3], filt[0, 1, 4], filt[0, 1, 5],
-               filt[0, 1, 6], filt[0, 1, 7], filt[0, 1, 8])
-        fp1 = (filt[1, 0, 0], filt[1, 0, 1], filt[1, 0, 2], filt[1, 0, 3], filt[1, 0, 4], filt[1, 0, 5],
-               filt[1, 0, 6], filt[1, 0, 7], filt[1, 0, 8])
-        fp2 = (filt[1, 1, 0], filt[1, 1, 1], filt[1, 1, 2], filt[1, 1, 3], filt[1, 1, 4], filt[1, 1, 5],
-               filt[1, 1, 6], filt[1, 1, 7], filt[1, 1, 8])
-        fv1 = (filt[2, 0, 0], filt[2, 0, 1], filt[2, 0, 2], filt[2, 0, 3], filt[2, 0, 4], filt[2, 0, 5],
-               filt[2, 0, 6], filt[2, 0, 7], filt[2, 0, 8])
-        fv2 = (filt[2, 1, 0], filt[2, 1, 1], filt[2, 1, 2], filt[2, 1, 3], filt[2, 1, 4], filt[2, 1, 5],
-               filt[2, 1, 6], filt[2, 1, 7], filt[2, 1, 8])
+        h = cfg[C_DT] / int(cfg[C_RK4])
         # -- the further RK4 steps of this simulation step (rk4_substeps > 1)
-        for _ in range(n_rk - 1):
+        for _ in range(int(cfg[C_RK4]) - 1):
             for i in range(hi - lo):
                 q1, q2, dq1, dq2, _, _, _, _ = _rk4(_lane_params(p, i), sc[X_Q * ROW + i], sc[(X_Q + 1) * ROW + i], sc[X_DQ * ROW + i],
                                                     sc[(X_DQ + 1) * ROW + i], sc[X_TAPP * ROW + i], sc[(X_TAPP + 1) * ROW + i], h, coulomb)
@@ -308,28 +280,12 @@ def _make_kernels(coulomb: bool):
     def measure(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
         """Pass 2 (written to vectorise): stop checks, measurement, commit, tracking error, accumulators."""
         n_last = float(ref.shape[0] - 1)  # an arm that reaches the trial's last sample stops there
-        # -- settings of the step, loaded once (kept out of the loops over arms)
-        kp1, kp2, kv1, kv2 = cfg[C_KP], cfg[C_KP + 1], cfg[C_KV], cfg[C_KV + 1]
+        # settings of the step, loaded once (kept out of the loop over arms)
         mn1, mn2, bn1, bn2 = cfg[C_MN], cfg[C_MN + 1], cfg[C_BN], cfg[C_BN + 1]
-        tmax1, tmax2 = cfg[C_TMAX], cfg[C_TMAX + 1]
         max_err, max_vel = cfg[C_MAXERR], cfg[C_MAXVEL]
-        n_rk = int(cfg[C_RK4])
-        h = cfg[C_DT] / n_rk
-        use_dob = cfg[C_DOB] != 0.0
         use_est = cfg[C_EST] != 0.0
         w_rew = 1.0 / (REWARD_SCALE_M * REWARD_SCALE_M)
-        fq1 = (filt[0, 0, 0], filt[0, 0, 1], filt[0, 0, 2], filt[0, 0, 3], filt[0, 0, 4], filt[0, 0, 5],
-               filt[0, 0, 6], filt[0, 0, 7], filt[0, 0, 8])
-        fq2 = (filt[0, 1, 0], filt[0, 1, 1], filt[0, 1, 2], filt[0, 1, 3], filt[0, 1, 4], filt[0, 1, 5],
-               filt[0, 1, 6], filt[0, 1, 7], filt[0, 1, 8])
-        fp1 = (filt[1, 0, 0], filt[1, 0, 1], filt[1, 0, 2], filt[1, 0, 3], filt[1, 0, 4], filt[1, 0, 5],
-               filt[1, 0, 6], filt[1, 0, 7], filt[1, 0, 8])
-        fp2 = (filt[1, 1, 0], filt[1, 1, 1], filt[1, 1, 2], filt[1, 1, 3], filt[1, 1, 4], filt[1, 1, 5],
-               filt[1, 1, 6], filt[1, 1, 7], filt[1, 1, 8])
-        fv1 = (filt[2, 0, 0], filt[2, 0, 1], filt[2, 0, 2], filt[2, 0, 3], filt[2, 0, 4], filt[2, 0, 5],
-               filt[2, 0, 6], filt[2, 0, 7], filt[2, 0, 8])
-        fv2 = (filt[2, 1, 0], filt[2, 1, 1], filt[2, 1, 2], filt[2, 1, 3], filt[2, 1, 4], filt[2, 1, 5],
-               filt[2, 1, 6], filt[2, 1, 7], filt[2, 1, 8])
+        fv1, fv2 = _packed(filt, 2, 0), _packed(filt, 2, 1)
         # -- pass 2 (written to vectorise): stop checks, measurement, commit, tracking error and accumulators
         for i in range(hi - lo):
             run = sc[X_RUN * ROW + i] != 0.0
@@ -410,28 +366,6 @@ def _make_kernels(coulomb: bool):
 
     def record_rows(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
         """The record rows of the arms that stepped."""
-        # -- settings of the step, loaded once (kept out of the loops over arms)
-        kp1, kp2, kv1, kv2 = cfg[C_KP], cfg[C_KP + 1], cfg[C_KV], cfg[C_KV + 1]
-        mn1, mn2, bn1, bn2 = cfg[C_MN], cfg[C_MN + 1], cfg[C_BN], cfg[C_BN + 1]
-        tmax1, tmax2 = cfg[C_TMAX], cfg[C_TMAX + 1]
-        max_err, max_vel = cfg[C_MAXERR], cfg[C_MAXVEL]
-        n_rk = int(cfg[C_RK4])
-        h = cfg[C_DT] / n_rk
-        use_dob = cfg[C_DOB] != 0.0
-        use_est = cfg[C_EST] != 0.0
-        w_rew = 1.0 / (REWARD_SCALE_M * REWARD_SCALE_M)
-        fq1 = (filt[0, 0, 0], filt[0, 0, 1], filt[0, 0, 2], filt[0, 0, 3], filt[0, 0, 4], filt[0, 0, 5],
-               filt[0, 0, 6], filt[0, 0, 7], filt[0, 0, 8])
-        fq2 = (filt[0, 1, 0], filt[0, 1, 1], filt[0, 1, 2], filt[0, 1, 3], filt[0, 1, 4], filt[0, 1, 5],
-               filt[0, 1, 6], filt[0, 1, 7], filt[0, 1, 8])
-        fp1 = (filt[1, 0, 0], filt[1, 0, 1], filt[1, 0, 2], filt[1, 0, 3], filt[1, 0, 4], filt[1, 0, 5],
-               filt[1, 0, 6], filt[1, 0, 7], filt[1, 0, 8])
-        fp2 = (filt[1, 1, 0], filt[1, 1, 1], filt[1, 1, 2], filt[1, 1, 3], filt[1, 1, 4], filt[1, 1, 5],
-               filt[1, 1, 6], filt[1, 1, 7], filt[1, 1, 8])
-        fv1 = (filt[2, 0, 0], filt[2, 0, 1], filt[2, 0, 2], filt[2, 0, 3], filt[2, 0, 4], filt[2, 0, 5],
-               filt[2, 0, 6], filt[2, 0, 7], filt[2, 0, 8])
-        fv2 = (filt[2, 1, 0], filt[2, 1, 1], filt[2, 1, 2], filt[2, 1, 3], filt[2, 1, 4], filt[2, 1, 5],
-               filt[2, 1, 6], filt[2, 1, 7], filt[2, 1, 8])
         # -- the record (per-sample rows of the arms that stepped; single envs and tests)
         for b in range(lo, hi):
             i = b - lo
