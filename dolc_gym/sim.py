@@ -367,9 +367,9 @@ class BatchSim:
         self.pv = _Blocked(self._pv_k, n_params, B)
         self.pv[:] = np.stack([p.to_vector() for p in params])
         self._coulomb = bool(np.any(self.pv[:, _COULOMB_ROWS] != 0.0))
-        self.tau_ff = aligned_zeros((B, 2))
+        self.tau_ff = np.zeros((B, 2))
         self.status = np.zeros(B, dtype=np.int64)
-        self.obs = aligned_zeros((B, OBS_DIM))
+        self.obs = np.zeros((B, OBS_DIM))
         self.realisations: list[Realisation | None] = [None] * B
         self._nominal_cache: Realisation | None = None
         self.threads = L.check_threads(threads)
