@@ -168,6 +168,7 @@ class ArmParams:
 # sin and cos in plain arithmetic (vectorisable): fdlibm's kernels after a Cody-Waite reduction
 # ---------------------------------------------------------------------------------------------
 _TWO_OVER_PI = 6.36619772367581382433e-01
+_SINCOS_MAX_RAD = 1048576.0 * 1.5707963267948966  # 2^20 pi/2: the range of the two-part reduction
 _PIO2_HI = 1.57079632673412561417e+00  # first 33 bits of pi/2: k * _PIO2_HI is exact for |k| < 2^20
 _PIO2_LO = 6.07710050650619224932e-11  # pi/2 - _PIO2_HI
 _S1, _S2, _S3, _S4, _S5, _S6 = (-1.66666666666666324348e-01, 8.33333333332248946124e-03,
@@ -187,8 +188,16 @@ def _sincos(x):
     by exact multiplications by 0 and +-1 (no branches, so a loop over arms vectorises). Within
     1 ulp of the C library's ``sin``/``cos`` (the same number ~97 % of the time), or within ~1e-25
     absolute next to their zeros (the reduction carries pi/2 to 86 bits), for ``|x| < 2^20 pi/2``
-    (joint angles are a few rad). Works on floats (compiled) and NumPy arrays, bit for bit alike.
+    (joint angles are a few rad); beyond that it returns NaN (the C library would give the sine of
+    the double, but only a diverged simulation gets there, and NaN stops it as non-finite rather
+    than letting unbounded polynomials overflow the trial's sums). Works on floats (compiled) and
+    NumPy arrays, bit for bit alike.
     """
+    # beyond the reduction's range (a diverged simulation: 260,000 turns) the polynomials would
+    # grow without bound: there the result is NaN, so the kernel stops the arm as non-finite. Adding
+    # 0 + 0 (or 1e308 + 1e308 = inf) is exact, a select that also works on NumPy arrays.
+    big = np.float64(abs(x) >= _SINCOS_MAX_RAD) * 1e308
+    x = (x + big) + big
     k = np.rint(x * _TWO_OVER_PI)
     hi = x - k * _PIO2_HI
     r = hi - k * _PIO2_LO

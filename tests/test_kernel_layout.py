@@ -83,3 +83,10 @@ def test_an_arm_is_not_stepped_beyond_the_trials_last_sample():
     before = sim.state[0].copy()
     sim.step(5)
     assert np.array_equal(sim.state[0], before)
+
+
+def test_sincos_is_nan_beyond_its_reduction_range_never_unbounded():
+    x = np.array([1.5e6, -1.6e6, 1.7e6, -1e23, 1e300, np.inf, np.nan])
+    got = _sincos_compiled(x)
+    assert np.allclose(got[:2, 0], np.sin(x[:2]), rtol=0, atol=1e-9)
+    assert np.isnan(got[2:]).all()  # a diverged simulation stops as non-finite
