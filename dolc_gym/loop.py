@@ -294,7 +294,11 @@ def _make_kernels(coulomb: bool):
             # lumped disturbance of eq. (3)-(4) at t_k: tau_d = tau - Mn ddq - Bn dq
             td1 = _lumped_disturbance(t1, sc[X_ACC * ROW + i], st[S_DQ * ROW + i], mn1, bn1)
             td2 = _lumped_disturbance(t2, sc[(X_ACC + 1) * ROW + i], st[(S_DQ + 1) * ROW + i], mn2, bn2)
-            finite = math.isfinite(q1) and math.isfinite(q2) and math.isfinite(dq1) and math.isfinite(dq2)
+            # a state whose tip position is not a number (angles beyond physics._sincos's range) is
+            # non-finite too: its errors would poison the trial's sums
+            xt1, xt2 = _fk(_lane_params(p, i), q1, q2)
+            finite = (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(dq1) and math.isfinite(dq2)
+                      and math.isfinite(xt1) and math.isfinite(xt2))
             bound = (abs(sc[G_QN * ROW + i] - q1) > max_err or abs(sc[(G_QN + 1) * ROW + i] - q2) > max_err
                      or abs(dq1) > max_vel or abs(dq2) > max_vel)
             ok = run and finite and not bound
@@ -313,7 +317,7 @@ def _make_kernels(coulomb: bool):
                 dqm1 = dq1
                 dqm2 = dq2
             # true Cartesian tracking error at t_k+1
-            x1, x2 = _fk(_lane_params(p, i), q1, q2)
+            x1, x2 = xt1, xt2
             ex1 = x1 - sc[G_XN * ROW + i]
             ex2 = x2 - sc[(G_XN + 1) * ROW + i]
             ex_sq = ex1 * ex1 + ex2 * ex2
