@@ -556,9 +556,12 @@ class BatchSim:
         steps)``; the info row is :meth:`info_row`'s layout."""
         c, i = divmod(b, L.LANES)
         o = self._out_k[c, i::L.ROW].copy()
-        st = self.status[b]
-        return (o, float(o[L.O_REW]), bool(st == L.STATUS_NONFINITE or st == L.STATUS_BOUND), int(self._state_k[c, L.S_K * L.ROW + i]),
-                o[L.O_FFSAT:L.O_FFSAT + 2] != 0.0, int(o[L.O_TSAT]))
+        st = self.status.item(b)
+        # (Python scalars via .item and astype(bool), which is ``!= 0.0`` also for NaN and -0.0:
+        # this is the per-step cost of the single env, about half of it before)
+        return (o, o.item(L.O_REW), st == L.STATUS_NONFINITE or st == L.STATUS_BOUND,
+                int(self._state_k.item(c, L.S_K * L.ROW + i)), o[L.O_FFSAT:L.O_FFSAT + 2].astype(bool),
+                int(o.item(L.O_TSAT)))
 
     def rewards(self) -> np.ndarray:
         """Tracking reward of each arm's last step, ``(B,)`` (mean over its simulation steps)."""

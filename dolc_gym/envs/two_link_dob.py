@@ -239,15 +239,17 @@ class TwoLinkDOBEnv(gym.Env):
              else real_array(action, "action", "feed-forward torque, N m"))
         if a.shape != (2,):
             raise ValueError(f"action must have shape (2,) (feed-forward torque, N m), got {a.shape}")
-        a0, a1 = float(a[0]), float(a[1])
+        a0, a1 = a.item(0), a.item(1)
         if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite, got {[a0, a1]}")
-        sim = self.sim
-        sim.set_feedforward((a0, a1), 0)
-        obs = sim.step(self.frame_skip)[0]  # clips tau_ff to the action bounds and flags it
+        sim, st = self.sim, self.settings
+        tau_ff = sim.tau_ff
+        tau_ff[0, 0] = a0
+        tau_ff[0, 1] = a1
+        obs = sim.step(st.frame_skip)[0]  # clips tau_ff to the action bounds and flags it
         o, tracking, diverged, k, ff_sat, n_tsat = sim.arm_outputs(0)
-        reward = tracking - self.settings.divergence_penalty if diverged else tracking
-        truncated = (k >= self.n_steps) and not diverged
+        reward = tracking - st.divergence_penalty if diverged else tracking
+        truncated = (k >= st.n_steps) and not diverged
         info = self._info(o, k, ff_sat, n_tsat, tracking, diverged)
         if diverged:
             info["divergence_reason"] = sim.divergence_reason(0)
@@ -258,12 +260,10 @@ class TwoLinkDOBEnv(gym.Env):
 
     def _info(self, o: np.ndarray, k: int, ff_sat: np.ndarray, n_tsat: int, tracking: float,
               diverged: bool) -> dict[str, Any]:
-        info: dict[str, Any] = {"time_s": k * self.sim_dt, "step": k, "trial": self.trial_index}
+        info: dict[str, Any] = {"time_s": k * self.settings.sim_dt, "step": k, "trial": self.trial_index}
         info.update(zip(INFO_NAMES, o[:_INFO_END].reshape(-1, 2)))  # per-joint pairs, views of o
-        info["ff_saturated"] = ff_sat
-        info["torque_saturated_steps"] = n_tsat
-        info["reward_terms"] = {"tracking": tracking}
-        info["diverged"] = diverged
+        info.update(ff_saturated=ff_sat, torque_saturated_steps=n_tsat, reward_terms={"tracking": tracking},
+                    diverged=diverged)
         return info
 
     # --------------------------------------------------------------- extras
