@@ -2,6 +2,7 @@
 the Agent protocol, the policy warm-up (never uniform torques), greedy base learning, and the hybrid not worse
 than its base on a short run (slow)."""
 
+import copy
 import json
 
 import gymnasium as gym
@@ -171,7 +172,7 @@ def test_greedy_base_learning_ignores_the_exploration(tmp_path):
     base_learning=online integrates the exploration noise."""
     over = ["noise_type=normal", "noise_std=0.2", "learning_starts=100000"]
     greedy = _run("td3", tmp_path / "g", 3, over + ["wrapper.base_learning=greedy"], "hybrid")
-    online = _run("td3", tmp_path / "o", 3, over + ["wrapper.base_learning=online", "wrapper.residual_gate=false"], "hybrid")
+    online = _run("td3", tmp_path / "o", 3, over + ["wrapper.base_learning=online", "wrapper.residual_gate=none"], "hybrid")
     cfg = load_hyperparams("td3", "nominal", variant="hybrid")
     ref = run_trials(gym.make(dolc_gym.ENV_ID, frame_skip=FS), RepetitiveLearningController(**cfg["base"]["kwargs"]),
                      3, seed=0).metrics
@@ -225,3 +226,132 @@ def test_residual_gate_switches_a_harmful_residual_off():
     assert [r["cartesian_rms_m"] for r in replays] == [m["cartesian_rms_m"] for m in ref]
     with pytest.raises(ValueError, match="residual_gate needs base_learning='greedy'"):
         make_residual_env(base=spec, residual_gate=True)
+
+
+class _ConstantPolicy:
+    """A stand-in for the deterministic policy: a constant normalised action that the test changes between
+    trials; ``freeze`` returns a copy of the current constant (the snapshot)."""
+
+    def __init__(self) -> None:
+        self.action = np.zeros(2, np.float32)
+        self.frozen = 0
+
+    def __call__(self, obs):
+        return self.action.copy()
+
+    def freeze(self):
+        self.frozen += 1
+        value = self.action.copy()
+        return lambda obs: value.copy()
+
+
+class _BasePlusConstant(RepetitiveLearningController):
+    """The learning controller plus a fixed feed-forward (N m): what the snapshot gate deploys once a
+    constant residual has won."""
+
+    def __init__(self, extra_nm, **kw) -> None:
+        super().__init__(**kw)
+        self.extra_nm = np.asarray(extra_nm, dtype=np.float64)
+
+    def act(self, obs, info):
+        return super().act(obs, info) + self.extra_nm
+
+
+def test_snapshot_gate_deploys_a_frozen_winner_and_keeps_it_while_newer_policies_lose():
+    """Trial 1: a helpful residual (+2 N m on joint 1 beats the base alone: 10.9 vs 11.7 mm) wins and is
+    frozen; trials 2-4: a harmful live policy (+0.5 on both joints) loses to the snapshot every time, so the
+    deployed controller stays the frozen +2 N m and the base learns exactly as the learning controller with
+    that fixed feed-forward added (run independently through run_trials); the greedy shadow plays it too."""
+    from train.callbacks import _play_greedy
+
+    scale = np.array([10.0, 5.0])
+    env = make_residual_env(base=BASES["rlc"], base_learning="greedy", residual_gate="snapshot",
+                            residual_scale_nm=scale)
+    policy = _ConstantPolicy()
+    env.attach_policy(policy, policy.freeze)
+    assert env.gate == 0.0 and env.snapshot is None
+    helpful, harmful = np.array([0.2, 0.0], np.float32), np.array([0.5, 0.5], np.float32)
+    replays, gates, snap_trials = [], [], []
+    for k in range(4):
+        policy.action = helpful if k == 0 else harmful
+        env.reset(seed=0 if k == 0 else None)
+        if k == 3:  # the deployed controller of trial 4, played on a shadow copy as the callback does
+            class _Model:
+                def predict(self, obs, deterministic=True):
+                    return policy(obs), None
+            shadow = _play_greedy(_Model(), copy.deepcopy(env))
+        while True:
+            *_, te, tr, info = env.step(policy.action)
+            if te or tr:
+                replays.append(info["replay_trial_metrics"])
+                gates.append(env.gate)
+                snap_trials.append(env.snapshot_trial)
+                break
+    extra = scale * helpful.astype(np.float64)  # the frozen residual's torque (N m)
+    ref = run_trials(gym.make(dolc_gym.ENV_ID, frame_skip=FS), _BasePlusConstant(extra), 4, seed=0).metrics
+    alone = run_trials(gym.make(dolc_gym.ENV_ID, frame_skip=FS), make_base(BASES["rlc"]), 1, seed=0).metrics
+    assert ref[0]["cartesian_rms_m"] < 0.95 * alone[0]["cartesian_rms_m"]  # the premise: +2 N m helps trial 1
+    assert gates == [1.0, 1.0, 1.0, 1.0] and snap_trials == [0, 0, 0, 0] and policy.frozen == 1
+    assert [r["cartesian_rms_m"] for r in replays] == [m["cartesian_rms_m"] for m in ref]
+    assert [r["residual_snapshot_trial"] for r in replays] == [1, 1, 1, 1]
+    assert shadow["cartesian_rms_m"] == ref[3]["cartesian_rms_m"]
+    np.testing.assert_array_equal(env.deployed_action(np.zeros(14, np.float32), policy), helpful)
+
+
+def test_residual_gate_names():
+    spec = BASES["rlc"]
+    assert make_residual_env(base=spec, base_learning="greedy", residual_gate=True).residual_gate == "base"
+    assert make_residual_env(base=spec, residual_gate=False).residual_gate == "none"
+    with pytest.raises(ValueError, match="residual_gate must be one of"):
+        make_residual_env(base=spec, base_learning="greedy", residual_gate="snapshots")
+    env = make_residual_env(base=spec, base_learning="greedy", residual_gate="snapshot")
+    env.attach_policy(lambda obs: np.zeros(2, np.float32))  # no freeze
+    env.reset(seed=0)
+    with pytest.raises(RuntimeError, match="needs attach_policy\\(predict, freeze\\)"):
+        for _ in range(200):
+            env.step(np.zeros(2, np.float32))
+
+
+def test_alone_base_learning_keeps_the_base_memory_of_the_base_alone_and_adds_the_deployed_residual():
+    """base_learning='alone' with the snapshot gate: the base learns from replays without the residual, so every
+    replay it learns from equals the learning controller alone (run_trials), bit for bit, while a residual that
+    won (+2 N m on joint 1 at trial 1) is deployed on top: the greedy trial 4 is the learning controller's memory
+    after 3 trials alone plus that fixed feed-forward."""
+    from train.callbacks import _play_greedy
+
+    scale = np.array([10.0, 5.0])
+    env = make_residual_env(base=BASES["rlc"], base_learning="alone", residual_gate="snapshot",
+                            residual_scale_nm=scale)
+    policy = _ConstantPolicy()
+    env.attach_policy(policy, policy.freeze)
+    helpful, harmful = np.array([0.2, 0.0], np.float32), np.array([0.5, 0.5], np.float32)
+    replays, deployed = [], []
+
+    class _Model:
+        def predict(self, obs, deterministic=True):
+            return policy(obs), None
+
+    for k in range(4):
+        policy.action = helpful if k == 0 else harmful
+        env.reset(seed=0 if k == 0 else None)
+        if k == 3:
+            shadow = _play_greedy(_Model(), copy.deepcopy(env))
+            break
+        while True:
+            *_, te, tr, info = env.step(policy.action)
+            if te or tr:
+                replays.append(info["replay_trial_metrics"])
+                deployed.append(info["replay_trial_metrics"]["deployed_replay_cartesian_rms_m"])
+                break
+    rlc_env = gym.make(dolc_gym.ENV_ID, frame_skip=FS)
+    rlc = make_base(BASES["rlc"])
+    alone = run_trials(rlc_env, rlc, 3, seed=0).metrics
+    assert [r["cartesian_rms_m"] for r in replays] == [m["cartesian_rms_m"] for m in alone]
+    plus = _BasePlusConstant(scale * helpful.astype(np.float64))
+    plus.__dict__.update({k: v for k, v in copy.deepcopy(rlc.__dict__).items()})  # the memory after 3 trials alone
+    plus.extra_nm = scale * helpful.astype(np.float64)
+    trial4 = run_trials(rlc_env, plus, 1, seed=None).metrics[0]
+    assert shadow["cartesian_rms_m"] == trial4["cartesian_rms_m"]
+    assert env.snapshot_trial == 0 and policy.frozen == 1
+    assert deployed[0] < 0.95 * alone[0]["cartesian_rms_m"]  # the residual's replay beat the base alone
+    assert all(d <= m["cartesian_rms_m"] for d, m in zip(deployed, alone))

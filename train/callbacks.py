@@ -55,12 +55,16 @@ def greedy_trial(model: Any, env: Any) -> dict[str, Any]:
 def _play_greedy(model: Any, shadow: Any) -> dict[str, Any]:
     if getattr(shadow, "base_learning", None) == "greedy":  # the shadow is noise-free: no replay of it
         shadow.base_learning, shadow._replay = "online", None
+    def predict(policy_obs: np.ndarray) -> np.ndarray:
+        return model.predict(policy_obs, deterministic=True)[0]
+
+    act = predict
     if hasattr(shadow, "deployed"):  # the deployed controller: a residual gate applies
         shadow.deployed = True
+        act = lambda policy_obs: shadow.deployed_action(policy_obs, predict)  # noqa: E731
     obs = shadow.observation(shadow._obs)
     while True:
-        action, _ = model.predict(obs, deterministic=True)
-        obs, _, terminated, truncated, info = shadow.step(action)
+        obs, _, terminated, truncated, info = shadow.step(act(obs))
         if terminated or truncated:
             return info["trial_metrics"]
 

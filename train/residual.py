@@ -312,7 +312,13 @@ def train_run(args: TrainArgs) -> TrainResult:
     timing = {"frame_skip": int(w["frame_skip"]), "sim_dt_s": float(w["sim_dt"]), "control_dt_s": control_dt_s,
               "steps_per_trial": steps_per_trial}
     gate = 1.0 if arms else float(vec_env.get_attr("gate", indices=[0])[0])
-    agent = ResidualPolicyAgent(model, copy.deepcopy(w["base_agent"]), w["residual_scale_nm"], w["include_reference"],
+    # the deployed policy: with the snapshot gate the snapshot that last won its replay (policy.pt then holds
+    # it, not the last trained weights), else the trained model
+    snapshot = None if arms else vec_env.get_attr("snapshot", indices=[0])[0]
+    snapshot_trial = None
+    if snapshot is not None:
+        snapshot_trial = int(vec_env.get_attr("snapshot_trial", indices=[0])[0]) + 1
+    agent = ResidualPolicyAgent(model if snapshot is None else snapshot.policy, copy.deepcopy(w["base_agent"]), w["residual_scale_nm"], w["include_reference"],
                                 w["normalize_obs"], freeze_base=False, env_timing=timing, residual_gate=gate)
     agent.save(run_dir)
     assert (run_dir / POLICY_FILE).exists() and (run_dir / AGENT_FILE).exists() and (run_dir / BASE_FILE).exists()
@@ -326,6 +332,7 @@ def train_run(args: TrainArgs) -> TrainResult:
         "greedy_cartesian_rms_mm": [round(1e3 * r["greedy_cartesian_rms_m"], 4) for r in rows
                                     if "greedy_cartesian_rms_m" in r],
         "diverged_trials": [r["trial"] for r in rows if r["diverged"]],
+        "deployed_policy": ("trained" if snapshot is None else f"snapshot of trial {snapshot_trial}"),
     })
     vec_env.close()
     if args.eval_trials:

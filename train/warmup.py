@@ -26,6 +26,7 @@ for their greedy replays (``base_learning: greedy``).
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any
 
@@ -34,7 +35,7 @@ import torch
 import torch.nn as nn
 from stable_baselines3.common.callbacks import BaseCallback
 
-__all__ = ["ResidualStart", "last_policy_layer", "zero_init_last_layer", "set_initial_std", "start_residual"]
+__all__ = ["ResidualStart", "FrozenPolicy", "last_policy_layer", "zero_init_last_layer", "set_initial_std", "start_residual"]
 
 _STARTED = "_residual_started"
 
@@ -138,16 +139,34 @@ class ResidualStart(BaseCallback):
         for env in getattr(self.training_env, "envs", ()):
             wrapper = _residual_wrapper(env)
             if wrapper is not None:
-                wrapper.attach_policy(self._predict)
+                wrapper.attach_policy(self._predict, self._freeze)
 
     def _predict(self, obs: np.ndarray) -> np.ndarray:
         return self.model.predict(obs, deterministic=True)[0]
+
+    def _freeze(self) -> "FrozenPolicy":
+        return FrozenPolicy(self.model.policy)
 
     def _on_step(self) -> bool:
         return True
 
     def _on_training_end(self) -> None:
         self.model.__dict__.pop("_sample_action", None)  # the class's method again (and nothing to save)
+
+
+class FrozenPolicy:
+    """A frozen copy of an SB3 policy (the residual gate's snapshot): ``__call__(policy_obs)`` is its
+    deterministic action; deep copies share it (it never changes)."""
+
+    def __init__(self, policy: Any) -> None:
+        self.policy = copy.deepcopy(policy)
+        self.policy.set_training_mode(False)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.policy.predict(obs, deterministic=True)[0]
+
+    def __deepcopy__(self, memo: dict) -> "FrozenPolicy":
+        return self
 
 
 def _has_std(model) -> bool:

@@ -48,6 +48,7 @@ from .bases import base_label, base_spec, make_base
 
 __all__ = [
     "BASE_LEARNING",
+    "RESIDUAL_GATES",
     "DEFAULT_FRAME_SKIP",
     "OBS_SCALE",
     "DEFAULT_RESIDUAL_SCALE_NM",
@@ -60,7 +61,11 @@ __all__ = [
 ]
 
 #: What a learning base learns from (see :class:`ResidualWrapper`).
-BASE_LEARNING = ("online", "greedy")
+BASE_LEARNING = ("online", "greedy", "alone")
+#: Residual gates (``residual_gate``): ``"none"``, ``"base"`` (the new policy against the base alone) and
+#: ``"snapshot"`` (the new policy against the deployed snapshot of an earlier one); ``False``/``True`` are
+#: ``"none"``/``"base"``. (Not "off": YAML reads an unquoted ``off`` as ``false``.)
+RESIDUAL_GATES = ("none", "base", "snapshot")
 #: Simulation steps per agent step of every residual (100 Hz at sim_dt = 1 ms): the env's
 #: ``frame_skip`` in every file of train/hyperparams/, of :func:`make_residual_env` and of
 #: :class:`train.native_vec.NativeResidualVecEnv`.
@@ -180,8 +185,8 @@ class ResidualWrapper(gym.Wrapper):
     ``info`` gains, every step: ``tau_base``, ``tau_residual``, ``tau_applied`` (N m, ``(2,)``),
     ``residual_action`` (the clipped normalised action) and ``residual_clipped`` (per joint, bool;
     out-of-range actions are never clipped silently). At the end of a trial: ``residual_metrics`` =
-    ``{"residual_clipped_steps": int, "residual_rms_nm": (2,)}`` and, with ``base_learning="greedy"``,
-    ``replay_trial_metrics`` (the noise-free replay the base learnt from). The reward is
+    ``{"residual_clipped_steps": int, "residual_rms_nm": (2,)}`` and, with ``base_learning`` ``"greedy"``
+    or ``"alone"``, ``replay_trial_metrics`` (the noise-free replay the base learnt from). The reward is
     ``reward_scale * env reward - residual_penalty * |a|^2`` (the env's reward is
     ``-(|x - x_d| / 1 mm)^2``).
 
@@ -195,16 +200,34 @@ class ResidualWrapper(gym.Wrapper):
       replay makes. The base's memory then evolves exactly as in the deployed, deterministic
       hybrid; the policy still learns from the explored trials. One extra (simulated) trial per
       trial; needs a policy attached (:class:`train.warmup.ResidualStart` does it).
+    * ``"alone"``: a noise-free replay of each trial *without* the residual: the base's memory
+      evolves exactly, bit for bit, as the base alone's would, whatever the residual does; the
+      residual only adds to it where it is deployed. (With ``"greedy"`` a residual that removes
+      part of the error also removes part of a learning base's learning signal, so the base's
+      memory lags the base alone's.)
 
-    **Residual gate** (``residual_gate=True``, with ``base_learning="greedy"``): each trial is
-    replayed twice from its start, with the deterministic residual (A) and without it (B, the base
-    alone with the same memory); the deployed controller of the next trial is the better of the two
-    (``gate`` = 1 if A's Cartesian RMS <= B's, else 0) and the base learns from that replay. The
-    gate scales the residual wherever the policy is *deployed* (the greedy shadow trials,
-    ``deployed = True``, and :class:`train.agents.ResidualPolicyAgent`), never in the explored
-    training trials (the policy keeps learning what the residual would add). A residual that does
-    not improve on its base on the latest trial is switched off, so the deployed hybrid is never
-    worse than its base on the replays; with the gate off the base learns exactly as it would alone.
+    **Residual gate** (with ``base_learning`` ``"greedy"`` or ``"alone"``): each trial is replayed
+    from its start with the current deterministic policy (A) and with the *deployed* residual (B,
+    the same base memory); the better of the two (A if its Cartesian RMS <= B's and it did not
+    diverge) is deployed for the next trial; with ``"greedy"`` the base learns from its replay. What
+    B is:
+
+    * ``residual_gate="base"`` (or ``True``): no residual, the base alone; ``gate`` = 1 (A deployed)
+      or 0 (the residual switched off). The deployed residual is the *latest* policy whenever it
+      wins, so it changes after every trial (the policy keeps learning).
+    * ``residual_gate="snapshot"``: the deployed snapshot, a frozen copy of the policy that won an
+      earlier comparison (none at the start: the base alone). A new snapshot of A is taken only
+      when A beats it; otherwise the deployed residual stays *exactly* as it was, a repeating
+      feed-forward that a learning base contracts like any other. ``gate`` = 1 while a snapshot is
+      deployed; ``snapshot_trial`` is the trial whose replay it won. Needs the policy's ``freeze``
+      (:meth:`attach_policy`; :class:`train.warmup.ResidualStart` gives it).
+
+    The deployed residual acts wherever the policy is *deployed* (the greedy shadow trials,
+    ``deployed = True``, through :meth:`deployed_action`, and the trained
+    :class:`train.agents.ResidualPolicyAgent`), never in the explored training trials (the policy
+    keeps learning what the residual would add). So the deployed hybrid is never worse on a
+    replay than the residual it replaces (with ``"base"``: than its base alone); with the gate off
+    the base learns from the latest policy's replay.
 
     Args:
         env: a ``dolc_gym/TwoLinkDOB-v0`` env, possibly wrapped.
@@ -216,8 +239,8 @@ class ResidualWrapper(gym.Wrapper):
         include_reference: keep ``q_d``, ``dq_d`` in the observation.
         normalize_obs: divide the observation by :data:`OBS_SCALE`.
         reward_scale: positive factor on the env reward.
-        base_learning: ``"online"`` or ``"greedy"`` (see above).
-        residual_gate: switch the deployed residual off when it does not beat its base (see above).
+        base_learning: ``"online"``, ``"greedy"`` or ``"alone"`` (see above).
+        residual_gate: ``"none"`` / ``False``, ``"base"`` / ``True`` or ``"snapshot"`` (see above).
         residual_penalty: non-negative weight of ``|a|^2`` (the normalised residual) in the reward.
 
     Raises:
@@ -235,7 +258,7 @@ class ResidualWrapper(gym.Wrapper):
         reward_scale: float = 1.0,
         base_learning: str = "online",
         residual_penalty: float = 0.0,
-        residual_gate: bool = False,
+        residual_gate: bool | str = False,
     ) -> None:
         super().__init__(env)
         u = _dob_env(env)
@@ -255,10 +278,13 @@ class ResidualWrapper(gym.Wrapper):
         if isinstance(residual_penalty, bool) or not (isinstance(residual_penalty, (int, float))
                                                       and math.isfinite(residual_penalty) and residual_penalty >= 0):
             raise ValueError(f"residual_penalty must be a non-negative number, got {residual_penalty!r}")
-        if not isinstance(residual_gate, (bool, np.bool_)):
-            raise ValueError(f"residual_gate must be a bool, got {residual_gate!r}")
-        if residual_gate and base_learning != "greedy":
-            raise ValueError("residual_gate needs base_learning='greedy' (the gate compares noise-free replays)")
+        if isinstance(residual_gate, (bool, np.bool_)):
+            residual_gate = "base" if residual_gate else "none"
+        if residual_gate not in RESIDUAL_GATES:
+            raise ValueError(f"residual_gate must be one of {list(RESIDUAL_GATES)} (or a bool), got {residual_gate!r}")
+        if residual_gate != "none" and base_learning == "online":
+            raise ValueError("residual_gate needs base_learning='greedy' or 'alone' (the gate compares noise-free "
+                             "replays)")
         if isinstance(base, Agent):
             base_spec(base)  # allow-listed class
             self.base_agent: Agent = base
@@ -270,12 +296,18 @@ class ResidualWrapper(gym.Wrapper):
         self.reward_scale = float(reward_scale)
         self.base_learning = base_learning
         self.residual_penalty = float(residual_penalty)
-        self.residual_gate = bool(residual_gate)
-        #: Gain of the residual where the policy is deployed (0 or 1; 1 without a gate).
-        self.gate = 1.0
+        self.residual_gate: str = residual_gate
+        #: Gain of the residual where the policy is deployed (0 or 1; 1 without a gate; with the snapshot
+        #: gate 1 while a snapshot is deployed).
+        self.gate = 0.0 if residual_gate == "snapshot" else 1.0
         #: Set on copies that play the deployed controller (the greedy shadow trials): the gate applies.
         self.deployed = False
+        #: The snapshot gate's deployed policy (a frozen ``predict``; ``None``: the base alone) and the
+        #: trial (from 0) whose replay it won.
+        self.snapshot: Any = None
+        self.snapshot_trial: int | None = None
         self._policy = _Shared()
+        self._freeze = _Shared()
         self._replay: tuple | None = None
         self._idx, self._scale = observation_layout(self.include_reference, self.normalize_obs)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -291,9 +323,18 @@ class ResidualWrapper(gym.Wrapper):
         """Short name of the base (``feedback``, ``rlc``, ...)."""
         return base_label(self.base_agent)
 
-    def attach_policy(self, predict: Any) -> None:
-        """The deterministic policy ``predict(policy_obs) -> action`` the greedy replays act with."""
+    def attach_policy(self, predict: Any, freeze: Any = None) -> None:
+        """The deterministic policy ``predict(policy_obs) -> action`` the greedy replays act with, and
+        ``freeze() -> predict`` that returns a frozen copy of it (the snapshot gate's snapshots)."""
         self._policy.value = predict
+        self._freeze.value = freeze
+
+    def deployed_action(self, policy_obs: np.ndarray, predict: Any) -> np.ndarray:
+        """The normalised action of the deployed controller: the snapshot gate's snapshot (zeros while none
+        is deployed), else ``predict(policy_obs)`` (then scaled by ``gate`` in :meth:`step`)."""
+        if self.residual_gate == "snapshot":
+            return np.zeros(2, np.float32) if self.snapshot is None else self.snapshot(policy_obs)
+        return predict(policy_obs)
 
     def observation(self, obs: np.ndarray) -> np.ndarray:
         """Policy input from a raw env observation (see :func:`policy_observation`)."""
@@ -307,18 +348,18 @@ class ResidualWrapper(gym.Wrapper):
         self._clipped_steps, self._steps = 0, 0
         self._residual_sq = np.zeros(2)
         self._replay = None
-        if self.base_learning == "greedy":  # the trial's start, to be replayed without noise
+        if self.base_learning != "online":  # the trial's start, to be replayed without noise
             self._replay = copy.deepcopy((self.env, self.base_agent, obs, info))
         return self.observation(obs), info
 
-    def _replay_once(self, snapshot: tuple, gain: float) -> tuple[Agent, dict[str, Any]]:
-        """Play ``snapshot`` (env, base, obs, info at the trial's start) with ``gain`` x the deterministic residual."""
-        predict = self._policy.value
-        env, base, obs, info = snapshot
+    def _replay_once(self, start: tuple, predict: Any) -> tuple[Agent, dict[str, Any]]:
+        """Play ``start`` (env, base, obs, info at the trial's start) with the residual of ``predict``
+        (``None``: no residual, the base alone)."""
+        env, base, obs, info = start
         while True:
             tau_res = np.zeros(2)
-            if gain:
-                tau_res = gain * residual_torque(predict(self.observation(obs)), self.residual_scale_nm)[0]
+            if predict is not None:
+                tau_res = residual_torque(predict(self.observation(obs)), self.residual_scale_nm)[0]
             obs, _, terminated, truncated, info = env.step(base.act(obs, info) + tau_res)
             if terminated or truncated:
                 break
@@ -326,29 +367,44 @@ class ResidualWrapper(gym.Wrapper):
         return base, info["trial_metrics"]
 
     def _play_replay(self) -> dict[str, Any]:
-        """Play the trial again from its start with the deterministic policy (and, with the gate, without the
-        residual); the base learns from the deployed replay."""
+        """Replay the trial from its start without exploration noise: the base learns from the replay of
+        ``base_learning`` (class docstring) and the residual gate compares the new policy with the deployed one."""
         if self._policy.value is None:
-            raise RuntimeError("base_learning='greedy' needs the deterministic policy: call attach_policy() "
+            raise RuntimeError(f"base_learning={self.base_learning!r} needs the deterministic policy: call attach_policy() "
                                "(train.warmup.ResidualStart does it at the start of training)")
-        snapshot, self._replay = self._replay, None
-        if not self.residual_gate:
-            self.base_agent, metrics = self._replay_once(snapshot, 1.0)
+        start, self._replay = self._replay, None
+        predict, gate, alone = self._policy.value, self.residual_gate, self.base_learning == "alone"
+        if gate == "snapshot" and self._freeze.value is None:
+            raise RuntimeError("residual_gate='snapshot' needs attach_policy(predict, freeze) (train.warmup.ResidualStart "
+                               "gives it)")
+        if gate == "none":
+            self.base_agent, metrics = self._replay_once(start, None if alone else predict)
             return metrics
-        other = copy.deepcopy(snapshot)
-        base_a, with_res = self._replay_once(snapshot, 1.0)
-        base_b, alone = self._replay_once(other, 0.0)
-        keep = with_res["cartesian_rms_m"] <= alone["cartesian_rms_m"] and not with_res["diverged"]
-        self.gate = 1.0 if keep else 0.0
-        self.base_agent = base_a if keep else base_b
-        return {**(with_res if keep else alone), "residual_gate": self.gate}
+        old_policy = self.snapshot if gate == "snapshot" else None
+        base_new, new = self._replay_once(copy.deepcopy(start), predict)
+        base_old, old = self._replay_once(copy.deepcopy(start) if alone and old_policy is not None else start,
+                                          old_policy)
+        keep = new["cartesian_rms_m"] <= old["cartesian_rms_m"] and not new["diverged"]
+        if alone:
+            learnt = (base_old, old) if old_policy is None else self._replay_once(start, None)
+        else:
+            learnt = (base_new, new) if keep else (base_old, old)
+        self.base_agent = learnt[0]
+        extra: dict[str, Any] = {"deployed_replay_cartesian_rms_m": (new if keep else old)["cartesian_rms_m"]}
+        if gate == "base":
+            self.gate = 1.0 if keep else 0.0
+        elif keep:
+            self.snapshot, self.snapshot_trial, self.gate = self._freeze.value(), int(self._info["trial"]), 1.0
+        if gate == "snapshot":
+            extra["residual_snapshot_trial"] = -1 if self.snapshot_trial is None else self.snapshot_trial + 1
+        return {**learnt[1], "residual_gate": self.gate, **extra}
 
     def step(self, action: Any):
         """Apply ``tau_base + residual_scale_nm * clip(action)`` for one agent step."""
         if self._obs is None:
             raise RuntimeError("step() called before reset()")
         tau_res, a, clipped = residual_torque(action, self.residual_scale_nm)
-        if self.deployed and self.gate != 1.0:
+        if self.deployed and self.gate != 1.0 and self.residual_gate == "base":
             tau_res = self.gate * tau_res
         tau_base = self.base_agent.act(self._obs, self._info)
         tau = tau_base + tau_res

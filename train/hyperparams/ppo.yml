@@ -41,7 +41,7 @@ hybrid:
         residual_scale_nm: [10.0, 5.0]
         base_learning: greedy
         residual_penalty: 0.5
-        residual_gate: true
+        residual_gate: base
         base: {agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20.0}}
 # Many arms: 64 arms of the native vector env in one compiled pass (`--variant many_arms`, train/native_vec.py),
 # arm i playing the trials of seed + i; the budget counts the trials of all arms.

@@ -50,5 +50,5 @@ hybrid:
         residual_scale_nm: [10.0, 5.0]
         base_learning: greedy
         residual_penalty: 0.5     # |a|^2 weight: 0.005 per step at a = 0.1 (1 N m), the tracking reward at 0.7 mm
-        residual_gate: true
+        residual_gate: base
         base: {agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20.0}}
