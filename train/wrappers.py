@@ -207,20 +207,21 @@ class ResidualWrapper(gym.Wrapper):
       memory lags the base alone's.)
 
     **Residual gate** (with ``base_learning`` ``"greedy"`` or ``"alone"``): each trial is replayed
-    from its start with the current deterministic policy (A) and with the *deployed* residual (B,
-    the same base memory); the better of the two (A if its Cartesian RMS <= B's and it did not
-    diverge) is deployed for the next trial; with ``"greedy"`` the base learns from its replay. What
-    B is:
+    from its start (the same base memory) with each candidate residual; the one of least Cartesian
+    RMS that did not diverge is deployed for the next trial (ties: the earlier candidate below),
+    and with ``"greedy"`` the base learns from its replay. The candidates:
 
-    * ``residual_gate="base"`` (or ``True``): no residual, the base alone; ``gate`` = 1 (A deployed)
-      or 0 (the residual switched off). The deployed residual is the *latest* policy whenever it
-      wins, so it changes after every trial (the policy keeps learning).
-    * ``residual_gate="snapshot"``: the deployed snapshot, a frozen copy of the policy that won an
-      earlier comparison (none at the start: the base alone). A new snapshot of A is taken only
-      when A beats it; otherwise the deployed residual stays *exactly* as it was, a repeating
-      feed-forward that a learning base contracts like any other. ``gate`` = 1 while a snapshot is
-      deployed; ``snapshot_trial`` is the trial whose replay it won. Needs the policy's ``freeze``
-      (:meth:`attach_policy`; :class:`train.warmup.ResidualStart` gives it).
+    * ``residual_gate="base"`` (or ``True``): the current deterministic policy, and no residual (the
+      base alone); ``gate`` = 1 (the policy deployed) or 0 (the residual switched off). The deployed
+      residual is the *latest* policy whenever it wins, so it changes after every trial (the policy
+      keeps learning).
+    * ``residual_gate="snapshot"``: the current policy, the deployed *snapshot* (a frozen copy of
+      the policy that won an earlier comparison), and no residual. A new snapshot is taken only
+      when the current policy wins; while the snapshot wins the deployed residual stays *exactly*
+      as it was (a repeating feed-forward that a learning base contracts like any other), and when
+      no residual wins it is dropped. ``gate`` = 1 while a snapshot is deployed; ``snapshot_trial``
+      is the trial (from 0) whose replay it won. Needs the policy's ``freeze`` (:meth:`attach_policy`;
+      :class:`train.warmup.ResidualStart` gives it).
 
     The deployed residual acts wherever the policy is *deployed* (the greedy shadow trials,
     ``deployed = True``, through :meth:`deployed_action`, and the trained
@@ -380,22 +381,26 @@ class ResidualWrapper(gym.Wrapper):
         if gate == "none":
             self.base_agent, metrics = self._replay_once(start, None if alone else predict)
             return metrics
-        old_policy = self.snapshot if gate == "snapshot" else None
-        base_new, new = self._replay_once(copy.deepcopy(start), predict)
-        base_old, old = self._replay_once(copy.deepcopy(start) if alone and old_policy is not None else start,
-                                          old_policy)
-        keep = new["cartesian_rms_m"] <= old["cartesian_rms_m"] and not new["diverged"]
-        if alone:
-            learnt = (base_old, old) if old_policy is None else self._replay_once(start, None)
-        else:
-            learnt = (base_new, new) if keep else (base_old, old)
+        # the candidates, in order of preference on a tie: the new policy, the deployed snapshot, no residual
+        cands: list[tuple[str, Any]] = [("new", predict)]
+        if gate == "snapshot" and self.snapshot is not None:
+            cands.append(("snapshot", self.snapshot))
+        cands.append(("none", None))
+        runs = {name: self._replay_once(start if i == len(cands) - 1 else copy.deepcopy(start), pol)
+                for i, (name, pol) in enumerate(cands)}
+        win = min((n for n in runs if n == "none" or not runs[n][1]["diverged"]),
+                  key=lambda n: runs[n][1]["cartesian_rms_m"])
+        learnt = runs["none"] if alone else runs[win]
         self.base_agent = learnt[0]
-        extra: dict[str, Any] = {"deployed_replay_cartesian_rms_m": (new if keep else old)["cartesian_rms_m"]}
+        extra: dict[str, Any] = {"deployed_replay_cartesian_rms_m": runs[win][1]["cartesian_rms_m"]}
         if gate == "base":
-            self.gate = 1.0 if keep else 0.0
-        elif keep:
-            self.snapshot, self.snapshot_trial, self.gate = self._freeze.value(), int(self._info["trial"]), 1.0
-        if gate == "snapshot":
+            self.gate = 1.0 if win == "new" else 0.0
+        else:
+            if win == "new":
+                self.snapshot, self.snapshot_trial = self._freeze.value(), int(self._info["trial"])
+            elif win == "none":
+                self.snapshot, self.snapshot_trial = None, None
+            self.gate = 0.0 if self.snapshot is None else 1.0
             extra["residual_snapshot_trial"] = -1 if self.snapshot_trial is None else self.snapshot_trial + 1
         return {**learnt[1], "residual_gate": self.gate, **extra}
 
