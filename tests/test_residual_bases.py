@@ -353,21 +353,25 @@ def test_alone_base_learning_keeps_the_base_memory_of_the_base_alone_and_adds_th
     trial4 = run_trials(rlc_env, plus, 1, seed=None).metrics[0]
     assert shadow["cartesian_rms_m"] == trial4["cartesian_rms_m"]
     assert env.snapshot_trial == 0 and policy.frozen == 1
-    assert deployed[0] < 0.95 * alone[0]["cartesian_rms_m"]  # the residual's replay beat the base alone
-    assert all(d <= m["cartesian_rms_m"] for d, m in zip(deployed, alone))
+    # the gate judged the next trial's controller on this trial's conditions: for nominal (repeating), the next
+    # trial of the base alone is the "no residual" candidate, which the deployed one beat
+    nxt = run_trials(gym.make(dolc_gym.ENV_ID, frame_skip=FS), make_base(BASES["rlc"]), 4, seed=0).metrics[1:]
+    assert deployed[0] < 0.95 * nxt[0]["cartesian_rms_m"]
+    assert all(d <= m["cartesian_rms_m"] for d, m in zip(deployed, nxt))
 
 
 def test_snapshot_gate_drops_a_snapshot_that_the_base_has_outgrown():
-    """+4 N m on joint 1 beats the base alone at trial 1 (11.40 vs 11.67 mm) but not at trial 2, once the
-    learning controller has learnt from trial 1: the snapshot is deployed after trial 1 and dropped after trial 2
-    (the harmful live policy never wins); from then on the deployed controller is the base alone."""
+    """+2 N m on joint 1 helps the learning controller's next trials while its memory is young (judged after
+    trials 1-3) but not after trial 4: the snapshot of trial 1 is dropped then (the harmful live policy never
+    wins), and from then on the deployed controller is the base alone, whose next trial the gate's replay is
+    exactly (nominal repeats)."""
     env = make_residual_env(base=BASES["rlc"], base_learning="alone", residual_gate="snapshot",
                             residual_scale_nm=[10.0, 5.0])
     policy = _ConstantPolicy()
     env.attach_policy(policy, policy.freeze)
     snaps, deployed = [], []
-    for k in range(4):
-        policy.action = np.array([0.4, 0.0] if k == 0 else [0.5, 0.5], np.float32)
+    for k in range(5):
+        policy.action = np.array([0.2, 0.0] if k == 0 else [0.5, 0.5], np.float32)
         env.reset(seed=0 if k == 0 else None)
         while True:
             *_, te, tr, info = env.step(policy.action)
@@ -375,7 +379,7 @@ def test_snapshot_gate_drops_a_snapshot_that_the_base_has_outgrown():
                 snaps.append(env.snapshot_trial)
                 deployed.append(info["replay_trial_metrics"]["deployed_replay_cartesian_rms_m"])
                 break
-    alone = run_trials(gym.make(dolc_gym.ENV_ID, frame_skip=FS), make_base(BASES["rlc"]), 4, seed=0).metrics
-    assert snaps == [0, None, None, None] and env.gate == 0.0
-    assert deployed[0] < alone[0]["cartesian_rms_m"]
-    assert deployed[1:] == [m["cartesian_rms_m"] for m in alone[1:]]
+    alone = run_trials(gym.make(dolc_gym.ENV_ID, frame_skip=FS), make_base(BASES["rlc"]), 6, seed=0).metrics
+    assert snaps == [0, 0, 0, None, None] and env.gate == 0.0
+    assert all(d < m["cartesian_rms_m"] for d, m in zip(deployed[:3], alone[1:4]))
+    assert deployed[3:] == [m["cartesian_rms_m"] for m in alone[4:6]]

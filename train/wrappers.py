@@ -204,7 +204,10 @@ class ResidualWrapper(gym.Wrapper):
       evolves exactly, bit for bit, as the base alone's would, whatever the residual does; the
       residual only adds to it where it is deployed. (With ``"greedy"`` a residual that removes
       part of the error also removes part of a learning base's learning signal, so the base's
-      memory lags the base alone's.)
+      memory lags the base alone's.) The gate then judges each candidate as the *next* trial's
+      controller: the base with the memory it has just learnt, replayed on this trial's conditions
+      (for a repeating task, such as ``nominal``, exactly the next trial; so there the deployed
+      hybrid is never worse than the base alone).
 
     **Residual gate** (with ``base_learning`` ``"greedy"`` or ``"alone"``): each trial is replayed
     from its start (the same base memory) with each candidate residual; the one of least Cartesian
@@ -386,11 +389,25 @@ class ResidualWrapper(gym.Wrapper):
         if gate == "snapshot" and self.snapshot is not None:
             cands.append(("snapshot", self.snapshot))
         cands.append(("none", None))
-        runs = {name: self._replay_once(start if i == len(cands) - 1 else copy.deepcopy(start), pol)
-                for i, (name, pol) in enumerate(cands)}
+        if alone:
+            # the base learns from its own replay; the candidates are then judged as the *next* trial's
+            # controller (the base with its updated memory) on this trial's conditions
+            learnt = self._replay_once(copy.deepcopy(start), None)
+            env0, _, obs0, info0 = start
+
+            def judged(pol: Any) -> dict[str, Any]:
+                nxt = copy.deepcopy(learnt[0])
+                nxt.begin_trial(info0)
+                return self._replay_once((copy.deepcopy(env0), nxt, obs0, info0), pol)[1]
+
+            runs = {name: (None, judged(pol)) for name, pol in cands}
+        else:  # judged on this trial's replay, from which the base then learns
+            runs = {name: self._replay_once(start if i == len(cands) - 1 else copy.deepcopy(start), pol)
+                    for i, (name, pol) in enumerate(cands)}
         win = min((n for n in runs if n == "none" or not runs[n][1]["diverged"]),
                   key=lambda n: runs[n][1]["cartesian_rms_m"])
-        learnt = runs["none"] if alone else runs[win]
+        if not alone:
+            learnt = runs[win]
         self.base_agent = learnt[0]
         extra: dict[str, Any] = {"deployed_replay_cartesian_rms_m": runs[win][1]["cartesian_rms_m"]}
         if gate == "base":
