@@ -33,15 +33,15 @@ dolc_gym/TwoLinkDOB-v0:
   policy_kwargs:
     net_arch: [64, 64]
     log_std_init: -1.0
-# The hybrid (`--variant hybrid`, bench method `ppo_hybrid`): as in sac.yml (greedy base learning, residual
-# penalty, residual gate; measured in train/README.md).
+# The hybrid (`--variant hybrid`, bench method `ppo_hybrid`): as in sac.yml (the base learns alone, snapshot gate,
+# residual penalty; measured for SAC in train/README.md).
 hybrid:
   env_wrapper:
     - train.wrappers.zoo_residual_wrapper:
         residual_scale_nm: [10.0, 5.0]
-        base_learning: greedy
+        base_learning: alone
         residual_penalty: 0.5
-        residual_gate: base
+        residual_gate: snapshot
         base: {agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20.0}}
 # Many arms: 64 arms of the native vector env in one compiled pass (`--variant many_arms`, train/native_vec.py),
 # arm i playing the trials of seed + i; the budget counts the trials of all arms.

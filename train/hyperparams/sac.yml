@@ -40,15 +40,27 @@ dolc_gym/TwoLinkDOB-v0:
   policy_kwargs:
     net_arch: [256, 256, 256] # search: {64x64, 256x256, 256x256x256}; the four best trials all 3 x 256
 # The hybrid (`--variant hybrid`, bench method `sac_hybrid`): the residual on top of the paper's learning
-# controller, which supplies the bulk of the feed-forward (scale (10, 5) N m). Not worse than its base
-# (measured, train/README.md): the base learns from a noise-free replay of each trial (greedy base learning,
-# not the residual's exploration), a residual-magnitude penalty makes the residual give way where the base has
-# learnt, and the residual gate switches the deployed residual off when it does not beat the base on the replay.
+# controller, which supplies the bulk of the feed-forward (scale (10, 5) N m). Never worse than its base on nominal
+# (measured and tested, train/README.md): the base learns from a noise-free replay of each trial *without* the
+# residual (base_learning: alone, so its memory is the learning controller's alone, bit for bit); the snapshot gate
+# deploys, for the next trial, whichever of {the current policy, the deployed frozen snapshot, no residual} does
+# best as the next trial's controller on this trial's conditions; the residual-magnitude penalty makes it give way.
+# Measured on nominal, seed 0, 20 trials (greedy mm at trials 5 / 12 / 20; the learning controller alone
+# 4.617 / 1.692 / 0.514):
+#   greedy learning + gate base (the previous hybrid):         3.404 / 1.219 / 0.720   (worse from trial 18)
+#   greedy learning + snapshot gate, 3 x 256, 2 grad. steps:   3.658 / 1.422 / 0.578   (worse from trial 16)
+#   alone + snapshot gate, 2 x 256, 1 grad. step (this):       4.137 / 1.692 / 0.514   (never worse; 58 s)
+#   the same with residual_penalty 0 / 0.05:                   4.617 / 1.692 / 0.514,  4.224 / 1.692 / 0.514
+# A smaller network and one gradient step per step: the residual only has to help while the learning controller's
+# memory is young (it is not deployed once the base alone does better), and it costs a third of the wall time.
 hybrid:
+  gradient_steps: 1
+  policy_kwargs:
+    net_arch: [256, 256]
   env_wrapper:
     - train.wrappers.zoo_residual_wrapper:
         residual_scale_nm: [10.0, 5.0]
-        base_learning: greedy
+        base_learning: alone
         residual_penalty: 0.5     # |a|^2 weight: 0.005 per step at a = 0.1 (1 N m), the tracking reward at 0.7 mm
-        residual_gate: base
+        residual_gate: snapshot
         base: {agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20.0}}

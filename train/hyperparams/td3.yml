@@ -38,15 +38,14 @@ dolc_gym/TwoLinkDOB-v0:
   policy_kwargs:
     net_arch: [256, 256, 256] # as SAC (search)
 # The hybrid (`--variant hybrid`, bench method `td3_hybrid`): the residual on top of the paper's learning
-# controller, which supplies the bulk of the feed-forward (scale (10, 5) N m). Not worse than its base
-# (measured, train/README.md): the base learns from a noise-free replay of each trial (greedy base learning,
-# not the residual's exploration), a residual-magnitude penalty makes the residual give way where the base has
-# learnt, and the residual gate switches the deployed residual off when it does not beat the base on the replay.
+# controller, as in sac.yml's hybrid (the base learns alone, the snapshot gate deploys the best of {the current
+# policy, the deployed snapshot, no residual} as the next trial's controller; residual penalty). Measured for SAC
+# (sac.yml); this file keeps its own network and update-to-data ratio.
 hybrid:
   env_wrapper:
     - train.wrappers.zoo_residual_wrapper:
         residual_scale_nm: [10.0, 5.0]
-        base_learning: greedy
+        base_learning: alone
         residual_penalty: 0.5     # |a|^2 weight: 0.005 per step at a = 0.1 (1 N m), the tracking reward at 0.7 mm
-        residual_gate: base
+        residual_gate: snapshot
         base: {agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20.0}}
