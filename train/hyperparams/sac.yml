@@ -49,10 +49,14 @@ dolc_gym/TwoLinkDOB-v0:
 # 4.617 / 1.692 / 0.514):
 #   greedy learning + gate base (the previous hybrid):         3.404 / 1.219 / 0.720   (worse from trial 18)
 #   greedy learning + snapshot gate, 3 x 256, 2 grad. steps:   3.658 / 1.422 / 0.578   (worse from trial 16)
+#   alone + snapshot gate, 3 x 256, 2 grad. steps:             3.127 / 1.399 / 0.514   (never worse; 170 s)
 #   alone + snapshot gate, 2 x 256, 1 grad. step (this):       4.137 / 1.692 / 0.514   (never worse; 58 s)
 #   the same with residual_penalty 0 / 0.05:                   4.617 / 1.692 / 0.514,  4.224 / 1.692 / 0.514
-# A smaller network and one gradient step per step: the residual only has to help while the learning controller's
-# memory is young (it is not deployed once the base alone does better), and it costs a third of the wall time.
+# The smaller network with one gradient step per step is the race's (train/README.md): a third of the wall time, so
+# that 10 seeds of it and of tqc_residual fit in 30 min on 2 cores; 3 x 256 with 2 gradient steps (the main entry's
+# values; --override gradient_steps=2 'policy_kwargs.net_arch=[256,256,256]') helps for longer (to trial 17 instead
+# of 13 on seed 0) and ends at the same place: from trial ~18 the learning controller alone does better than any
+# residual the policy has learnt within 20 trials, so none is deployed.
 hybrid:
   gradient_steps: 1
   policy_kwargs:
