@@ -383,3 +383,30 @@ def test_snapshot_gate_drops_a_snapshot_that_the_base_has_outgrown():
     assert snaps == [0, 0, 0, None, None] and env.gate == 0.0
     assert all(d < m["cartesian_rms_m"] for d, m in zip(deployed[:3], alone[1:4]))
     assert deployed[3:] == [m["cartesian_rms_m"] for m in alone[4:6]]
+
+
+def test_a_deployed_snapshot_is_what_the_saved_agent_acts_with(tmp_path):
+    """The snapshot gate's deployed policy is a frozen copy: later training does not change it, and a
+    ResidualPolicyAgent built from it saves and reloads (pickle-free) acting exactly as the snapshot."""
+    import torch
+
+    from train.warmup import FrozenPolicy
+
+    args = TrainArgs(algo="sac", runs_dir=str(tmp_path), progress=False, override=["policy_kwargs.net_arch=[16,16]"])
+    cfg = load_hyperparams("sac", "nominal", args.override)
+    model = make_model(args, cfg, make_training_env(args, cfg))
+    with torch.no_grad():
+        for p in model.policy.actor.parameters():
+            p.add_(0.05)
+    snap = FrozenPolicy(model.policy)
+    with torch.no_grad():  # "training" goes on: the live policy changes, the snapshot must not
+        for p in model.policy.actor.parameters():
+            p.add_(0.05)
+    env = gym.make(dolc_gym.ENV_ID, frame_skip=FS)
+    in_memory = run_trials(env, ResidualPolicyAgent(snap.policy, algo="sac"), 1, seed=0).metrics
+    live = run_trials(env, ResidualPolicyAgent(model), 1, seed=0).metrics
+    ResidualPolicyAgent(snap.policy, algo="sac").save(tmp_path / "run")
+    loaded = run_trials(env, ResidualPolicyAgent.load(tmp_path / "run", env=env), 1, seed=0).metrics
+    assert flat(loaded) == flat(in_memory)
+    assert in_memory[0]["cartesian_rms_m"] != live[0]["cartesian_rms_m"]
+    assert copy.deepcopy(snap) is snap

@@ -318,8 +318,9 @@ def train_run(args: TrainArgs) -> TrainResult:
     snapshot_trial = None
     if snapshot is not None:
         snapshot_trial = int(vec_env.get_attr("snapshot_trial", indices=[0])[0]) + 1
-    agent = ResidualPolicyAgent(model if snapshot is None else snapshot.policy, copy.deepcopy(w["base_agent"]), w["residual_scale_nm"], w["include_reference"],
-                                w["normalize_obs"], freeze_base=False, env_timing=timing, residual_gate=gate)
+    agent = ResidualPolicyAgent(model if snapshot is None else snapshot.policy, copy.deepcopy(w["base_agent"]),
+                                w["residual_scale_nm"], w["include_reference"], w["normalize_obs"], freeze_base=False,
+                                algo=args.algo, env_timing=timing, residual_gate=gate)
     agent.save(run_dir)
     assert (run_dir / POLICY_FILE).exists() and (run_dir / AGENT_FILE).exists() and (run_dir / BASE_FILE).exists()
     rows = callback.rows()
@@ -332,7 +333,8 @@ def train_run(args: TrainArgs) -> TrainResult:
         "greedy_cartesian_rms_mm": [round(1e3 * r["greedy_cartesian_rms_m"], 4) for r in rows
                                     if "greedy_cartesian_rms_m" in r],
         "diverged_trials": [r["trial"] for r in rows if r["diverged"]],
-        "deployed_policy": ("trained" if snapshot is None else f"snapshot of trial {snapshot_trial}"),
+        "deployed_policy": (f"snapshot of trial {snapshot_trial}" if snapshot is not None
+                            else "none (residual_gate 0: the base alone)" if gate == 0.0 else "trained"),
     })
     vec_env.close()
     if args.eval_trials:

@@ -374,13 +374,13 @@ class ResidualWrapper(gym.Wrapper):
         """Replay the trial from its start without exploration noise: the base learns from the replay of
         ``base_learning`` (class docstring) and the residual gate compares the new policy with the deployed one."""
         if self._policy.value is None:
-            raise RuntimeError(f"base_learning={self.base_learning!r} needs the deterministic policy: call attach_policy() "
-                               "(train.warmup.ResidualStart does it at the start of training)")
+            raise RuntimeError(f"base_learning={self.base_learning!r} needs the deterministic policy: call "
+                               "attach_policy() (train.warmup.ResidualStart does it at the start of training)")
         start, self._replay = self._replay, None
         predict, gate, alone = self._policy.value, self.residual_gate, self.base_learning == "alone"
         if gate == "snapshot" and self._freeze.value is None:
-            raise RuntimeError("residual_gate='snapshot' needs attach_policy(predict, freeze) (train.warmup.ResidualStart "
-                               "gives it)")
+            raise RuntimeError("residual_gate='snapshot' needs attach_policy(predict, freeze) "
+                               "(train.warmup.ResidualStart gives it)")
         if gate == "none":
             self.base_agent, metrics = self._replay_once(start, None if alone else predict)
             return metrics
