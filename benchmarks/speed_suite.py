@@ -14,7 +14,8 @@ Usage: ``python benchmarks/speed_suite.py [--quick] [--profile]``. Prints:
    projected to the issue's 1024 configurations by its time per configuration;
 
 each with its rate and the ratio against the baseline run in the same process. ``--profile``
-adds a breakdown of the sweep's time (compiled kernel vs Python). No timing assertions: this is a
+adds where one single-env step's time goes (wrappers, kernel call, outputs, info dict) and a
+breakdown of the sweep's time (compiled kernel vs Python). No timing assertions: this is a
 measurement script.
 """
 
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import math
 import os
 import platform
 import pstats
@@ -53,7 +55,7 @@ def vector_rate(venv, action, n_steps: int) -> float:
 TARGETS = {}  # name -> (ratio, target) filled by the sections, printed at the end
 
 
-def section_single(quick: bool) -> None:
+def section_single(quick: bool, profile: bool = False) -> None:
     """One env through gymnasium.make vs Acrobot-v1 and Reacher-v5."""
     n, rounds = (5000, 2) if quick else (20000, 5)
     ours = gym.make(dolc_gym.ENV_ID)
@@ -74,6 +76,39 @@ def section_single(quick: bool) -> None:
     print(f"{'dolc_gym/TwoLinkDOB-v0':28s} {r_ours:12,.0f}   {r_ours / r_acro:.2f}x Acrobot"
           + (f", {r_ours / r_reach:.2f}x Reacher" if r_reach else ""))
     TARGETS["one env via gym.make vs Acrobot-v1"] = (r_ours / r_acro, 5.0)
+    if profile:
+        single_step_profile(ours, n, rounds)
+
+
+def single_step_profile(env, n: int, rounds: int) -> None:
+    """Where one step of the single env goes (us per step, best of ``rounds``): the wrappers, the
+    compiled kernel call (with its Python around it), the outputs of the arm and the info dict."""
+    u = env.unwrapped
+    sim, zero = u.sim, np.zeros(2)
+
+    def per_step(body) -> float:
+        best = math.inf
+        for _ in range(rounds):
+            u.reset(seed=0)
+            steps = min(n, u.steps_per_trial - 1)
+            t = time.perf_counter()
+            for _ in range(steps):
+                body()
+            best = min(best, (time.perf_counter() - t) / steps)
+        return 1e6 * best
+
+    o, tracking, diverged, k, ff, nt = sim.arm_outputs(0)
+    parts = {
+        "gym.make stack (TimeLimit, OrderEnforcing, PassiveEnvChecker)": per_step(lambda: env.step(zero)),
+        "TwoLinkDOBEnv.step (unwrapped)": per_step(lambda: u.step(zero)),
+        "  BatchSim.step (kernel call, numba dispatch, obs copy)": per_step(lambda: sim.step(u.frame_skip)),
+        "  BatchSim.arm_outputs (the info row, reward, status)": per_step(lambda: sim.arm_outputs(0)),
+        "  the info dict (17 per-joint (2,) arrays and 7 scalars)": per_step(lambda: u._info(o, k, ff, nt, tracking,
+                                                                                          diverged)),
+    }
+    print("profile of one step (us, best of the rounds):")
+    for name, us in parts.items():
+        print(f"  {us:6.2f}  {name}")
 
 
 def section_vector(quick: bool) -> None:
@@ -174,13 +209,13 @@ def main() -> None:
     """Run every section and print the tables."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer steps (a smoke run)")
-    ap.add_argument("--profile", action="store_true", help="profile the sweep")
+    ap.add_argument("--profile", action="store_true", help="profile the single env step and the sweep")
     args = ap.parse_args()
     import numba
 
     print(f"# dolc_gym speed suite -- {time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores, "
           f"Python {platform.python_version()}, numba {numba.__version__} ({numba.get_num_threads()} threads)")
-    section_single(args.quick)
+    section_single(args.quick, args.profile)
     section_vector(args.quick)
     section_reproduce()
     section_sweep(args.quick, args.profile)
