@@ -17,8 +17,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # The race (issue 10): the strongest online RL residual (tqc.yml) and hybrid (sac.yml: hybrid) and PPO beside
     # the learning controller (filtered and not, at 1 kHz and at the RL rate) and the ILC baselines, greedy RMS
     # at trials 1/5/20 over 10 seeds of nominal (RL seeds differ in network and exploration; the other methods'
-    # nominal trials are identical for every seed). Sized for <= 30 min on 2 cores (train/README.md).
-    "race": {"doc": "RL at its best vs the learning controller and ILC: nominal, 10 seeds, 20 trials (25-45 min)",
+    # nominal trials are identical for every seed). Sized for <= 30 min on 2 cores: 1364 s measured (train/README.md).
+    "race": {"doc": "RL at its best vs the learning controller and ILC: nominal, 10 seeds, 20 trials "
+                    "(23 min on 2 idle cores)",
              "methods": "fb_dob,rlc,rlc@100Hz,rlc_filtered,rlc_filtered@100Hz,ilc_pd_q,ilc_norm_opt,"
                         "ppo_residual,tqc_residual,sac_hybrid",
              "scenarios": "nominal", "seeds": 10, "trials": 20, "name": "race"},
