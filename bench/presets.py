@@ -23,9 +23,10 @@ PRESETS: dict[str, dict[str, Any]] = {
              "methods": "fb_dob,rlc,rlc@100Hz,rlc_filtered,rlc_filtered@100Hz,ilc_pd_q,ilc_norm_opt,"
                         "ppo_residual,tqc_residual,sac_hybrid",
              "scenarios": "nominal", "seeds": 10, "trials": 20, "name": "race"},
-    # The longer run: three scenarios and trial 100; one seed (the two SAC-class methods cost ~10-15 s per trial
-    # here: 3 scenarios x 100 trials each is about an hour on 2 cores); --seeds 10 for intervals (~10 h).
-    "race_long": {"doc": "the race on nominal, payload+coulomb and nonrepeating+sensor_noise, 100 trials, 1 seed (~1 h)",
+    # The longer run: three scenarios and trial 100; one seed (TQC costs ~13 s per trial here, the hybrid ~3 s: 51 min
+    # measured on 2 cores, train/README.md); --seeds 10 for intervals (~8 h).
+    "race_long": {"doc": "the race on nominal, payload+coulomb and nonrepeating+sensor_noise, 100 trials, 1 seed "
+                         "(51 min on 2 cores)",
                   "methods": "fb_dob,rlc,rlc@100Hz,rlc_filtered,rlc_filtered@100Hz,ilc_pd_q,ilc_norm_opt,"
                              "ppo_residual,tqc_residual,sac_hybrid",
                   "scenarios": "nominal,payload+coulomb,nonrepeating+sensor_noise", "seeds": 1, "trials": 100,
