@@ -21,7 +21,7 @@ first ``learn()`` it
    the base's trials (tested).
 
 It also hands the deterministic policy to the residual envs (:meth:`train.wrappers.ResidualWrapper.attach_policy`)
-for their greedy replays (``base_learning: greedy``).
+for their noise-free replays (``base_learning: greedy`` or ``alone``) and its ``freeze`` for the snapshot gate.
 """
 
 from __future__ import annotations
