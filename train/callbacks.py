@@ -53,8 +53,9 @@ def greedy_trial(model: Any, env: Any) -> dict[str, Any]:
 
 
 def _play_greedy(model: Any, shadow: Any) -> dict[str, Any]:
-    if getattr(shadow, "base_learning", None) == "greedy":  # the shadow is noise-free: no replay of it
+    if getattr(shadow, "base_learning", None) in ("greedy", "alone"):  # the shadow is noise-free: no replay of it
         shadow.base_learning, shadow._replay = "online", None
+
     def predict(policy_obs: np.ndarray) -> np.ndarray:
         return model.predict(policy_obs, deterministic=True)[0]
 
