@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from scipy import signal
 
 import dolc_gym
 from baselines import CheckpointError, RepetitiveLearningController, ZeroFeedforward, run_trials
@@ -69,6 +70,25 @@ def test_memory_filter_is_zero_phase_lowpass(periodic):
     np.testing.assert_allclose(y[mid, 1], 3.0, atol=1e-9)
     with pytest.raises(ValueError, match="cutoff"):
         zero_phase_lowpass(x, 600.0, 1e-3, periodic=periodic)
+
+
+def test_trial_filter_is_scipy_filtfilt_with_its_default_padding():
+    """Non-periodic: exactly scipy.signal.filtfilt(b, a, x) with its defaults (odd padding of
+    3 * max(len(a), len(b)) = 9 samples), on a single memory and along axis -2 of a batch; a record
+    too short for 9 samples is padded by n - 1 (SciPy refuses padlen >= n)."""
+    rng = np.random.default_rng(3)
+    x = np.cumsum(rng.normal(size=(400, 2)), axis=0)
+    b, a = signal.butter(2, 20.0, fs=1e3)
+    np.testing.assert_allclose(zero_phase_lowpass(x, 20.0, 1e-3, periodic=False), signal.filtfilt(b, a, x, axis=0),
+                               rtol=0, atol=1e-12)
+    batch = np.stack([x, -2.0 * x[::-1]])
+    np.testing.assert_allclose(zero_phase_lowpass(batch, 20.0, 1e-3, periodic=False, axis=-2),
+                               signal.filtfilt(b, a, batch, axis=-2), rtol=0, atol=1e-12)
+    short = x[:6]
+    with pytest.raises(ValueError, match="padlen"):
+        signal.filtfilt(b, a, short, axis=0)
+    np.testing.assert_allclose(zero_phase_lowpass(short, 20.0, 1e-3, periodic=False),
+                               signal.filtfilt(b, a, short, axis=0, padlen=5), rtol=0, atol=1e-12)
 
 
 def test_bad_arguments_raise():
