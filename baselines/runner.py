@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from dolc_gym.protocol import measured_info
+
 from .agent import Agent
 
 __all__ = ["run_trials", "run_trials_vector", "TrialLog", "flatten_metrics"]
@@ -62,6 +64,12 @@ class TrialLog:
         pd.DataFrame(self.rows()).to_csv(path, index=False, float_format="%.17g")
 
 
+def _view(env: Any):
+    """What the agent may see of an info dict: everything (``sim``) or :func:`measured_info` (``hardware``)."""
+    settings = getattr(env.unwrapped, "settings", None)
+    return measured_info if getattr(settings, "protocol", "sim") == "hardware" else (lambda info: info)
+
+
 def _progress_bar(n_trials: int, desc: str):
     from tqdm.auto import tqdm
 
@@ -73,7 +81,9 @@ def run_trials(env, agent: Agent, n_trials: int, seed: int | None = 0, record_se
     """Run ``n_trials`` consecutive trials of ``env`` with ``agent``.
 
     The first reset uses ``seed`` (so the whole run is reproducible); later resets are unseeded,
-    which continues the env's random stream and, in ``reset_mode="continuous"``, the motion.
+    which continues the env's random stream and, in ``reset_mode="continuous"``, the motion. Under
+    the hardware protocol the agent sees only :func:`dolc_gym.protocol.measured_info`; each trial's
+    metrics (the evaluator's, true positions) carry ``executions``, the plant's ledger count.
 
     Args:
         env: a ``dolc_gym/TwoLinkDOB-v0`` environment (wrapped or not), with ``record=True``.
@@ -89,17 +99,20 @@ def run_trials(env, agent: Agent, n_trials: int, seed: int | None = 0, record_se
         raise ValueError(f"n_trials must be a positive integer, got {n_trials!r}")
     log = TrialLog(seed=seed)
     bar = _progress_bar(n_trials, desc or agent.name) if progress else None
+    view = _view(env)
+    ledger = env.unwrapped.ledger
     t0 = time.perf_counter()
     try:
         for k in range(int(n_trials)):
             obs, info = env.reset(seed=seed if k == 0 else None)
-            agent.begin_trial(info)
+            agent.begin_trial(view(info))
             while True:
-                obs, _, terminated, truncated, info = env.step(agent.act(obs, info))
+                obs, _, terminated, truncated, info = env.step(agent.act(obs, view(info)))
                 if terminated or truncated:
                     break
-            agent.end_trial(obs, info)
-            log.metrics.append({**info["trial_metrics"], "memory_restored": bool(np.all(agent.memory_restored))})
+            agent.end_trial(obs, view(info))
+            log.metrics.append({**info["trial_metrics"], "memory_restored": bool(np.all(agent.memory_restored)),
+                                "executions": int(ledger.executions)})
             if record_series:
                 log.series.append(env.unwrapped.trial_series())
             if bar is not None:
@@ -139,27 +152,29 @@ def run_trials_vector(venv, agent: Agent, n_trials: int, seed: int | None = 0, p
     if venv.metadata.get("autoreset_mode") != AutoresetMode.DISABLED:
         raise ValueError("run_trials_vector needs the vector env built with autoreset_mode='disabled'")
     B = base.num_envs
+    view = _view(venv)
     logs = [TrialLog(seed=None if seed is None else seed + i) for i in range(B)]
     bar = _progress_bar(n_trials, desc or agent.name) if progress else None
     t0 = time.perf_counter()
     try:
         for k in range(int(n_trials)):
             obs, info = venv.reset(seed=seed if k == 0 else None)
-            agent.begin_trial(info)
+            agent.begin_trial(view(info))
             plan = agent.fused_plan() if fused else None
             if plan is not None:
                 obs, info, trial_log = base.play_trial(plan.table, plan.gain, plan.log)
                 agent.fused_replay(trial_log)
             else:
                 for _ in range(base.steps_per_trial):
-                    obs, _, _, _, info = venv.step(agent.act(obs, info))
+                    obs, _, _, _, info = venv.step(agent.act(obs, view(info)))
             m = base.trial_metrics()
             info["trial_metrics"] = m
-            agent.end_trial(obs, info)
+            agent.end_trial(obs, view(info))
             restored = np.broadcast_to(np.asarray(agent.memory_restored, dtype=bool), (B,))
             for i, log in enumerate(logs):
                 log.metrics.append({**{key: (v[i] if np.ndim(v) == 1 else v[i].copy()) if np.ndim(v) else v
-                                       for key, v in m.items()}, "memory_restored": bool(restored[i])})
+                                       for key, v in m.items()}, "memory_restored": bool(restored[i]),
+                                    "executions": k + 1})  # every arm executes each trial once
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(rms_mm=f"{1e3 * float(np.mean(m['cartesian_rms_m'])):.3f}")

@@ -40,6 +40,7 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+from dolc_gym.protocol import DEFAULT_PROTOCOL, PROTOCOLS, REWARD_SOURCES
 from dolc_gym.provenance import provenance, read_json, usable_cpus, write_json_atomic
 from dolc_gym.scenarios import make_scenario
 from dolc_gym.sim import BENCHMARK_LIMITS, PAPER_LITERAL_LIMITS
@@ -64,7 +65,8 @@ TIME_LAWS = ("smooth", "constant")
 RESET_MODES = ("identical", "continuous")
 LIMITS = {"benchmark": BENCHMARK_LIMITS, "paper": PAPER_LITERAL_LIMITS}
 #: Settings that define a results folder (a resume must match them).
-IDENTITY = ("methods", "scenarios", "seeds", "trials", "time_law", "reset_mode", "frame_skip", "limits", "pretrained")
+IDENTITY = ("methods", "scenarios", "seeds", "trials", "time_law", "reset_mode", "frame_skip", "limits", "pretrained",
+            "protocol", "reward_source")
 
 
 class UsageError(Exception):
@@ -122,6 +124,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--reset-mode", choices=RESET_MODES, default="identical")
     ap.add_argument("--limits", choices=tuple(LIMITS), default="benchmark",
                     help="benchmark: +-100 N m clip, 1 rad / 50 rad/s stops; paper: none (the paper's setting)")
+    ap.add_argument("--protocol", choices=PROTOCOLS, default=DEFAULT_PROTOCOL,
+                    help="hardware (default): methods learn only from their own executions and measured signals; "
+                         "sim: privileged copies of the plant allowed, each counted (docs/protocol.md); sim runs "
+                         "are labelled in every table and their folder name ends in -sim")
+    ap.add_argument("--reward-source", choices=REWARD_SOURCES, default="measured",
+                    help="the RL reward's tip position: measured (forward kinematics of the measured angles, "
+                         "default) or true (privileged under sensor noise; labelled)")
     ap.add_argument("--frame-skip", type=int, default=1,
                     help="agent decimation of methods given without @RATE (default 1: 1 kHz; RL methods: 100 Hz)")
     ap.add_argument("--preset", default=None, help="a named configuration (see --list); explicit flags override it")
@@ -214,12 +223,16 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
     if workers < 1:
         raise UsageError("--workers must be >= 1")
     name = args.name if args.name is not None else "default"
+    if args.protocol != DEFAULT_PROTOCOL and not name.endswith(f"-{args.protocol}"):
+        name += f"-{args.protocol}"  # a sim run is labelled in its folder name too
     try:
         check_name(name)
     except FolderError as exc:
         raise UsageError(str(exc)) from None
-    env_kwargs = {"time_law": args.time_law, "reset_mode": args.reset_mode, **LIMITS[args.limits]}
+    env_kwargs = {"time_law": args.time_law, "reset_mode": args.reset_mode, **LIMITS[args.limits],
+                  "protocol": args.protocol, "reward_source": args.reward_source}
     return {
+        "protocol": args.protocol, "reward_source": args.reward_source,
         "methods": list(runs), "method_specs": runs, "scenarios": canon,
         "seeds": args.seeds or list(range(DEFAULT_SEEDS)), "trials": trials, "time_law": args.time_law,
         "reset_mode": args.reset_mode, "frame_skip": args.frame_skip, "limits": args.limits,
@@ -235,7 +248,7 @@ def _run_dir_hash(run_dir: str | None) -> str | None:
     import hashlib
 
     h = hashlib.sha256()
-    for name in ("config.yaml", "agent.json", "policy.pt", "base_rlc.npz", "base_agent.npz", "model.zip"):
+    for name in ("config.yaml", "agent.json", "policy.pt", "base.npz", "model.zip"):
         path = Path(run_dir) / name
         if path.is_file():
             h.update(name.encode())
@@ -305,7 +318,9 @@ def per_trial_rows(cfg: dict[str, Any], valid: dict) -> list[dict[str, Any]]:
         run = resolve_method(cfg["method_specs"][label], cfg["frame_skip"])
         n = len(rec["trials"])
         for t, m in enumerate(rec["trials"], start=1):
-            rows.append({"method": label, "scenario": scenario, "time_law": cfg["time_law"], "seed": seed, "trial": t,
+            rows.append({"method": label, "scenario": scenario, "time_law": cfg["time_law"],
+                         "protocol": run.method.protocol or cfg["env_kwargs"].get("protocol", "sim"),
+                         "reward_source": cfg["env_kwargs"].get("reward_source", "measured"), "seed": seed, "trial": t,
                          "control_rate_hz": 1.0 / (1e-3 * run.frame_skip),
                          "wall_s_per_trial": rec["wall_s"] / n,
                          **flatten_metrics({k: np.asarray(v) if isinstance(v, list) else v for k, v in m.items()})})
@@ -487,7 +502,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\n{n} method{'s' if n > 1 else ''} x {len(cfg['scenarios'])} scenario"
           f"{'s' if len(cfg['scenarios']) > 1 else ''} x {len(cfg['seeds'])} seed{'s' if len(cfg['seeds']) > 1 else ''}"
           f" x {cfg['trials']} trials; {summary['units_run']} units run in {summary['wall_s']:.1f} s with "
-          f"{cfg['workers']} worker(s); limits: {cfg['limits']}; wrote {', '.join(summary.get('files', []))} to {out}/")
+          f"{cfg['workers']} worker(s); protocol: {cfg['protocol']} (reward: {cfg['reward_source']}); "
+          f"limits: {cfg['limits']}; wrote {', '.join(summary.get('files', []))} to {out}/")
     if summary["failed"]:
         print(f"{len(summary['failed'])} unit(s) FAILED (see {out / 'failures'}); exit status 1", file=sys.stderr)
     return status

@@ -58,6 +58,8 @@ class Method:
         noisy: acts with exploration noise; its greedy curve comes from shadow trials.
         frame_skip: the method's own default control rate (simulation steps per agent step), or
             ``None`` for the benchmark's ``--frame-skip``.
+        protocol: ``"sim"`` for a method that reads the true plant (the oracle): it runs under the
+            ``sim`` protocol whatever the run's, and its rows say so; ``None``: the run's protocol.
     """
 
     name: str
@@ -68,6 +70,7 @@ class Method:
     rl: bool = False
     noisy: bool = False
     frame_skip: int | None = None
+    protocol: str | None = None
 
 
 #: Control rate of the SB3 residuals: 10 simulation steps per agent step (100 Hz at sim_dt = 1 ms),
@@ -88,8 +91,9 @@ METHODS: dict[str, Method] = {
         Method("ilc_d", "Arimoto D-type ILC", "vector", lambda: DTypeILC()),
         Method("ilc_pd_q", "PD-type ILC with lead and Q-filter", "vector", lambda: PDTypeILC()),
         Method("ilc_norm_opt", "norm-optimal ILC (lifted, nominal model)", "vector", lambda: NormOptimalILC()),
-        Method("oracle", "oracle: true inverse dynamics through the DOB", "single",
-               lambda env: OracleFeedforward.from_env(env)),
+        Method("oracle", "oracle: the true drawn plant's inverse dynamics through the DOB (a privileged "
+               "reference, sim protocol; not a bound)", "single", lambda env: OracleFeedforward.from_env(env),
+               protocol="sim"),
         Method("ppo_residual", "PPO residual over feedback + DOB, online", "sb3", rl=True, noisy=True,
                frame_skip=RL_FRAME_SKIP),
         Method("sac_residual", "SAC residual over feedback + DOB, online", "sb3", rl=True, noisy=True,
@@ -170,6 +174,8 @@ def run_unit(run: MethodRun, scenario: str, seeds: list[int], n_trials: int, env
     """
     m = run.method
     kw = {**env_kwargs, **m.env_kwargs, "scenario": scenario, "frame_skip": run.frame_skip}
+    if m.protocol is not None:
+        kw["protocol"] = m.protocol
     options = dict(options or {})
     if m.kind == "vector":
         venv = gym.make_vec(dolc_gym.ENV_ID, num_envs=len(seeds), vectorization_mode="vector_entry_point",

@@ -34,7 +34,7 @@ ONLINE = {"ppo_residual": ("ppo", None), "sac_residual": ("sac", None), "tqc_res
 
 #: env settings of the benchmark passed to training as ``env.<key>=<value>`` overrides.
 _ENV_KEYS = ("time_law", "reset_mode", "frame_skip", "action_limit_nm", "max_joint_error_rad",
-             "max_joint_velocity_rad_s")
+             "max_joint_velocity_rad_s", "protocol", "reward_source")
 
 
 def _yaml_value(v: Any) -> str:

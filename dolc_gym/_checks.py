@@ -13,7 +13,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["SettingTypeError", "is_real", "got", "real", "real_pair", "integer", "boolean", "real_array",
+__all__ = ["SettingTypeError", "is_real", "got", "real", "real_pair", "integer", "boolean", "real_array", "check_choice",
            "FINITE", "POSITIVE", "NON_NEGATIVE"]
 
 
@@ -92,3 +92,12 @@ def real_array(value: Any, name: str, what: str) -> np.ndarray:
         raise ValueError(f"{name} must be real numbers ({what}; float or int dtype), got dtype {a.dtype} "
                          f"from {type(value).__name__}")
     return a.astype(np.float64, copy=False)
+
+
+def check_choice(value: Any, name: str, choices: tuple[str, ...]) -> str:
+    """``value`` if it is one of the strings ``choices``; else raise naming ``name`` and the choices."""
+    if not isinstance(value, str):
+        raise SettingTypeError(f"{name} must be one of {list(choices)} (str), got {got(value)}")
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {list(choices)}, got {value!r}")
+    return value

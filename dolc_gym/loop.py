@@ -107,7 +107,8 @@ ND = 4
 # config vector
 C_KP, C_KV, C_MN, C_BN, C_TMAX, C_DT, C_RK4, C_DOB, C_EST, C_MAXERR, C_MAXVEL, C_PERIOD = 0, 2, 4, 6, 8, 10, 11, 12, 13, 14, 15, 16
 C_AMAX = 17  # feed-forward (action) bound per joint, N m
-NC = 19
+C_RSRC = 19  # reward source: 0 true tip position, 1 forward kinematics of the measured joint angles
+NC = 20
 # out row: state after the last sub-step and the torques of that sub-step
 (O_Q, O_DQ, O_QM, O_DQM, O_QD, O_DQD, O_X, O_XD, O_E, O_DE, O_R,
  O_TFB, O_TFF, O_TAU, O_DHAT, O_TD, O_TEXT) = range(0, 34, 2)
@@ -284,6 +285,7 @@ def _make_kernels(coulomb: bool):
         mn1, mn2, bn1, bn2 = cfg[C_MN], cfg[C_MN + 1], cfg[C_BN], cfg[C_BN + 1]
         max_err, max_vel = cfg[C_MAXERR], cfg[C_MAXVEL]
         use_est = cfg[C_EST] != 0.0
+        use_meas = cfg[C_RSRC] != 0.0
         w_rew = 1.0 / (REWARD_SCALE_M * REWARD_SCALE_M)
         fv1, fv2 = _packed(filt, 2, 0), _packed(filt, 2, 1)
         # -- pass 2 (written to vectorise): stop checks, measurement, commit, tracking error and accumulators
@@ -322,6 +324,13 @@ def _make_kernels(coulomb: bool):
             ex2 = x2 - sc[(G_XN + 1) * ROW + i]
             ex_sq = ex1 * ex1 + ex2 * ex2
             ex_norm = math.sqrt(ex_sq)
+            # the reward's error: the true tip, or the measured angles' forward kinematics (reward_source)
+            rew_sq = ex_sq
+            if use_meas:
+                xm1, xm2 = _fk(_lane_params(p, i), qm1, qm2)
+                em1 = xm1 - sc[G_XN * ROW + i]
+                em2 = xm2 - sc[(G_XN + 1) * ROW + i]
+                rew_sq = em1 * em1 + em2 * em2
             eq1 = sc[G_QN * ROW + i] - q1
             eq2 = sc[(G_QN + 1) * ROW + i] - q2
             sat = sc[X_SAT * ROW + i]
@@ -348,7 +357,7 @@ def _make_kernels(coulomb: bool):
             st[(S_STAU2 + 1) * ROW + i] = st[(S_STAU2 + 1) * ROW + i] + t2 * t2 if ok else st[(S_STAU2 + 1) * ROW + i]
             st[S_N * ROW + i] = st[S_N * ROW + i] + 1.0 if ok else st[S_N * ROW + i]
             st[S_NSAT * ROW + i] = st[S_NSAT * ROW + i] + sat if ok else st[S_NSAT * ROW + i]
-            sc[X_REW * ROW + i] = sc[X_REW * ROW + i] - ex_sq * w_rew if ok else sc[X_REW * ROW + i]
+            sc[X_REW * ROW + i] = sc[X_REW * ROW + i] - rew_sq * w_rew if ok else sc[X_REW * ROW + i]
             sc[X_NSAT * ROW + i] = sc[X_NSAT * ROW + i] + sat if ok else sc[X_NSAT * ROW + i]
             sc[X_NDONE * ROW + i] = sc[X_NDONE * ROW + i] + 1.0 if ok else sc[X_NDONE * ROW + i]
             sc[X_OK * ROW + i] = 1.0 if ok else 0.0

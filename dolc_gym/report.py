@@ -13,24 +13,26 @@ Every comparison of the project (``dolc-bench``, the paper reproduction, ``train
 
 Definitions (also written into ``summary.json``):
 
-* **Greedy and explored.** ``cartesian_rms_m`` is the trial as the method played it online;
-  ``greedy_cartesian_rms_m`` the same trial played by the method's deterministic policy on a
-  shadow copy (:mod:`train.callbacks`). Methods whose acting is noise-free have no shadow: their
-  greedy value *is* the online value. Tables report the greedy value; noisy methods also show
-  the explored one.
+* **Executed and greedy.** ``executed_cartesian_rms_m`` (= ``cartesian_rms_m``) is the trial the arm
+  actually ran, exploration noise included: tables headline it. ``executions`` counts the plant
+  executions a method used up to and including that trial (its replays, probing or adjoint
+  experiments, privileged copies under ``sim``: ``docs/protocol.md``). ``greedy_cartesian_rms_m`` is
+  an *evaluation* that was never executed: the method's deterministic policy on a shadow copy of
+  the same trial (:mod:`train.callbacks`); for methods that act without noise it equals the
+  executed value. The ``protocol`` and ``reward_source`` of each row are columns too.
 * **Statistics.** Over seeds: the interquartile mean (IQM) with a 95 % stratified-bootstrap
   confidence interval (:func:`rliable.library.get_interval_estimates`, percentile method,
   :data:`BOOTSTRAP_REPS` replications, fixed random state) and the probability that the method's
   greedy RMS is below the reference method's (:func:`rliable.metrics.probability_of_improvement`
-  on negated errors). A method whose curves are identical for every seed (deterministic on
+  on negated errors) on the executed trials. A method whose curves are identical for every seed (deterministic on
   identical trials) reports "one realisation" instead of an interval.
 * **Limited.** A trial is *limited* if a limit or stop touched it: the feed-forward clip
   (``ff_saturated_steps > 0``), the actuator limit (``torque_saturated_steps > 0``), a stop of the
   simulation (``terminated``: non-finite state, or a joint error or speed bound) or a rollback of
-  the learner's memory (``memory_restored``), in the online or the greedy trial. Cells computed
+  the learner's memory (``memory_restored``), in the executed or the greedy trial. Cells computed
   from a limited trial carry a dagger (†).
 * **Diverged.** Per seed, *simulation* divergence: some trial was terminated; *learning*
-  divergence: the last trial's greedy RMS exceeds :data:`LEARNING_DIVERGENCE` ``vs_best`` times
+  divergence: the last executed trial's RMS exceeds :data:`LEARNING_DIVERGENCE` ``vs_best`` times
   the seed's best trial, or ``vs_first`` times its first trial.
 * A trial that stopped before its first sample reports the error of the state it stopped in
   (``n_samples = 0``, ``terminated = True``): metrics are never NaN.
@@ -65,14 +67,21 @@ TARGET_M = 1e-3
 #: Definitions written into summary.json.
 DEFINITIONS = {
     "rms": "Cartesian RMS error |x - x_d| over the trial's samples (m), true (noise-free) positions",
-    "greedy": "deterministic policy on a shadow copy of the same trial; equal to the online value for "
-              "methods that act without noise",
+    "executed": "the trial the arm ran (exploration included); tables headline it",
+    "executions": "plant executions used up to and including the trial (replays, probes and privileged copies "
+                  "included; docs/protocol.md); 'executions to 1 mm' counts them (median over seeds)",
+    "greedy": "an evaluation, never executed: the deterministic policy on a shadow copy of the same trial; equal "
+              "to the executed value for methods that act without noise",
+    "protocol": "hardware: learns only from its own executions and measured signals; sim: privileged copies of "
+                "the plant allowed, each counted as an execution (docs/protocol.md)",
+    "reward_source": "measured: the RL reward from the forward kinematics of the measured joint angles; true: "
+                     "from the true tip position (privileged under sensor noise)",
     "iqm": "interquartile mean over seeds (rliable), 95 % stratified-bootstrap CI (percentile, "
            f"{BOOTSTRAP_REPS} reps, NumPy global seed 0)",
-    "p_beats_reference": "P(method's greedy RMS < reference's) over seed pairs (rliable probability_of_improvement)",
+    "p_beats_reference": "P(method's executed RMS < reference's) over seed pairs (rliable probability_of_improvement)",
     "limited": "a limit or stop touched the trial: " + ", ".join(LIMIT_COLUMNS) + " non-zero",
     "diverged_simulation": "seeds with a terminated trial (non-finite state or a stop bound)",
-    "diverged_learning": f"seeds whose last greedy RMS > {LEARNING_DIVERGENCE['vs_best']:g} x best or > "
+    "diverged_learning": f"seeds whose last executed RMS > {LEARNING_DIVERGENCE['vs_best']:g} x best or > "
                          f"{LEARNING_DIVERGENCE['vs_first']:g} x first trial",
 }
 
@@ -90,22 +99,27 @@ def rate_label(control_rate_hz: float) -> str:
 def per_trial_frame(rows: Iterable[dict[str, Any]]):
     """A pandas DataFrame of per-trial rows, completed with the derived columns.
 
-    Each row needs ``method``, ``scenario``, ``seed``, ``trial`` and the flat trial metrics
-    (``cartesian_rms_m``, ...; per-joint metrics as ``name_1``, ``name_2``). Adds
-    ``greedy_cartesian_rms_m`` (the online value where absent: noise-free methods), ``terminated``
-    (from ``diverged``, the simulation's stop), ``memory_restored`` (False where absent) and
-    ``limited``; sorts by the key columns.
+    Each row needs ``method``, ``scenario``, ``seed``, ``trial``, ``executions`` and the flat trial
+    metrics (``cartesian_rms_m``, ...; per-joint metrics as ``name_1``, ``name_2``). Adds
+    ``executed_cartesian_rms_m`` (the executed trial's, the headline), ``greedy_cartesian_rms_m``
+    (the executed value where absent: noise-free methods), ``protocol`` and ``reward_source`` (where
+    absent: ``"unstated"``), ``terminated`` (from ``diverged``, the simulation's stop),
+    ``memory_restored`` (False where absent) and ``limited``; sorts by the key columns.
     """
     import pandas as pd
 
     df = pd.DataFrame(list(rows))
     if df.empty:
         raise ValueError("no per-trial rows to report")
-    for need in ("method", "scenario", "seed", "trial", "cartesian_rms_m"):
-        if need not in df:
-            raise ValueError(f"per-trial rows need a {need!r} column")
+    for need in ("method", "scenario", "seed", "trial", "cartesian_rms_m", "executions"):
+        if need not in df or df[need].isna().any():
+            raise ValueError(f"per-trial rows need a {need!r} column, in every row")
     if "time_law" not in df:
         df["time_law"] = "smooth"
+    for col in ("protocol", "reward_source"):
+        df[col] = df[col].fillna("unstated") if col in df else "unstated"
+    df["executed_cartesian_rms_m"] = df["cartesian_rms_m"]
+    df["executions"] = df["executions"].astype(np.int64)
     if "diverged" in df and "terminated" not in df:
         df = df.rename(columns={"diverged": "terminated"})
     for col in ("terminated", "memory_restored"):
@@ -120,8 +134,9 @@ def per_trial_frame(rows: Iterable[dict[str, Any]]):
         if col in df:
             limited |= df[col].fillna(0).astype(float).to_numpy() != 0
     df["limited"] = limited
-    first = ["method", "scenario", "time_law", "seed", "trial", "cartesian_rms_m", "greedy_cartesian_rms_m",
-             "limited", "terminated", "memory_restored"]
+    first = ["method", "scenario", "time_law", "protocol", "reward_source", "seed", "trial", "executions",
+             "executed_cartesian_rms_m", "greedy_cartesian_rms_m", "cartesian_rms_m", "limited", "terminated",
+             "memory_restored"]
     cols = first + [c for c in df.columns if c not in first]
     df = df[cols]
     # scenarios, laws and methods keep the order of their first appearance (the run's configuration)
@@ -197,40 +212,45 @@ def summarise(df, reference: str | None = None, marks: Iterable[int] = (1, 5, 20
     groups = {k: g for k, g in df.groupby(list(_KEYS), sort=False)}
     for key, g in groups.items():
         method, scenario, law = key
-        seeds, greedy = _scores(g, "greedy_cartesian_rms_m")
-        _, online = _scores(g, "cartesian_rms_m")
-        n = greedy.shape[1]
+        seeds, executed = _scores(g, "executed_cartesian_rms_m")
+        _, greedy = _scores(g, "greedy_cartesian_rms_m")
+        _, execs = _scores(g, "executions")
+        n = executed.shape[1]
         if n == 0:
             continue
         lim = g.pivot(index="seed", columns="trial", values="limited").sort_index().to_numpy()[:, :n].astype(bool)
         term = g.pivot(index="seed", columns="trial", values="terminated").sort_index().to_numpy()[:, :n].astype(bool)
-        stochastic = bool(not np.array_equal(greedy, online))
-        one = bool(len(seeds) > 1 and np.all(np.ptp(greedy, axis=0) == 0) and np.all(np.ptp(online, axis=0) == 0))
-        point, lo, hi = _interval(greedy)
+        greedy = greedy[:, :n]
+        execs = execs[:, :n]
+        stochastic = bool(not np.array_equal(greedy, executed))
+        one = bool(len(seeds) > 1 and np.all(np.ptp(greedy, axis=0) == 0) and np.all(np.ptp(executed, axis=0) == 0))
+        point, lo, hi = _interval(executed)
         curve = {"iqm": point.tolist(), "ci_low": lo.tolist(), "ci_high": hi.tolist()}
-        explored = None
+        greedy_curve = None
         if stochastic:
-            ep, elo, ehi = _interval(online)
-            explored = {"iqm": ep.tolist(), "ci_low": elo.tolist(), "ci_high": ehi.tolist()}
+            gp, glo, ghi = _interval(greedy)
+            greedy_curve = {"iqm": gp.tolist(), "ci_low": glo.tolist(), "ci_high": ghi.tolist()}
+        exec_median = np.median(execs, axis=0)
         ref = None
         if reference is not None and reference != method:
             r = groups.get((reference, scenario, law))
             if r is not None:
-                ref = _scores(r, "greedy_cartesian_rms_m")[1]
+                ref = _scores(r, "executed_cartesian_rms_m")[1]
         trials = {}
         for t in report_trials(n, marks):
             c = t - 1
             cell = {"iqm": float(point[c]), "ci_low": float(lo[c]), "ci_high": float(hi[c]),
+                    "executions": float(exec_median[c]),
                     "limited": bool(lim[:, c].any()), "limited_seeds": int(lim[:, c].sum())}
-            if explored is not None:
-                cell.update(explored_iqm=explored["iqm"][c], explored_ci_low=explored["ci_low"][c],
-                            explored_ci_high=explored["ci_high"][c])
+            if greedy_curve is not None:
+                cell.update(greedy_iqm=greedy_curve["iqm"][c], greedy_ci_low=greedy_curve["ci_low"][c],
+                            greedy_ci_high=greedy_curve["ci_high"][c])
             if ref is not None and ref.shape[1] > c:
-                cell["p_beats_reference"] = _p_beats(greedy[:, c], ref[:, c])
+                cell["p_beats_reference"] = _p_beats(executed[:, c], ref[:, c])
             trials[str(t)] = cell
         learning = 0
         if n >= 2:
-            last, best, first = greedy[:, -1], greedy.min(axis=1), greedy[:, 0]
+            last, best, first = executed[:, -1], executed.min(axis=1), executed[:, 0]
             learning = int(np.sum((last > LEARNING_DIVERGENCE["vs_best"] * best)
                                   | (last > LEARNING_DIVERGENCE["vs_first"] * first)))
         reach = np.flatnonzero(point <= TARGET_M)
@@ -238,12 +258,16 @@ def summarise(df, reference: str | None = None, marks: Iterable[int] = (1, 5, 20
         tq = [float(last_rows[c].mean()) for c in ("torque_rms_nm_1", "torque_rms_nm_2") if c in last_rows]
         wall = float(g["wall_s_per_trial"].mean()) if "wall_s_per_trial" in g else None
         rec = {
-            "method": method, "scenario": scenario, "time_law": law, "seeds": seeds, "n_seeds": len(seeds),
+            "method": method, "scenario": scenario, "time_law": law,
+            "protocol": str(g["protocol"].iloc[0]), "reward_source": str(g["reward_source"].iloc[0]),
+            "seeds": seeds, "n_seeds": len(seeds),
             "n_trials": n, "stochastic_acting": stochastic, "one_realisation": one, "curve": curve,
-            "explored_curve": explored, "trials": trials, "reference": reference if ref is not None else None,
+            "greedy_curve": greedy_curve, "executions_curve": exec_median.tolist(), "trials": trials,
+            "reference": reference if ref is not None else None,
             "limited_trials": int(lim.sum()), "total_trials": int(lim.size),
             "diverged": {"simulation": int(term.any(axis=1).sum()), "learning": learning},
             "trials_to_1mm": int(reach[0] + 1) if reach.size else None,
+            "executions_to_1mm": float(exec_median[reach[0]]) if reach.size else None,
             "last": {"mean_error_m": float(last_rows["cartesian_mean_m"].mean()) if "cartesian_mean_m" in g else None,
                      "max_error_m": float(last_rows["cartesian_max_m"].mean()) if "cartesian_max_m" in g else None,
                      "torque_rms_nm": tq},
@@ -298,7 +322,7 @@ def table_parts(records: list[dict[str, Any]],
     reference = next((r["reference"] for r in records if r["reference"]), None)
     rows = []
     for r in records:
-        row = {"method": r["method"], "scenario": r["scenario"]}
+        row = {"method": r["method"], "scenario": r["scenario"], "protocol": _protocol_label(r)}
         if len(laws) > 1:
             row["time law"] = r["time_law"]
         row["seeds"] = f"{r['n_seeds']}" + (" (one realisation)" if r["one_realisation"] else "")
@@ -306,15 +330,16 @@ def table_parts(records: list[dict[str, Any]],
             c = r["trials"].get(str(t))
             row[f"RMS@{t}"] = _cell(c, r["one_realisation"]) if c else ""
         last = r["trials"][str(r["n_trials"])]
-        row[f"explored@{n_max}"] = (_cell(last, r["one_realisation"], "explored_") if r["stochastic_acting"]
-                                    else "= greedy")
+        row[f"greedy@{n_max}"] = (_cell(last, r["one_realisation"], "greedy_") if r["stochastic_acting"]
+                                  else "= executed")
+        row[f"executions@{n_max}"] = f"{last['executions']:g}"
         if reference:
             c = r["trials"].get(str(p_at))
             p = c.get("p_beats_reference") if c else None
             row[f"P(beats {reference})@{p_at}"] = "" if p is None else f"{p:.2f}"
         tq = r["last"]["torque_rms_nm"]
         row[f"torque RMS@{n_max} (N m)"] = ", ".join(f"{x:.1f}" for x in tq)
-        row["trials to 1 mm"] = str(r["trials_to_1mm"]) if r["trials_to_1mm"] else "—"
+        row["executions to 1 mm"] = f"{r['executions_to_1mm']:g}" if r["executions_to_1mm"] else "—"
         row["limited trials"] = f"{r['limited_trials']}/{r['total_trials']}"
         d = r["diverged"]
         parts = [f"sim {d['simulation']}/{r['n_seeds']}"] if d["simulation"] else []
@@ -322,18 +347,22 @@ def table_parts(records: list[dict[str, Any]],
         row["diverged"] = ", ".join(parts) or "no"
         row["s/trial"] = "" if r["wall_s_per_trial"] is None else f"{r['wall_s_per_trial']:.3g}"
         rows.append(row)
-    n_keys = 3 if len(laws) > 1 else 2
+    n_keys = 4 if len(laws) > 1 else 3
     align = ["left"] * n_keys + ["right"] * (len(rows[0]) - n_keys)
     legend = [
         "",
-        f"RMS@k: Cartesian RMS error (mm) of trial k, greedy (deterministic acting; for noise-free methods the "
-        f"online trial itself), interquartile mean over seeds with its 95 % stratified-bootstrap CI in brackets "
-        f"(rliable, {BOOTSTRAP_REPS} reps); \"one realisation\": every seed gave the same numbers. "
-        f"explored@{n_max}: the online (exploring) trial of noisy methods. † a limit, stop or memory rollback "
-        f"touched that trial for at least one seed; \"limited trials\": such trials over all seeds x trials. "
-        f"diverged: seeds with a stopped simulation (sim) or whose last trial is > "
-        f"{LEARNING_DIVERGENCE['vs_best']:g}x their best or > {LEARNING_DIVERGENCE['vs_first']:g}x their first "
-        f"(learning). trials to 1 mm: first trial whose IQM is <= 1 mm. s/trial: wall time per trial and seed.",
+        f"RMS@k: Cartesian RMS error (mm, true tip positions) of the k-th reported trial as the arm executed it "
+        f"(exploration included), interquartile mean over seeds with its 95 % stratified-bootstrap CI in brackets "
+        f"(rliable, {BOOTSTRAP_REPS} reps); \"one realisation\": every seed gave the same numbers. protocol: "
+        f"hardware (learns only from its own executions and measured signals) or sim (privileged copies of the "
+        f"plant, each counted), with the RL reward's source (docs/protocol.md). greedy@{n_max}: an evaluation never "
+        f"executed (the deterministic policy on a shadow copy of trial {n_max}) for methods that explore. "
+        f"executions@{n_max}: plant executions used up to trial {n_max} (median over seeds; replays and probes "
+        f"included). † a limit, stop or memory rollback touched that trial for at least one seed; \"limited "
+        f"trials\": such trials over all seeds x trials. diverged: seeds with a stopped simulation (sim) or whose "
+        f"last trial is > {LEARNING_DIVERGENCE['vs_best']:g}x their best or > "
+        f"{LEARNING_DIVERGENCE['vs_first']:g}x their first (learning). executions to 1 mm: executions up to the "
+        f"first trial whose IQM is <= 1 mm. s/trial: wall time per reported trial and seed.",
     ]
     if reference:
         legend.append(f"P(beats {reference})@{p_at}: probability that the method's trial-{p_at} RMS is below "
@@ -341,8 +370,14 @@ def table_parts(records: list[dict[str, Any]],
     return rows, align, legend
 
 
+def _protocol_label(r: dict[str, Any]) -> str:
+    """``hardware``, ``sim``, plus ``, true reward`` for an RL reward from the true tip position."""
+    label = r.get("protocol", "unstated")
+    return label + (", true reward" if r.get("reward_source") == "true" else "")
+
+
 def plot_curves(df, records: list[dict[str, Any]], out: Path) -> list[str]:
-    """Learning curves per scenario (IQM and 95 % CI; dashed: explored) and a final-trial bar chart."""
+    """Learning curves per scenario (executed IQM and 95 % CI; dotted: greedy evaluation) and a final-trial bar chart."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -360,13 +395,13 @@ def plot_curves(df, records: list[dict[str, Any]], out: Path) -> list[str]:
             line, = ax.semilogy(t, 1e3 * np.asarray(c["iqm"]), label=r["method"])
             ax.fill_between(t, 1e3 * np.asarray(c["ci_low"]), 1e3 * np.asarray(c["ci_high"]), color=line.get_color(),
                             alpha=0.2, linewidth=0)
-            if r["explored_curve"] is not None:
-                ax.semilogy(t, 1e3 * np.asarray(r["explored_curve"]["iqm"]), "--", color=line.get_color(),
-                            linewidth=1, label=f"{r['method']} (explored)")
+            if r["greedy_curve"] is not None:
+                ax.semilogy(t, 1e3 * np.asarray(r["greedy_curve"]["iqm"]), ":", color=line.get_color(),
+                            linewidth=1, label=f"{r['method']} (greedy, not executed)")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_xlabel("trial")
         ax.set_ylabel("Cartesian RMS error (mm)")
-        ax.set_title(f"{scenario}{f', {law} law' if multi_law else ''}: greedy IQM over seeds, 95 % CI")
+        ax.set_title(f"{scenario}{f', {law} law' if multi_law else ''}: executed trials, IQM over seeds, 95 % CI")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7, ncol=2)
         fig.tight_layout()
@@ -393,7 +428,7 @@ def plot_curves(df, records: list[dict[str, Any]], out: Path) -> list[str]:
     ax.set_xticks(np.arange(len(methods)))
     ax.set_xticklabels(methods, rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("last-trial Cartesian RMS error (mm)")
-    ax.set_title("Last trial, greedy IQM over seeds and 95 % CI")
+    ax.set_title("Last trial as executed, IQM over seeds and 95 % CI")
     ax.legend(fontsize=8)
     ax.grid(True, axis="y", which="both", alpha=0.3)
     fig.tight_layout()

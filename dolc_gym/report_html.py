@@ -4,8 +4,8 @@ Written by :func:`dolc_gym.report.write_report` beside ``table.md``; it shows
 
 * the comparison table, cell for cell the one of ``table.md`` (:func:`dolc_gym.report.table_parts`;
   limited cells keep their dagger †), its legend and the run's legend;
-* the learning curves, one interactive plot (plotly) per scenario and time law: the greedy IQM over
-  seeds of every method with its 95 % CI band, a dashed line for the explored (online) trials of
+* the learning curves, one interactive plot (plotly) per scenario and time law: the executed IQM over
+  seeds of every method with its 95 % CI band, a dotted line for the greedy evaluation (never executed) of
   noisy methods; log y axis in mm; hovering a point shows method, trial and value;
 * the definitions (those of ``summary.json``), the provenance (``config["provenance"]``: versions,
   git commit, machine) and the whole configuration (``config.json``).
@@ -151,18 +151,18 @@ def curve_figures(records: list[dict[str, Any]]) -> list[tuple[str, dict[str, An
             data.append({"type": "scatter", "x": t, "y": _mm_list(c["iqm"]), "mode": "lines", "name": name,
                          "legendgroup": lg, "line": {"color": colour, "width": 2},
                          "customdata": [[a, b] for a, b in zip(lo, hi)],
-                         "hovertemplate": "<b>%{fullData.name}</b><br>trial %{x}<br>greedy IQM %{y:.4g} mm"
+                         "hovertemplate": "<b>%{fullData.name}</b><br>trial %{x}<br>executed IQM %{y:.4g} mm"
                                           "<br>95 % CI [%{customdata[0]:.4g}, %{customdata[1]:.4g}] mm<extra></extra>"})
-            ex = r.get("explored_curve")
+            ex = r.get("greedy_curve")
             if ex is not None:
                 data.append({"type": "scatter", "x": t, "y": _mm_list(ex["iqm"]), "mode": "lines",
-                             "name": f"{name} (explored)", "legendgroup": lg,
-                             "line": {"color": colour, "width": 1, "dash": "dash"},
-                             "hovertemplate": "<b>%{fullData.name}</b><br>trial %{x}<br>explored IQM %{y:.4g} mm"
-                                              "<extra></extra>"})
+                             "name": f"{name} (greedy, not executed)", "legendgroup": lg,
+                             "line": {"color": colour, "width": 1, "dash": "dot"},
+                             "hovertemplate": "<b>%{fullData.name}</b><br>trial %{x}<br>greedy IQM %{y:.4g} mm"
+                                              " (an evaluation, not executed)<extra></extra>"})
         title = f"{scenario}{f', {law} law' if multi_law else ''}"
         layout: dict[str, Any] = {
-            "title": {"text": f"{html.escape(title, quote=False)}: greedy IQM over seeds, 95 % CI"},
+            "title": {"text": f"{html.escape(title, quote=False)}: executed trials, IQM over seeds, 95 % CI"},
             "xaxis": {"title": {"text": "trial"}, "rangemode": "tozero"},
             "yaxis": {"title": {"text": "Cartesian RMS error (mm)"}, "type": "log"},
             "hovermode": "closest", "height": 480, "margin": {"l": 70, "r": 20, "t": 50, "b": 50},
@@ -239,8 +239,8 @@ def write_html(records: list[dict[str, Any]], config: dict[str, Any], out_path: 
 <div class="legend">{table_legend}</div>
 <div class="legend">{_markdown_lite(legend)}</div>
 <h2 id="curves">Learning curves</h2>
-<p class="legend">Greedy interquartile mean over seeds (solid) and its 95 % CI (band); dashed: the explored
-(online) trials of noisy methods. Click a legend entry to hide a method, drag to zoom, double-click to reset.</p>
+<p class="legend">Interquartile mean over seeds of the trials as executed (solid) and its 95 % CI (band);
+dotted: the greedy evaluation (never executed) of methods that explore. Click a legend entry to hide a method, drag to zoom, double-click to reset.</p>
 {_plots_html(records)}
 <h2 id="definitions">Definitions</h2>
 <dl>{"".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in defs.items())}</dl>

@@ -15,10 +15,11 @@ from typing import TYPE_CHECKING, Any, Sequence, TypeVar, overload
 import numpy as np
 
 from . import loop as L
-from ._checks import NON_NEGATIVE, POSITIVE, SettingTypeError, boolean, integer, real
+from ._checks import NON_NEGATIVE, POSITIVE, SettingTypeError, boolean, check_choice, integer, real
 from .control import DOBConfig, FeedbackGains, design_dob, dirty_derivative_tf, discretise
 from .metrics import metrics_from_sums, trial_metrics
 from .physics import ArmParams, _fk, _holding_terms
+from .protocol import PROTOCOLS, REWARD_SOURCES
 from .scenarios import Realisation, Scenario, TrialContext, make_scenario
 from .task import CircleTask
 
@@ -193,6 +194,8 @@ class SimSettings:
     max_joint_velocity_rad_s: float  # inf: no stop
     divergence_penalty: float
     record: bool
+    reward_source: str = "measured"
+    protocol: str = "sim"
 
     @classmethod
     def build(
@@ -217,6 +220,8 @@ class SimSettings:
         max_joint_velocity_rad_s: float | None = BENCHMARK_LIMITS["max_joint_velocity_rad_s"],
         divergence_penalty: float = 1e4,
         record: bool = True,
+        reward_source: str = "measured",
+        protocol: str = "sim",
     ) -> "SimSettings":
         """Validate the keyword arguments of the environments; raises on any bad value."""
         task = CircleTask(centre_m=centre_m, radius_m=radius_m, period_s=period_s, direction=direction,
@@ -242,6 +247,8 @@ class SimSettings:
         max_vel = _stop_bound(max_joint_velocity_rad_s, "max_joint_velocity_rad_s", "rad/s")
         real(divergence_penalty, "divergence_penalty", "a non-negative finite reward penalty (float)", NON_NEGATIVE)
         boolean(record, "record")
+        check_choice(reward_source, "reward_source", REWARD_SOURCES)
+        check_choice(protocol, "protocol", PROTOCOLS)
         task.check_reachable(params)
         return cls(
             task=task, params=params, dob=dob, gains=gains, scenario=scen, sim_dt=float(sim_dt), n_steps=int(n),
@@ -249,7 +256,8 @@ class SimSettings:
             action_limit_nm=_limit_pair(action_limit_nm, "action_limit_nm"),
             torque_limit_nm=None if torque_limit_nm is None else _limit_pair(torque_limit_nm, "torque_limit_nm"),
             max_joint_error_rad=max_err, max_joint_velocity_rad_s=max_vel,
-            divergence_penalty=float(divergence_penalty), record=bool(record),
+            divergence_penalty=float(divergence_penalty), record=bool(record), reward_source=reward_source,
+            protocol=protocol,
         )
 
     @property
@@ -284,6 +292,7 @@ class SimSettings:
             "max_joint_error_rad": _bound_or_none(self.max_joint_error_rad),
             "max_joint_velocity_rad_s": _bound_or_none(self.max_joint_velocity_rad_s),
             "divergence_penalty": self.divergence_penalty, "record": self.record,
+            "reward_source": self.reward_source, "protocol": self.protocol,
         }
 
 
@@ -350,6 +359,7 @@ class BatchSim:
         cfg[L.C_MAXVEL] = st.max_joint_velocity_rad_s
         cfg[L.C_PERIOD] = st.task.period_s
         cfg[L.C_AMAX:L.C_AMAX + 2] = st.action_limit_nm
+        cfg[L.C_RSRC] = 1.0 if st.reward_source == "measured" else 0.0
         self.cfg = cfg
         B = self.num
         # the kernel's arrays come in blocks of LANES arms (structure of arrays inside a block,

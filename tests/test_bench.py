@@ -56,7 +56,7 @@ def test_noise_free_greedy_equals_online_and_rates_label_rows(tmp_path):
     assert (df["greedy_cartesian_rms_m"] == df["cartesian_rms_m"]).all()
     rates = df.groupby("method")["control_rate_hz"].first().to_dict()
     assert rates == {"rlc@1kHz": 1000.0, "rlc@100Hz": 100.0}
-    assert "= greedy" in (out / "table.md").read_text()
+    assert "= executed" in (out / "table.md").read_text()
 
 
 def test_clipped_cells_are_marked_and_paper_limits_clip_nothing(tmp_path):

@@ -13,6 +13,7 @@ def rows(method, curves, **extra):
     for seed, curve in enumerate(curves):
         for t, v in enumerate(curve, start=1):
             out.append({"method": method, "scenario": "nominal", "seed": seed, "trial": t, "cartesian_rms_m": v,
+                        "executions": t,
                         "ff_saturated_steps": 0, "torque_saturated_steps": 0, "diverged": False,
                         **{k: (f(seed, t) if callable(f) else f) for k, f in extra.items()}})
     return out
@@ -48,14 +49,37 @@ def test_identical_seeds_are_one_realisation():
     assert rec["trials"]["2"]["ci_low"] == rec["trials"]["2"]["ci_high"] == 1e-3
 
 
-def test_greedy_defaults_to_online_and_noisy_methods_show_both():
-    """Without greedy values a method's greedy curve is its online curve; with them both are reported."""
+def test_executed_is_the_headline_and_greedy_an_evaluation_beside_it():
+    """Without greedy values a method's greedy curve is its executed curve; with them the table and the cells
+    headline the executed trials (what the arm ran) and keep the greedy evaluation beside them."""
     plain = summarise(per_trial_frame(rows("a", [[3e-3, 2e-3]] * 3)))[0]
-    assert not plain["stochastic_acting"] and plain["explored_curve"] is None
+    assert not plain["stochastic_acting"] and plain["greedy_curve"] is None
     noisy = summarise(per_trial_frame(rows("b", [[3e-3, 2e-3], [4e-3, 2.5e-3], [5e-3, 3e-3]],
                                            greedy_cartesian_rms_m=lambda s, t: 1e-3 * t)))[0]
-    assert noisy["stochastic_acting"] and noisy["trials"]["2"]["iqm"] == pytest.approx(2e-3)
-    assert noisy["trials"]["2"]["explored_iqm"] > 2e-3
+    # executed trial 2 over seeds: 2, 2.5, 3 mm; the IQM of three values trims none: their mean
+    assert noisy["stochastic_acting"] and noisy["trials"]["2"]["iqm"] == pytest.approx(2.5e-3)
+    assert noisy["trials"]["2"]["greedy_iqm"] == pytest.approx(2e-3)
+
+
+def test_executions_are_counted_and_reach_1mm_in_executions():
+    """A method using 3 executions per reported trial (a replaying learner) that reaches 1 mm at reported
+    trial 2 needs 6 executions; the cells report the median executions over seeds."""
+    r = rows("replayer", [[3e-3, 0.9e-3, 0.5e-3]] * 3, executions=lambda s, t: 3 * t)
+    rec = summarise(per_trial_frame(r))[0]
+    assert rec["trials_to_1mm"] == 2 and rec["executions_to_1mm"] == 6
+    assert rec["trials"]["3"]["executions"] == 9
+    with pytest.raises(ValueError, match="executions"):
+        per_trial_frame([{k: v for k, v in row.items() if k != "executions"} for row in r])
+
+
+def test_protocol_and_reward_source_reach_the_table(tmp_path):
+    r = (rows("hw", [[3e-3, 2e-3]] * 2, protocol="hardware", reward_source="measured")
+         + rows("privileged", [[3e-3, 2e-3]] * 2, protocol="sim", reward_source="true"))
+    recs, table, _ = write_report(per_trial_frame(r), tmp_path, {}, plots=False)
+    assert {(x["method"], x["protocol"], x["reward_source"]) for x in recs} == {("hw", "hardware", "measured"),
+                                                                              ("privileged", "sim", "true")}
+    line = next(ln for ln in table.splitlines() if ln.startswith("| privileged"))
+    assert "sim, true reward" in line
 
 
 def test_limited_cells_are_flagged():
@@ -97,7 +121,9 @@ def test_write_report_layout(tmp_path):
         for cell in rec["trials"].values():
             assert {"iqm", "ci_low", "ci_high"} <= set(cell)
     assert "rlc@1kHz" in table and "P(beats rlc@1kHz)@2" in table
-    assert (tmp_path / "per_trial.csv").read_text().splitlines()[0].startswith("method,scenario,time_law,seed,trial")
+    header = (tmp_path / "per_trial.csv").read_text().splitlines()[0]
+    assert header.startswith("method,scenario,time_law,protocol,reward_source,seed,trial,executions,"
+                             "executed_cartesian_rms_m,greedy_cartesian_rms_m")
 
 
 def test_rate_labels():

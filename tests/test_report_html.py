@@ -37,6 +37,7 @@ def _rows():
                 for t in range(1, 13):
                     rms = scale * base * 0.75 ** t * (1 + 0.05 * seed)
                     row = {"method": method, "scenario": scenario, "seed": seed, "trial": t, "cartesian_rms_m": rms,
+                           "executions": t,
                            "ff_saturated_steps": 5 if (method == TRICKY and seed == 1 and t == 12) else 0,
                            "torque_saturated_steps": 0, "diverged": False, "torque_rms_nm_1": 50.0,
                            "torque_rms_nm_2": 18.0, "cartesian_mean_m": 0.7 * rms, "cartesian_max_m": 2.5 * rms}
@@ -71,19 +72,20 @@ def test_page_is_self_contained_and_escaped(report):
     assert "0123456789abcdef0123456789abcdef01234567" in page and "iqm" in page  # provenance, definitions
 
 
-def test_curve_figures_mm_log_ci_and_explored(report):
+def test_curve_figures_mm_log_ci_and_greedy(report):
     records = [r for r in report[1] if r["scenario"] == "nominal"]
     (title, fig), = curve_figures(records)
     assert title == "nominal" and fig["layout"]["yaxis"]["type"] == "log"
     names = [t.get("name") for t in fig["data"] if t.get("showlegend", True)]
-    assert names == ["rlc@1kHz", html_escape(TRICKY, quote=False), html_escape(TRICKY, quote=False) + " (explored)"]
+    assert names == ["rlc@1kHz", html_escape(TRICKY, quote=False),
+                     html_escape(TRICKY, quote=False) + " (greedy, not executed)"]
     line = next(t for t in fig["data"] if t.get("name") == "rlc@1kHz")
     assert line["y"][0] == pytest.approx(1e3 * records[0]["curve"]["iqm"][0], rel=1e-5)  # mm
     assert "%{fullData.name}" in line["hovertemplate"] and "trial %{x}" in line["hovertemplate"]
     bands = [t for t in fig["data"] if t.get("fill") == "tonexty"]
     assert len(bands) == 2  # one CI band per method
-    explored = [t for t in fig["data"] if t.get("line", {}).get("dash") == "dash"]
-    assert len(explored) == 1  # only the noisy method
+    greedy = [t for t in fig["data"] if t.get("line", {}).get("dash") == "dot"]
+    assert len(greedy) == 1  # only the noisy method
 
 
 def html_escape(s: str, quote: bool = True) -> str:
@@ -191,8 +193,8 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
     # plotly ran: one plot per scenario, its SVG layers, drawn lines and the legend
     assert dom.plot_divs == 2
     assert dom.main_svgs >= 2 * dom.plot_divs
-    assert dom.lines >= 2 * 3  # per plot: 2 greedy lines and 1 explored line
-    assert dom.legend == 2 * ["rlc@1kHz", TRICKY, TRICKY + " (explored)"]
+    assert dom.lines >= 2 * 3  # per plot: 2 executed lines and 1 greedy evaluation
+    assert dom.legend == 2 * ["rlc@1kHz", TRICKY, TRICKY + " (greedy, not executed)"]
 
     # the screenshot: a PNG of the window, not blank, with the traces' colours drawn
     from PIL import Image
@@ -223,4 +225,4 @@ def test_hover_shows_method_trial_and_value(report, tmp_path):
     dom.feed(_browse(tmp_path / "hover.html", tmp_path))
     rec = next(r for r in records if r["method"] == TRICKY and r["scenario"] == "nominal")
     value = float(f"{1e3 * rec['curve']['iqm'][4]:.6g}")
-    assert dom.hover[:3] == [TRICKY, "trial 5", f"greedy IQM {value:.4g} mm"], json.dumps(dom.hover)
+    assert dom.hover[:3] == [TRICKY, "trial 5", f"executed IQM {value:.4g} mm"], json.dumps(dom.hover)

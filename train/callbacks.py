@@ -12,12 +12,13 @@ after PPO's update at a rollout boundary or SAC/TD3's gradient steps after trial
 step); the copy is then dropped. So the greedy trial ``k`` is the policy as learnt from trials
 ``1 .. k-1``, on exactly the disturbance and noise of the online trial ``k``. Deterministic prediction draws no random numbers, so the online run is the
 same with or without the shadow trials. The greedy metrics are stored in each trial's metric dict
-under ``greedy_<metric>`` (see :data:`GREEDY_KEYS`).
+under ``greedy_<metric>`` (see :data:`GREEDY_KEYS`). Shadow trials are the *evaluator's*
+(:func:`dolc_gym.protocol.evaluation_copy`): allowed under either protocol, never executions (the
+ledger does not count them), and never an input to learning or to a deployment decision.
 """
 
 from __future__ import annotations
 
-import copy
 import time
 from typing import Any
 
@@ -25,6 +26,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from baselines.runner import TrialLog, flatten_metrics
+from dolc_gym.protocol import evaluation_copy
 
 __all__ = ["TrialBudgetCallback", "GREEDY_KEYS", "greedy_trial"]
 
@@ -49,7 +51,7 @@ def greedy_trial(model: Any, env: Any) -> dict[str, Any]:
     """Play the deterministic policy of ``model`` on a deep copy of ``env`` (a residual env that has
     just been reset) to the end of the trial; returns the copy's ``trial_metrics``. ``env`` itself
     is not touched."""
-    return _play_greedy(model, copy.deepcopy(_residual_stack(env)))
+    return _play_greedy(model, evaluation_copy(_residual_stack(env)))
 
 
 def _play_greedy(model: Any, shadow: Any) -> dict[str, Any]:
@@ -136,7 +138,7 @@ class TrialBudgetCallback(BaseCallback):
         stack = _residual_stack(envs[i])
         k = int(stack._info["trial"])
         if k < self.n_trials and k not in self.greedy_metrics and k not in self._pending:
-            self._pending[k] = copy.deepcopy(stack)
+            self._pending[k] = evaluation_copy(stack)  # the evaluator's shadow: not an execution
 
     def _flush(self) -> None:
         """Play the pending shadow trials with the policy as it is now."""

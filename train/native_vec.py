@@ -104,6 +104,8 @@ class NativeResidualVecEnv(VecEnv):
                 infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
                 infos[i]["trial_metrics"] = {k: (v[i] if np.ndim(v) else v) for k, v in metrics.items()}
                 infos[i]["trial"] = int(self._trials[i] * self.num_envs + i)
+                # every arm's trial is one execution of the learner (no replays): executions = global trial + 1
+                infos[i]["trial_metrics"]["executions"] = infos[i]["trial"] + 1
                 self._trials[i] += 1
             fresh, _ = self.venv.reset(options={"reset_mask": done})
             obs = np.where(done[:, None], fresh, obs)

@@ -117,6 +117,10 @@ class TrainArgs:
     :mod:`train.callbacks`): ``greedy_*`` columns in ``train_metrics.csv``."""
     verbose: int = 0
     """SB3 verbosity."""
+    protocol: str = "hardware"
+    """``hardware`` (default) or ``sim`` (``docs/protocol.md``); an ``env.protocol`` override wins."""
+    reward_source: str = "measured"
+    """The reward's tip position: ``measured`` (default) or ``true``; an ``env.reward_source`` override wins."""
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first bad argument."""
@@ -132,6 +136,11 @@ class TrainArgs:
             raise ValueError(f"eval_trials must be a non-negative integer, got {self.eval_trials!r}")
         if not isinstance(self.seed, int):
             raise ValueError(f"seed must be an integer, got {self.seed!r}")
+        from dolc_gym._checks import check_choice
+        from dolc_gym.protocol import PROTOCOLS, REWARD_SOURCES
+
+        check_choice(self.protocol, "protocol", PROTOCOLS)
+        check_choice(self.reward_source, "reward_source", REWARD_SOURCES)
         if self.scenario is not None:
             from dolc_gym.scenarios import make_scenario
 
@@ -155,6 +164,7 @@ def resolve_config(args: TrainArgs) -> dict[str, Any]:
     """Validate ``args`` and return the resolved hyperparameters (raises ``ValueError``/:class:`ConfigError`)."""
     args.validate()
     cfg = load_hyperparams(args.algo, args.scenario, args.override, args.hyperparams, variant=args.variant)
+    cfg["env"] = {"protocol": args.protocol, "reward_source": args.reward_source, **cfg.get("env", {})}
     from dolc_gym.scenarios import make_scenario
 
     try:
@@ -378,6 +388,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--progress-bar", action="store_true", help="SB3's own progress bar (in env steps)")
     p.add_argument("--no-greedy", dest="greedy", action="store_false",
                    help="skip the greedy shadow trials (deterministic policy on a copy of each training trial)")
+    p.add_argument("--protocol", choices=("hardware", "sim"), default=d.protocol,
+                   help="hardware (default): learn only from own executions and measured signals; sim: privileged "
+                        "replays allowed, each counted (docs/protocol.md)")
+    p.add_argument("--reward-source", choices=("measured", "true"), default=d.reward_source,
+                   help="the reward's tip position: measured joint angles' forward kinematics (default) or true")
     p.add_argument("--verbose", type=int, default=d.verbose)
     return p
 

@@ -43,6 +43,7 @@ from gymnasium import spaces
 
 from baselines.agent import Agent
 from dolc_gym.envs import OBS_SLICES, TwoLinkDOBEnv
+from dolc_gym.protocol import measured_info
 
 from .bases import base_label, base_spec, make_base
 
@@ -313,6 +314,19 @@ class ResidualWrapper(gym.Wrapper):
         self._policy = _Shared()
         self._freeze = _Shared()
         self._replay: tuple | None = None
+        #: Under the hardware protocol the base sees measured signals only and every replay is a new
+        #: execution on the plant (the next trial of the sequence, fresh noise), counted in ``ledger``.
+        self.hardware = u.hardware
+        self.ledger = u.ledger
+        self._view = measured_info if self.hardware else (lambda info: info)
+        self._trial = -1  # trials reported (episodes), from 0; under hardware replays are not episodes
+        if self.hardware and base_learning != "online":
+            seq = env
+            while seq is not u:
+                if isinstance(seq, TrialSequenceWrapper) and seq.n_envs > 1:
+                    raise ValueError("base_learning with replays under the hardware protocol needs n_envs = 1: each "
+                                     "replay is an execution that takes the plant's next trial")
+                seq = getattr(seq, "env", u)
         self._idx, self._scale = observation_layout(self.include_reference, self.normalize_obs)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, (len(self._idx),), np.float32)
@@ -347,28 +361,48 @@ class ResidualWrapper(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Reset the env and start the base controller's trial."""
         obs, info = self.env.reset(seed=seed, options=options)
-        self.base_agent.begin_trial(info)
+        self._trial = 0 if seed is not None else self._trial + 1
+        if self.hardware:
+            info["trial"] = self._trial
+        self._replay = None
+        if self.base_learning != "online":  # the base at the trial's start (and, under sim, the plant's copy)
+            self._replay = (copy.deepcopy(self.base_agent),
+                            None if self.hardware else copy.deepcopy((self.env, obs, info)))
+        self.base_agent.begin_trial(self._view(info))
         self._obs, self._info = obs, info
         self._clipped_steps, self._steps = 0, 0
         self._residual_sq = np.zeros(2)
-        self._replay = None
-        if self.base_learning != "online":  # the trial's start, to be replayed without noise
-            self._replay = copy.deepcopy((self.env, self.base_agent, obs, info))
         return self.observation(obs), info
+
+    def _replay_start(self, base: Agent) -> tuple:
+        """``(env, base, obs, info)`` at the start of a replay for ``base`` (a copy the caller made): under
+        ``sim`` a privileged copy of this trial's start (same realisation and noise; counted on the
+        ledger); under ``hardware`` a new execution on the plant (its next trial, fresh noise)."""
+        if self.hardware:
+            env: Any = self.env
+            obs, info = env.reset()
+        else:
+            env, obs, info = copy.deepcopy(self._replay[1])  # type: ignore[index]
+        base.begin_trial(self._view(info))
+        return env, base, obs, info
 
     def _replay_once(self, start: tuple, predict: Any) -> tuple[Agent, dict[str, Any]]:
         """Play ``start`` (env, base, obs, info at the trial's start) with the residual of ``predict``
-        (``None``: no residual, the base alone)."""
+        (``None``: no residual, the base alone). The metrics gain ``reward_rms_m``: the RMS of the
+        error the reward measures (``sqrt(-mean reward)``, m), what the gate may judge by."""
         env, base, obs, info = start
+        total, n = 0.0, 0
         while True:
             tau_res = np.zeros(2)
             if predict is not None:
                 tau_res = residual_torque(predict(self.observation(obs)), self.residual_scale_nm)[0]
-            obs, _, terminated, truncated, info = env.step(base.act(obs, info) + tau_res)
+            obs, _, terminated, truncated, info = env.step(base.act(obs, self._view(info)) + tau_res)
+            total += info["reward_terms"]["tracking"]
+            n += 1
             if terminated or truncated:
                 break
-        base.end_trial(obs, info)
-        return base, info["trial_metrics"]
+        base.end_trial(obs, self._view(info))
+        return base, {**info["trial_metrics"], "reward_rms_m": 1e-3 * math.sqrt(max(-total / n, 0.0))}
 
     def _play_replay(self) -> dict[str, Any]:
         """Replay the trial from its start without exploration noise: the base learns from the replay of
@@ -376,13 +410,15 @@ class ResidualWrapper(gym.Wrapper):
         if self._policy.value is None:
             raise RuntimeError(f"base_learning={self.base_learning!r} needs the deterministic policy: call "
                                "attach_policy() (train.warmup.ResidualStart does it at the start of training)")
-        start, self._replay = self._replay, None
+        base0 = self._replay[0]  # type: ignore[index]
         predict, gate, alone = self._policy.value, self.residual_gate, self.base_learning == "alone"
         if gate == "snapshot" and self._freeze.value is None:
             raise RuntimeError("residual_gate='snapshot' needs attach_policy(predict, freeze) "
                                "(train.warmup.ResidualStart gives it)")
         if gate == "none":
-            self.base_agent, metrics = self._replay_once(start, None if alone else predict)
+            self.base_agent, metrics = self._replay_once(self._replay_start(copy.deepcopy(base0)),
+                                                         None if alone else predict)
+            self._replay = None
             return metrics
         # the candidates, in order of preference on a tie: the new policy, the deployed snapshot, no residual
         cands: list[tuple[str, Any]] = [("new", predict)]
@@ -391,25 +427,20 @@ class ResidualWrapper(gym.Wrapper):
         cands.append(("none", None))
         if alone:
             # the base learns from its own replay; the candidates are then judged as the *next* trial's
-            # controller (the base with its updated memory) on this trial's conditions
-            learnt = self._replay_once(copy.deepcopy(start), None)
-            env0, _, obs0, info0 = start
-
-            def judged(pol: Any) -> dict[str, Any]:
-                nxt = copy.deepcopy(learnt[0])
-                nxt.begin_trial(info0)
-                return self._replay_once((copy.deepcopy(env0), nxt, obs0, info0), pol)[1]
-
-            runs = {name: (None, judged(pol)) for name, pol in cands}
+            # controller (the base with its updated memory) on this trial's conditions (under hardware:
+            # on new executions)
+            learnt = self._replay_once(self._replay_start(copy.deepcopy(base0)), None)
+            runs = {name: (None, self._replay_once(self._replay_start(copy.deepcopy(learnt[0])), pol)[1])
+                    for name, pol in cands}
         else:  # judged on this trial's replay, from which the base then learns
-            runs = {name: self._replay_once(start if i == len(cands) - 1 else copy.deepcopy(start), pol)
-                    for i, (name, pol) in enumerate(cands)}
+            runs = {name: self._replay_once(self._replay_start(copy.deepcopy(base0)), pol) for name, pol in cands}
+        self._replay = None
         win = min((n for n in runs if n == "none" or not runs[n][1]["diverged"]),
-                  key=lambda n: runs[n][1]["cartesian_rms_m"])
+                  key=lambda n: runs[n][1]["reward_rms_m"])
         if not alone:
             learnt = runs[win]
         self.base_agent = learnt[0]
-        extra: dict[str, Any] = {"deployed_replay_cartesian_rms_m": runs[win][1]["cartesian_rms_m"]}
+        extra: dict[str, Any] = {"deployed_replay_cartesian_rms_m": runs[win][1]["reward_rms_m"]}
         if gate == "base":
             self.gate = 1.0 if win == "new" else 0.0
         else:
@@ -428,9 +459,11 @@ class ResidualWrapper(gym.Wrapper):
         tau_res, a, clipped = residual_torque(action, self.residual_scale_nm)
         if self.deployed and self.gate != 1.0 and self.residual_gate == "base":
             tau_res = self.gate * tau_res
-        tau_base = self.base_agent.act(self._obs, self._info)
+        tau_base = self.base_agent.act(self._obs, self._view(self._info))
         tau = tau_base + tau_res
         obs, reward, terminated, truncated, info = self.env.step(tau)
+        if self.hardware:
+            info["trial"] = self._trial
         self._steps += 1
         self._clipped_steps += int(clipped.any())
         self._residual_sq += tau_res**2
@@ -443,9 +476,10 @@ class ResidualWrapper(gym.Wrapper):
             if self._replay is not None:
                 info["replay_trial_metrics"] = self._play_replay()
             else:
-                self.base_agent.end_trial(obs, info)
+                self.base_agent.end_trial(obs, self._view(info))
             info["trial_metrics"] = {**info["trial_metrics"],
-                                     "memory_restored": bool(np.all(self.base_agent.memory_restored))}
+                                     "memory_restored": bool(np.all(self.base_agent.memory_restored)),
+                                     "executions": int(self.ledger.executions)}
             info["residual_metrics"] = {"residual_clipped_steps": self._clipped_steps,
                                         "residual_rms_nm": np.sqrt(self._residual_sq / self._steps)}
         self._obs, self._info = obs, info

@@ -40,10 +40,23 @@ index  name         meaning                                     unit
 
 ## Rewards
 
-Per simulation step ``-(|x - x_d| / 1 mm)^2`` with ``x`` the true end-effector position after the
-step; the agent's reward is the mean over its ``frame_skip`` steps (``info["reward_terms"]``).
-Over a trial, ``sqrt(-mean reward)`` is the Cartesian RMS error in mm. A diverging step
+Per simulation step ``-(|x - x_d| / 1 mm)^2`` after the step, with ``x`` (``reward_source``):
+``"measured"`` (default) the forward kinematics of the *measured* joint angles, so a policy learns
+from the same information as the learning controller; ``"true"`` the true end-effector position
+(a noise-free training signal under ``sensor_noise``: privileged, and labelled so in results). The
+agent's reward is the mean over its ``frame_skip`` steps (``info["reward_terms"]``). Over a trial,
+``sqrt(-mean reward)`` is the Cartesian RMS error in mm (measured or true). A diverging step
 additionally gets ``-divergence_penalty``.
+
+## Protocol
+
+``protocol="sim"`` (default of the env) or ``"hardware"`` (default of the command-line tools; see
+``docs/protocol.md`` and :mod:`dolc_gym.protocol`). Under ``hardware`` the env refuses to be copied
+or pickled, re-seeded after its first seeded reset, or to hand out its random generator
+(``np_random``) or drawn plant (``realisation``): :class:`~dolc_gym.protocol.ProtocolError`. Under
+either, ``env.ledger`` counts every trial executed on this plant (its first step), including trials
+run on copies of it (``ledger.privileged``); the evaluator's shadow copies
+(:func:`dolc_gym.protocol.evaluation_copy`) are not counted.
 
 ## Starting state
 
@@ -109,8 +122,10 @@ from typing import TYPE_CHECKING, Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import seeding
 
 from .._checks import real_array
+from ..protocol import ExecutionLedger, in_evaluation, refuse
 from ..sim import INFO_NAMES, OBS_DIM, OBS_SLICES, RESET_MODES, BatchSim, SimSettings
 
 if TYPE_CHECKING:
@@ -156,6 +171,8 @@ class TwoLinkDOBEnv(gym.Env):
         max_joint_velocity_rad_s: divergence bound on ``|dq|`` (rad/s), default 50.
         divergence_penalty: extra negative reward on a diverging step, default 1e4.
         record: keep the trial's time series (``trial_series()``, rendering), default True.
+        reward_source: ``"measured"`` (default) or ``"true"`` (see Rewards).
+        protocol: ``"sim"`` (default) or ``"hardware"`` (see Protocol).
         render_mode: ``None``, ``"rgb_array"`` (``render()`` returns the current frame) or
             ``"rgb_array_list"`` (the env keeps a frame every ``render_every`` agent steps and at each
             reset; ``render()`` returns and clears them: the mode for ``gymnasium.wrappers.RecordVideo``,
@@ -183,6 +200,50 @@ class TwoLinkDOBEnv(gym.Env):
         self.trial_index = -1
         self._needs_reset = True
         self._started = False
+        #: Executions on this plant (see Protocol in the module docstring).
+        self.ledger = ExecutionLedger()
+        self._on_copy = False  # a privileged copy of a plant: its trials count on the original's ledger
+        self._unstepped = False  # reset done, first step not yet: the next step starts an execution
+        self._seeded_once = False
+
+    # ---------------------------------------------------------------- protocol
+    @property
+    def hardware(self) -> bool:
+        """Whether this plant runs under the hardware protocol."""
+        return self.settings.protocol == "hardware"
+
+    @property
+    def np_random(self) -> np.random.Generator:  # type: ignore[override]
+        """The env's generator (scenario draws, noise); refused under the hardware protocol."""
+        if self.hardware:
+            refuse("reading the plant's random generator (np_random)")
+        return self._rng()
+
+    @np_random.setter
+    def np_random(self, value: np.random.Generator) -> None:
+        if self.hardware:
+            refuse("setting the plant's random generator (np_random)")
+        self._np_random = value
+
+    def _rng(self) -> np.random.Generator:
+        if self._np_random is None:
+            self._np_random, self._np_random_seed = seeding.np_random()
+        return self._np_random
+
+    def __deepcopy__(self, memo: dict) -> "TwoLinkDOBEnv":
+        if self.hardware:
+            refuse("copying the plant (copy.deepcopy)")
+        new = type(self).__new__(type(self))
+        memo[id(self)] = new
+        for key, value in self.__dict__.items():
+            new.__dict__[key] = copy.deepcopy(value, memo)
+        new._on_copy = self._on_copy or not in_evaluation()
+        return new
+
+    def __getstate__(self) -> dict[str, Any]:
+        if self.hardware:
+            refuse("pickling or copying the plant")
+        return self.__dict__.copy()
 
     # convenient read-only views of the settings
     task = property(lambda self: self.settings.task, doc="The :class:`CircleTask`.")
@@ -197,7 +258,13 @@ class TwoLinkDOBEnv(gym.Env):
     record = property(lambda self: self.settings.record, doc="Whether trial series are kept.")
     steps_per_trial = property(lambda self: self.settings.steps_per_trial, doc="Agent steps per trial.")
     control_dt = property(lambda self: self.settings.control_dt, doc="Agent step (s).")
-    realisation = property(lambda self: self.sim.realisations[0], doc="The current trial's drawn plant.")
+    @property
+    def realisation(self):
+        """The current trial's drawn plant (refused under the hardware protocol)."""
+        if self.hardware:
+            refuse("reading the drawn plant (realisation)")
+        return self.sim.realisations[0]
+
     times_s = property(lambda self: self.sim.times_s, doc="Sample times of a trial, (N+1,) s.")
 
     # ------------------------------------------------------------------ reset
@@ -205,19 +272,25 @@ class TwoLinkDOBEnv(gym.Env):
         """Start a trial. See the module docstring for ``reset_mode``; ``options`` is unused."""
         if options:
             raise ValueError(f"reset options are not supported, got {sorted(options)}")
-        super().reset(seed=seed)
+        if seed is not None and self._seeded_once and self.hardware:
+            refuse("re-seeding the plant (a second seeded reset replays its noise)")
+        if seed is not None:
+            self._seeded_once = True
+            self._np_random, self._np_random_seed = seeding.np_random(seed)
+        rng = self._rng()
         if seed is not None or self._scenario_constants is None:
             fresh = True
-            self._scenario_constants = self.scenario.draw_constants(self.np_random)
+            self._scenario_constants = self.scenario.draw_constants(rng)
             self.trial_index = 0
         else:
             fresh = False
             self.trial_index += 1
-        real = self.sim.draw(0, self._scenario_constants, self.np_random)
+        real = self.sim.draw(0, self._scenario_constants, rng)
         continuing = (self.reset_mode == "continuous" and not fresh and self._started and self.sim.running(0))
         self.sim.start_trial(0, at_rest=not continuing)
         self._started = True
         self._needs_reset = False
+        self._unstepped = True
         obs = self.sim.refresh()[0]
         o, _, _, k, ff_sat, n_tsat = self.sim.arm_outputs(0)
         info = self._info(o, k, ff_sat, n_tsat, 0.0, False)
@@ -242,6 +315,9 @@ class TwoLinkDOBEnv(gym.Env):
         a0, a1 = a.item(0), a.item(1)
         if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite, got {[a0, a1]}")
+        if self._unstepped:  # the first step of a trial: one execution on this plant
+            self._unstepped = False
+            self.ledger.record(self._on_copy)
         sim, st = self.sim, self.settings
         tau_ff = sim.tau_ff
         tau_ff[0, 0] = a0

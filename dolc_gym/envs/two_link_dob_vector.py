@@ -27,6 +27,7 @@ scenario from its own generator ``np.random.default_rng``-compatible stream seed
 
 from __future__ import annotations
 
+import copy
 from typing import Any, Sequence
 
 import numpy as np
@@ -37,6 +38,7 @@ from gymnasium.vector.utils import batch_space
 
 from .._checks import real_array
 from ..physics import ArmParams
+from ..protocol import refuse
 from ..sim import OBS_DIM, BatchSim, SimSettings
 from .two_link_dob import learning_settings
 
@@ -112,6 +114,20 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         self._done = np.ones(self.num_envs, dtype=bool)
         self._reset_called = False
 
+    def __deepcopy__(self, memo: dict) -> "TwoLinkDOBVectorEnv":
+        if self.settings.protocol == "hardware":
+            refuse("copying the plant (copy.deepcopy)")
+        new = type(self).__new__(type(self))
+        memo[id(self)] = new
+        for key, value in self.__dict__.items():
+            new.__dict__[key] = copy.deepcopy(value, memo)
+        return new
+
+    def __getstate__(self) -> dict[str, Any]:
+        if self.settings.protocol == "hardware":
+            refuse("pickling or copying the plant")
+        return self.__dict__.copy()
+
     # --------------------------------------------------------------------- reset
     def _seeds(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
         if seed is None:
@@ -130,6 +146,8 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         cont: list[int] = []
         for i in idx:
             seed = seeds[i]
+            if seed is not None and self._rngs[i] is not None and st.protocol == "hardware":
+                refuse("re-seeding the plant (a second seeded reset replays its noise)")
             fresh = seed is not None or self._rngs[i] is None
             if fresh:
                 self._rngs[i], _ = seeding.np_random(seed)
