@@ -106,8 +106,13 @@ METHODS: dict[str, Method] = {
         Method("tqc_hybrid", "TQC residual on top of the learning controller, online (tqc.yml: hybrid)", "sb3",
                rl=True, noisy=True, frame_skip=RL_FRAME_SKIP),
         Method("sac_hybrid",
-               "SAC residual on top of the learning controller, online (sac.yml: hybrid): the strongest hybrid measured",
-               "sb3", rl=True, noisy=True, frame_skip=RL_FRAME_SKIP),
+               "SAC residual on top of the learning controller (sac.yml: hybrid): the base learns with the residual's "
+               "contribution separated out, the evidence gate sets its authority from past executions; one "
+               "execution per trial", "sb3", rl=True, noisy=True, frame_skip=RL_FRAME_SKIP),
+        Method("sac_hybrid_replay",
+               "SAC residual on the learning controller with privileged replays (sac.yml: hybrid_replay; sim "
+               "protocol, every replay counted as an execution)", "sb3", rl=True, noisy=True,
+               frame_skip=RL_FRAME_SKIP, protocol="sim"),
         Method("pretrained", "frozen pretrained SB3 residual (--pretrained RUN_DIR), deterministic", "sb3", rl=True,
                frame_skip=RL_FRAME_SKIP),
     )

@@ -29,7 +29,8 @@ __all__ = ["run_sb3_unit", "ONLINE"]
 
 #: method -> (algorithm, variant of its hyperparameter file: None = the main entry, a residual over feedback + DOB)
 ONLINE = {"ppo_residual": ("ppo", None), "sac_residual": ("sac", None), "tqc_residual": ("tqc", None),
-          "ppo_hybrid": ("ppo", "hybrid"), "sac_hybrid": ("sac", "hybrid"), "tqc_hybrid": ("tqc", "hybrid")}
+          "ppo_hybrid": ("ppo", "hybrid"), "sac_hybrid": ("sac", "hybrid"), "tqc_hybrid": ("tqc", "hybrid"),
+          "sac_hybrid_replay": ("sac", "hybrid_replay")}
 
 
 #: env settings of the benchmark passed to training as ``env.<key>=<value>`` overrides.

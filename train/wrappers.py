@@ -62,11 +62,16 @@ __all__ = [
 ]
 
 #: What a learning base learns from (see :class:`ResidualWrapper`).
-BASE_LEARNING = ("online", "greedy", "alone")
+BASE_LEARNING = ("online", "greedy", "alone", "separated")
 #: Residual gates (``residual_gate``): ``"none"``, ``"base"`` (the new policy against the base alone) and
 #: ``"snapshot"`` (the new policy against the deployed snapshot of an earlier one); ``False``/``True`` are
 #: ``"none"``/``"base"``. (Not "off": YAML reads an unquoted ``off`` as ``false``.)
-RESIDUAL_GATES = ("none", "base", "snapshot")
+RESIDUAL_GATES = ("none", "base", "snapshot", "evidence")
+#: The evidence gate's rule (``residual_gate="evidence"``): the residual's authority ``g`` starts at
+#: ``start``; after an execution whose measured RMS is below ``1 - margin`` times the base-alone estimate
+#: from the same execution it doubles (at most 1), above the estimate it halves (at least ``floor``: a small
+#: residual keeps probing), otherwise it stays.
+EVIDENCE_RULE = {"start": 0.125, "margin": 0.02, "floor": 1.0 / 32.0}
 #: Simulation steps per agent step of every residual (100 Hz at sim_dt = 1 ms): the env's
 #: ``frame_skip`` in every file of train/hyperparams/, of :func:`make_residual_env` and of
 #: :class:`train.native_vec.NativeResidualVecEnv`.
@@ -161,6 +166,53 @@ def _dob_env(env: gym.Env) -> TwoLinkDOBEnv:
     if not isinstance(u, TwoLinkDOBEnv):
         raise ValueError(f"expected a dolc_gym/TwoLinkDOB-v0 env (wrapped or not), got {type(u).__name__}")
     return u
+
+
+class NominalResponse:
+    """The joint-space response ``delta`` (rad) of the DOB-compensated loop to an added feed-forward ``rho`` (N m).
+
+    With the observer making each joint the nominal plant ``Mn q'' + Bn q' = tau`` (eq. 11-13) and the
+    feedback of eq. (14)-(15), an extra feed-forward moves the joint by ``delta`` with
+    ``Mn delta'' + (Kv + Mn) delta' + (Kv + Kp) delta = rho`` per joint; ``rho`` is held over each agent
+    step (exact zero-order-hold discretisation, :func:`scipy.signal.cont2discrete`).
+
+    >>> import numpy as np
+    >>> r = NominalResponse((1.0, 0.4), (300.0, 300.0), (20.0, 20.0), 1e-3)
+    >>> for _ in range(5000): r.advance(np.array([320.0, 320.0]))
+    >>> np.round(r.delta, 6).tolist()   # the static gain 1 / (Kv + Kp) = 1/320 rad per N m
+    [1.0, 1.0]
+    """
+
+    def __init__(self, nominal_inertia: Any, kp: Any, kv: Any, dt_s: float) -> None:
+        from scipy.signal import cont2discrete
+
+        self._ad, self._bd = [], []
+        for mn, p, v in zip(nominal_inertia, kp, kv):
+            a = np.array([[0.0, 1.0], [-(v + p) / mn, -(v + mn) / mn]])
+            b = np.array([[0.0], [1.0 / mn]])
+            ad, bd, *_ = cont2discrete((a, b, np.eye(2), np.zeros((2, 1))), dt_s, method="zoh")
+            self._ad.append(ad)
+            self._bd.append(bd[:, 0])
+        self.x = np.zeros((2, 2))  # per joint: (delta, delta')
+
+    def reset(self) -> None:
+        """Back to rest (a trial's start)."""
+        self.x[:] = 0.0
+
+    def advance(self, rho_nm: np.ndarray) -> None:
+        """One agent step with ``rho_nm`` (2,) held."""
+        for j in range(2):
+            self.x[j] = self._ad[j] @ self.x[j] + self._bd[j] * rho_nm[j]
+
+    @property
+    def delta(self) -> np.ndarray:
+        """``delta`` (2,) rad."""
+        return self.x[:, 0]
+
+    @property
+    def rate(self) -> np.ndarray:
+        """``delta'`` (2,) rad/s."""
+        return self.x[:, 1]
 
 
 class _Shared:
@@ -287,9 +339,12 @@ class ResidualWrapper(gym.Wrapper):
             residual_gate = "base" if residual_gate else "none"
         if residual_gate not in RESIDUAL_GATES:
             raise ValueError(f"residual_gate must be one of {list(RESIDUAL_GATES)} (or a bool), got {residual_gate!r}")
-        if residual_gate != "none" and base_learning == "online":
-            raise ValueError("residual_gate needs base_learning='greedy' or 'alone' (the gate compares noise-free "
-                             "replays)")
+        if residual_gate in ("base", "snapshot") and base_learning not in ("greedy", "alone"):
+            raise ValueError(f"residual_gate={residual_gate!r} needs base_learning='greedy' or 'alone' (the gate "
+                             "compares replays)")
+        if residual_gate == "evidence" and base_learning != "separated":
+            raise ValueError("residual_gate='evidence' needs base_learning='separated': the gate's evidence is the "
+                             "base-alone estimate that the separation makes from each execution")
         if isinstance(base, Agent):
             base_spec(base)  # allow-listed class
             self.base_agent: Agent = base
@@ -303,8 +358,15 @@ class ResidualWrapper(gym.Wrapper):
         self.residual_penalty = float(residual_penalty)
         self.residual_gate: str = residual_gate
         #: Gain of the residual where the policy is deployed (0 or 1; 1 without a gate; with the snapshot
-        #: gate 1 while a snapshot is deployed).
-        self.gate = 0.0 if residual_gate == "snapshot" else 1.0
+        #: gate 1 while a snapshot is deployed; with the evidence gate its authority in (0, 1], applied always).
+        self.gate = 0.0 if residual_gate == "snapshot" else (EVIDENCE_RULE["start"] if residual_gate == "evidence"
+                                                             else 1.0)
+        self._response: NominalResponse | None = None
+        if base_learning == "separated":
+            st = u.settings
+            self._response = NominalResponse(st.dob.nominal_inertia, st.gains.kp, st.gains.kv, st.control_dt)
+            self._links = (st.params.l1, st.params.l2)  # the nominal kinematics (link lengths)
+        self._evidence = np.zeros(2)  # sums over the trial: |fk(q_meas) - x_d|^2, |fk(q_meas - delta) - x_d|^2
         #: Set on copies that play the deployed controller (the greedy shadow trials): the gate applies.
         self.deployed = False
         #: The snapshot gate's deployed policy (a frozen ``predict``; ``None``: the base alone) and the
@@ -320,7 +382,7 @@ class ResidualWrapper(gym.Wrapper):
         self.ledger = u.ledger
         self._view = measured_info if self.hardware else (lambda info: info)
         self._trial = -1  # trials reported (episodes), from 0; under hardware replays are not episodes
-        if self.hardware and base_learning != "online":
+        if self.hardware and base_learning in ("greedy", "alone"):
             seq = env
             while seq is not u:
                 if isinstance(seq, TrialSequenceWrapper) and seq.n_envs > 1:
@@ -365,14 +427,53 @@ class ResidualWrapper(gym.Wrapper):
         if self.hardware:
             info["trial"] = self._trial
         self._replay = None
-        if self.base_learning != "online":  # the base at the trial's start (and, under sim, the plant's copy)
+        if self.base_learning in ("greedy", "alone"):  # the base at the trial's start (and, under sim, the plant's copy)
             self._replay = (copy.deepcopy(self.base_agent),
                             None if self.hardware else copy.deepcopy((self.env, obs, info)))
         self.base_agent.begin_trial(self._view(info))
         self._obs, self._info = obs, info
         self._clipped_steps, self._steps = 0, 0
         self._residual_sq = np.zeros(2)
+        if self._response is not None:
+            self._response.reset()
+            self._evidence = np.zeros(2)
         return self.observation(obs), info
+
+    def _base_view(self, obs: np.ndarray, info: dict[str, Any]) -> tuple[np.ndarray, dict[str, Any]]:
+        """What the base sees: the measured signals, and with ``base_learning="separated"`` those minus the
+        residual's predicted contribution (:class:`NominalResponse`): the trial as the base alone would have
+        measured it, so its memory learns as alone."""
+        info = self._view(info)
+        if self._response is None:
+            return obs, info
+        d, dd = self._response.delta, self._response.rate
+        obs = obs.copy()
+        obs[0:2] += d
+        obs[2:4] += dd
+        obs[4:6] -= d
+        obs[6:8] -= dd
+        info = dict(info, e=info["e"] + d, de=info["de"] + dd, r=info["r"] + d + dd, q_meas=info["q_meas"] - d,
+                    dq_meas=info["dq_meas"] - dd)
+        return obs, info
+
+    def _tip_error_sq(self, q: np.ndarray, x_d: np.ndarray) -> float:
+        l1, l2 = self._links
+        x = l1 * math.cos(q[0]) + l2 * math.cos(q[0] + q[1]) - x_d[0]
+        y = l1 * math.sin(q[0]) + l2 * math.sin(q[0] + q[1]) - x_d[1]
+        return x * x + y * y
+
+    def _update_evidence_gate(self) -> dict[str, Any]:
+        """The evidence gate (:data:`EVIDENCE_RULE`) after an execution; returns what it measured."""
+        rms = np.sqrt(self._evidence / max(self._steps, 1))
+        ratio = float(rms[0] / rms[1]) if rms[1] > 0 else 1.0
+        used = self.gate
+        rule = EVIDENCE_RULE
+        if ratio < 1.0 - rule["margin"]:
+            self.gate = min(1.0, 2.0 * self.gate)
+        elif ratio > 1.0:
+            self.gate = max(rule["floor"], 0.5 * self.gate)
+        return {"measured_rms_m": float(rms[0]), "base_alone_estimate_rms_m": float(rms[1]),
+                "evidence_ratio": ratio, "residual_authority": used, "next_residual_authority": self.gate}
 
     def _replay_start(self, base: Agent) -> tuple:
         """``(env, base, obs, info)`` at the start of a replay for ``base`` (a copy the caller made): under
@@ -457,13 +558,17 @@ class ResidualWrapper(gym.Wrapper):
         if self._obs is None:
             raise RuntimeError("step() called before reset()")
         tau_res, a, clipped = residual_torque(action, self.residual_scale_nm)
-        if self.deployed and self.gate != 1.0 and self.residual_gate == "base":
+        if (self.deployed and self.gate != 1.0 and self.residual_gate == "base") or self.residual_gate == "evidence":
             tau_res = self.gate * tau_res
-        tau_base = self.base_agent.act(self._obs, self._view(self._info))
+        tau_base = self.base_agent.act(*self._base_view(self._obs, self._info))
         tau = tau_base + tau_res
         obs, reward, terminated, truncated, info = self.env.step(tau)
         if self.hardware:
             info["trial"] = self._trial
+        if self._response is not None:
+            self._response.advance(tau_res)
+            self._evidence += (self._tip_error_sq(info["q_meas"], info["x_d"]),
+                               self._tip_error_sq(info["q_meas"] - self._response.delta, info["x_d"]))
         self._steps += 1
         self._clipped_steps += int(clipped.any())
         self._residual_sq += tau_res**2
@@ -476,7 +581,9 @@ class ResidualWrapper(gym.Wrapper):
             if self._replay is not None:
                 info["replay_trial_metrics"] = self._play_replay()
             else:
-                self.base_agent.end_trial(obs, self._view(info))
+                self.base_agent.end_trial(*self._base_view(obs, info))
+            if self.residual_gate == "evidence":
+                info["evidence_gate"] = self._update_evidence_gate()
             info["trial_metrics"] = {**info["trial_metrics"],
                                      "memory_restored": bool(np.all(self.base_agent.memory_restored)),
                                      "executions": int(self.ledger.executions)}

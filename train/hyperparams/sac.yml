@@ -40,23 +40,10 @@ dolc_gym/TwoLinkDOB-v0:
   policy_kwargs:
     net_arch: [256, 256, 256] # search: {64x64, 256x256, 256x256x256}; the four best trials all 3 x 256
 # The hybrid (`--variant hybrid`, bench method `sac_hybrid`): the residual on top of the paper's learning
-# controller, which supplies the bulk of the feed-forward (scale (10, 5) N m). Never worse than its base on nominal
-# (measured and tested, train/README.md): the base learns from a noise-free replay of each trial *without* the
-# residual (base_learning: alone, so its memory is the learning controller's alone, bit for bit); the snapshot gate
-# deploys, for the next trial, whichever of {the current policy, the deployed frozen snapshot, no residual} does
-# best as the next trial's controller on this trial's conditions; the residual-magnitude penalty makes it give way.
-# Measured on nominal, seed 0, 20 trials (greedy mm at trials 5 / 12 / 20; the learning controller alone
-# 4.617 / 1.692 / 0.514):
-#   greedy learning + gate base (the previous hybrid):         3.404 / 1.219 / 0.720   (worse from trial 18)
-#   greedy learning + snapshot gate, 3 x 256, 2 grad. steps:   3.658 / 1.422 / 0.578   (worse from trial 16)
-#   alone + snapshot gate, 3 x 256, 2 grad. steps:             3.127 / 1.399 / 0.514   (never worse; 170 s)
-#   alone + snapshot gate, 2 x 256, 1 grad. step (this):       4.137 / 1.692 / 0.514   (never worse; 58 s)
-#   the same with residual_penalty 0 / 0.05:                   4.617 / 1.692 / 0.514,  4.224 / 1.692 / 0.514
-# The smaller network with one gradient step per step is the race's (train/README.md): a third of the wall time, so
-# that 10 seeds of it and of tqc_residual fit in 30 min on 2 cores; 3 x 256 with 2 gradient steps (the main entry's
-# values; --override gradient_steps=2 'policy_kwargs.net_arch=[256,256,256]') helps for longer (to trial 17 instead
-# of 13 on seed 0) and ends at the same place: from trial ~18 the learning controller alone does better than any
-# residual the policy has learnt within 20 trials, so none is deployed.
+# controller, which supplies the bulk of the feed-forward (scale (10, 5) N m), within the hardware protocol: one
+# execution per trial, no replays (docs/protocol.md). The base learns from each executed trial with the residual's
+# predicted contribution separated out (base_learning: separated, train.wrappers.NominalResponse); the evidence gate
+# sets the residual's authority from past executions only (train.wrappers.EVIDENCE_RULE). Measurements: train/README.md.
 hybrid:
   gradient_steps: 1
   policy_kwargs:
@@ -64,7 +51,24 @@ hybrid:
   env_wrapper:
     - train.wrappers.zoo_residual_wrapper:
         residual_scale_nm: [10.0, 5.0]
-        base_learning: alone
+        base_learning: separated
         residual_penalty: 0.5     # |a|^2 weight: 0.005 per step at a = 0.1 (1 N m), the tracking reward at 0.7 mm
+        residual_gate: evidence
+        base: {agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20.0}}
+# The previous hybrid (`--variant hybrid_replay`, bench method `sac_hybrid_replay`, run under the sim protocol): the
+# base learns from a replay of each trial without the residual (base_learning: alone) and the snapshot gate deploys
+# whichever of {the current policy, the deployed snapshot, no residual} does best as the next trial's controller,
+# judged on replays. Under sim the replays are privileged copies of the plant (same realisation and noise; on
+# nominal the next trial itself: perfect foresight); under hardware each is a new execution. Either way every
+# replay is counted: 4-5 executions per reported trial.
+hybrid_replay:
+  gradient_steps: 1
+  policy_kwargs:
+    net_arch: [256, 256]
+  env_wrapper:
+    - train.wrappers.zoo_residual_wrapper:
+        residual_scale_nm: [10.0, 5.0]
+        base_learning: alone
+        residual_penalty: 0.5
         residual_gate: snapshot
         base: {agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20.0}}
