@@ -1,109 +1,15 @@
-"""Oracle feed-forward: exact inverse dynamics of the *true* plant of the current trial, passed
-through the disturbance observer, so the whole loop tracks the reference (an upper bound).
+"""Oracle feed-forward (N m): the true inverse dynamics of each trial's drawn plant, through the DOB.
 
-Derivation
-----------
-The env's loop at sample ``k`` (:mod:`dolc_gym.loop`) is::
+``tau_ff = (1 - Q)[tau_id] + (Q Pn^-1)[dq_meas]`` with ``tau_id = M(q_d) ddq_d + v + f + g - tau_ext``
+from the trial's ``realisation`` (read from the unwrapped env at every :meth:`~OracleFeedforward.begin_trial`),
+the env's own discrete DOB filters and initial states, held per simulation step by the ``zoh`` rule.
 
-    tau_fb = Kv (e + de) + Kp e + (Mn - Bn) de               (feedback, measured e, de at t_k)
-    tau_c  = tau_ff + tau_fb
-    tau    = tau_c + d_hat,   d_hat = Q[tau] - (Q Pn^-1)[dq_meas]      (DOB, per joint)
-    plant over [t_k, t_k+1] with tau + tau_ext(k) held:  M ddq + v + f + g = tau + tau_ext
-
-If tracking is exact, the plant needs ``tau = tau_id`` with the true inverse dynamics along the
-reference::
-
-    tau_id(k) = M(q_d) ddq_d + v(q_d, dq_d) + f(dq_d) + g(q_d) - tau_ext(k)
-
-(``realisation.params`` and ``realisation.tau_ext`` of the trial), and the measurements are
-``q_meas = q_d``, ``dq_meas = dq_d``, so ``e = de = 0`` and ``tau_fb = 0``. The applied torque is
-then ``tau = tau_ff + d_hat`` with ``d_hat = Q[tau] - (Q Pn^-1)[dq_d]``; requiring ``tau = tau_id``::
-
-    tau_ff = tau_id - Q[tau_id] + (Q Pn^-1)[dq_d] = (1 - Q)[tau_id] + (Q Pn^-1)[dq_d]
-
-with the *same* discrete (Tustin) filters as the env (:func:`dolc_gym.control.design_dob`) and
-the same initial filter states: ``Q`` in the steady state of the holding torque at rest,
-``tau0 = g(q0) + f(0) - tau_ext(0)``, and ``Q Pn^-1`` at zero (steady for ``dq = 0``), exactly as
-the env's reset, so at rest the oracle adds nothing spurious: at the first sample of the
-rest-to-rest (smooth) law ``tau_id`` equals the holding torque and ``tau_ff(0) = 0`` to rounding
-with ``zoh="start"`` (~0.01 N m with ``"average"``, which already sees the motion starting).
-The DOB's algebraic loop through ``D_Q`` is consistent with this: ``tau = (tau_c + w - y) /
-(1 - D_Q)`` with ``tau_c = tau_ff`` gives back ``tau_id``. Without observer
-(``dob_config.enabled`` False), ``tau_ff = tau_id``.
-
-Measurement noise (``sensor_noise``), option ``compensate_measurements``: the oracle also knows the
-trial's noise ``q_noise`` and the velocity estimator, so it can predict the measurements the loop
-will see *under exact tracking* (``q_meas = q_d + noise``, ``dq_meas`` = the env's band-limited
-differentiator of ``q_meas``) and cancel the loop's response to them too::
-
-    tau_ff = tau_id - tau_fb(e, de) - Q[tau_id] + (Q Pn^-1)[dq_meas],  e = q_d - q_meas, de = dq_d - dq_meas
-
-(noise-free with exact velocity measurement, the extra terms vanish and this is the formula
-above). It is off by default: the observer differentiates the noise, and cancelling that response
-needs ``|tau_ff|`` up to ~220 N m, beyond the env's default action bound of +-100 N m, so the
-clipped result is worse (2-3 mm) than not compensating (~0.35 mm under the default
-``sensor_noise``); with ``action_limit_nm=1e4`` it tracks to ~1e-5 mm. By default the oracle uses
-the formula above with ``dq_meas = dq_d`` and leaves the noise response to the loop. In both cases
-the first sample's measurements are taken from the reset ``info`` (``q_meas``, ``dq_meas``), which
-is what the loop uses at ``k = 0``.
-
-Zero-order hold
----------------
-The env holds the torque constant over each step ``[t_k, t_k+1]`` while ``tau_id(t)`` varies, so
-no constant torque tracks exactly within a step. ``zoh`` chooses the value per step:
-
-* ``"start"``: ``tau_id(t_k)`` -- lags the continuous torque by half a step;
-* ``"midpoint"``: ``tau_id(t_k + dt/2)`` (reference evaluated exactly by the task);
-* ``"average"`` (default): the mean of ``tau_id`` over the step by Simpson's rule
-  (``(tau(t_k) + 4 tau(t_k + dt/2) + tau(t_k+1)) / 6``). The constant torque that gives the same
-  velocity change over the step as the continuous one is, to first order, the step average of the
-  required torque, so the velocity error does not build up; the remaining position drift is of
-  order ``dt^2``.
-
-Measured (trial-1 Cartesian RMS error, 2026-12, ``sim_dt`` = 1 ms, frame_skip 1):
-
-===============================================  ==========  ==========  ==========
-configuration                                      start       midpoint    average
-===============================================  ==========  ==========  ==========
-default (smooth law, DOB, nominal)                3.75e-3 mm  4.07e-4 mm  4.04e-4 mm
-``payload+coulomb+external``, DOB                 4.05e-3 mm  3.73e-4 mm  3.68e-4 mm
-===============================================  ==========  ==========  ==========
-
-The residual is the zero-order-hold discretisation error, not a model error: halving ``sim_dt``
-divides it by 2 for ``"start"`` and by 4 for ``"midpoint"``/``"average"``; more RK4 sub-steps do
-not change it. ``tau_ext`` is already held per step by the env and enters unchanged. The residual
-is left to the feedback and the observer.
-
-Being an oracle
----------------
-The feed-forward is recomputed in :meth:`OracleFeedforward.begin_trial` from the env's current
-``realisation`` (drawn at ``reset``), so payload, Coulomb friction, parameter shifts, repeating
-*and non-repeating* external torques and sensor noise are all known to it: it reads the trial's
-own disturbance draws, which no causal learner can know in advance (the non-repeating torque is
-new every trial). That is what makes it a true oracle. The protocol's ``begin_trial(info)`` only
-gets the reset info, so the oracle keeps a reference to the *unwrapped* env (acceptable for an
-oracle, and not for a learner). For the control experiment, ``params`` replaces the true arm
-parameters by a (wrong) model.
-
-Frame skip: with ``frame_skip > 1`` the agent's torque is held for ``frame_skip`` simulation
-steps while the feedback and observer run at ``sim_dt``; the oracle then returns the mean of its
-per-simulation-step feed-forward over each agent step (the best constant in the least-squares
-sense). Tracking is then no longer exact (the sub-step variation of ``tau_ff`` is missing) but
-stays close. Exactness holds only for ``frame_skip == 1``.
-
-``reset_mode="continuous"``: when a reset continues the motion, the env keeps its observer and
-estimator states; the oracle carries its predicted end-of-trial filter states (driven by
-``tau_id``, ``dq_meas`` and ``q_meas``) over likewise. Limits the oracle cannot beat: a start that
-does not match the reference (constant time law from rest: of order 1 mm in trial 1), the action bounds
-(``tau_ff`` outside ``+-action_limit_nm`` is clipped by the env; check
-``trial_metrics["ff_saturated_steps"]``) and an actuator limit ``torque_limit_nm`` below
-``|tau_id|``. Note that *without* observer ``tau_ff = tau_id`` reaches ~118 N m at joint 1 on the
-smooth law (gravity up to 88 N m plus inertia), beyond the default +-100 N m action bound: the
-clipped oracle then gets ~2.7 mm; use e.g. ``action_limit_nm=200`` for an unclipped bound. With
-the observer, ``(1 - Q)`` removes the slow part and ``|tau_ff|`` stays below ~45 N m.
-
-Checkpoints: the oracle learns nothing; it cannot be rebuilt by :meth:`Agent.load` since it needs
-the env.
+A privileged reference, not a bound on what a learner can reach: it is open loop in the learning
+sense (nothing is learnt from the trial's measurements) and by default assumes the velocity is
+measured exactly, so the repeating error of the ``sensor_noise`` velocity estimator's lag stays in
+every trial (0.35 mm) while a learner removes it. At ``t = 0`` it takes the measurements of the
+reset info (at rest: ``dq_meas(0) = 0`` under the constant law), what the observer receives.
+Derivation, limits and measurements: ``docs/oracle.md``.
 """
 
 from __future__ import annotations
@@ -138,7 +44,7 @@ def _run_filter(f, u: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 class OracleFeedforward(Agent):
-    """Feed-forward from the true model of the current trial, through the DOB (see module docstring).
+    """Feed-forward from the true model of the current trial, through the DOB (``docs/oracle.md``).
 
     Args:
         env: a ``dolc_gym/TwoLinkDOB-v0`` env (wrapped or not); a reference to ``env.unwrapped`` is
@@ -147,7 +53,7 @@ class OracleFeedforward(Agent):
         params: model arm parameters; ``None`` (default) uses the trial's true ``realisation.params``.
             A wrong model here gives the control experiment of a mis-informed "oracle".
         compensate_measurements: also cancel the predicted feedback and observer response to the
-            trial's measurement noise and velocity estimator (default False; see the module docstring;
+            trial's measurement noise and velocity estimator (default False; see ``docs/oracle.md``;
             no effect without ``sensor_noise``).
     """
 

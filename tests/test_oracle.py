@@ -7,7 +7,7 @@ import pytest
 import dolc_gym
 from baselines.oracle import OracleFeedforward
 from baselines.runner import run_trials
-from dolc_gym.physics import ArmParams, friction, gravity
+from dolc_gym.physics import ArmParams, friction, gravity, inverse_dynamics
 
 TOL_M = 1e-4  # 0.1 mm
 PAYLOAD_3KG = {"payload": {"mass_kg_range": (3.0, 3.0)}}
@@ -93,6 +93,25 @@ def test_starts_with_the_env_observer_steady_state():
     _, info2 = env2.reset(seed=3)
     agent2.begin_trial(info2)
     np.testing.assert_allclose(agent2.feedforward_sim[0], hold, rtol=1e-12, atol=1e-12)
+
+
+def test_first_sample_takes_the_reset_measurement_on_the_constant_law():
+    """Constant law from rest: the reference starts moving (dq_d(0) != 0) but the reset measures
+    dq = 0, and the oracle feeds that zero to Q Pn^-1 at t = 0, as the env's observer gets it. Its
+    output then stays 0 (zero state, zero input), so with zoh="start" tau_ff(0) is (1 - Q)[tau_id]
+    at its first sample: (1 - D_Q) (tau_id(0) - hold), with the Q filter steady on the holding torque
+    and Tustin's direct term D_Q = a / (2 + a), a = 2 pi 100 Hz x 1 ms (docs/oracle.md)."""
+    env = gym.make(dolc_gym.ENV_ID, time_law="constant")
+    agent = OracleFeedforward.from_env(env, zoh="start")
+    _, info = env.reset(seed=0)
+    ref, real = env.unwrapped.reference, env.unwrapped.realisation
+    assert np.all(np.asarray(info["dq_meas"]) == 0.0) and np.all(np.abs(ref["dq_d"][0]) > 0.2)
+    agent.begin_trial(info)
+    q0, dq0, ddq0 = ref["q_d"][0], ref["dq_d"][0], ref["ddq_d"][0]
+    tau_id0 = inverse_dynamics(real.params, q0, dq0, ddq0) - real.tau_ext[0]
+    hold = gravity(real.params, q0) + friction(real.params, np.zeros(2)) - real.tau_ext[0]
+    a = 2.0 * np.pi * 100.0 * 1e-3
+    np.testing.assert_allclose(agent.feedforward_sim[0], (1.0 - a / (2.0 + a)) * (tau_id0 - hold), rtol=1e-9)
 
 
 def test_zoh_average_and_midpoint_beat_start():
