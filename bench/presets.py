@@ -14,14 +14,14 @@ __all__ = ["PRESETS"]
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {"doc": "the default comparison (the same as no preset)"},
     "long": {"doc": "300 trials of the default methods: long-term stability", "trials": 300, "name": "long"},
-    # The race (issue 10): the strongest online RL residual (tqc.yml) and hybrid (sac.yml: hybrid) and PPO beside
-    # the learning controller (filtered and not, at 1 kHz and at the RL rate) and the ILC baselines, greedy RMS
-    # at trials 1/5/20 over 10 seeds of nominal (RL seeds differ in network and exploration; the other methods'
-    # nominal trials are identical for every seed). Sized for <= 30 min on 2 cores: 1364 s measured (train/README.md).
-    "race": {"doc": "RL at its best vs the learning controller and ILC: nominal, 10 seeds, 20 trials "
-                    "(23 min on 2 idle cores)",
+    # The race: the strongest online RL residual (tqc.yml), the hardware-legal hybrid (sac.yml: hybrid) and PPO
+    # beside the learning controller (filtered and not, at 1 kHz and at the RL rate) and the ILC baselines, executed
+    # RMS at trials 1/5/20 over 10 seeds of nominal; the replay hybrid (sac.yml: hybrid_replay) as a sim row with
+    # its executions counted. Wall time: train/README.md.
+    "race": {"doc": "RL at its best vs the learning controller and ILC: nominal, 10 seeds, 20 trials, hardware "
+                    "protocol (the replay hybrid as a sim row)",
              "methods": "fb_dob,rlc,rlc@100Hz,rlc_filtered,rlc_filtered@100Hz,ilc_pd_q,ilc_norm_opt,"
-                        "ppo_residual,tqc_residual,sac_hybrid",
+                        "ppo_residual,tqc_residual,sac_hybrid,sac_hybrid_replay",
              "scenarios": "nominal", "seeds": 10, "trials": 20, "name": "race"},
     # The longer run: three scenarios and trial 100; one seed (TQC costs ~13 s per trial here, the hybrid ~3 s: 51 min
     # measured on 2 cores, train/README.md); --seeds 10 for intervals (~8 h).

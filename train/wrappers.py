@@ -582,11 +582,13 @@ class ResidualWrapper(gym.Wrapper):
                 info["replay_trial_metrics"] = self._play_replay()
             else:
                 self.base_agent.end_trial(*self._base_view(obs, info))
+            gate_metrics: dict[str, Any] = {}
             if self.residual_gate == "evidence":
-                info["evidence_gate"] = self._update_evidence_gate()
+                info["evidence_gate"] = ev = self._update_evidence_gate()
+                gate_metrics = {"residual_authority": ev["residual_authority"], "evidence_ratio": ev["evidence_ratio"]}
             info["trial_metrics"] = {**info["trial_metrics"],
                                      "memory_restored": bool(np.all(self.base_agent.memory_restored)),
-                                     "executions": int(self.ledger.executions)}
+                                     "executions": int(self.ledger.executions), **gate_metrics}
             info["residual_metrics"] = {"residual_clipped_steps": self._clipped_steps,
                                         "residual_rms_nm": np.sqrt(self._residual_sq / self._steps)}
         self._obs, self._info = obs, info
