@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 # CPU build available from local disk here; override elsewhere, e.g. TORCH_SPEC="torch>=2.3".
 TORCH_SPEC ?= torch==2.13.0
 
-.PHONY: install test test-all typecheck bench reproduce demo speed clean
+.PHONY: install test test-all typecheck bench reproduce demo speed clean docs-tables
 
 $(BIN)/.installed: pyproject.toml
 	@echo "== make: creating $(VENV) (first use only)"
@@ -49,3 +49,8 @@ speed: $(BIN)/.installed
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
+
+# regenerate every result table of README.md and train/README.md from the committed code (bench/docs_tables.py;
+# the race block takes ~30 min on 2 cores); `make docs-tables TABLES=reproduce` for some
+docs-tables: $(BIN)/.installed
+	$(BIN)/python -m bench.docs_tables $(TABLES)

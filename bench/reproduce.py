@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from dolc_gym.protocol import DEFAULT_PROTOCOL, PROTOCOLS
 from dolc_gym.report import per_trial_frame, write_report
 
 from .cli import LIMITS, execute, method_legend, per_trial_rows
@@ -50,10 +51,12 @@ LONG_MARKS = (1, 20, 50, 100, 200, 300)
 
 
 def _cfg(methods: tuple[str, ...], law: str, reset_mode: str, trials: int, seed: int, limits: str,
-         workers: int, name: str) -> dict[str, Any]:
+         workers: int, name: str, protocol: str = DEFAULT_PROTOCOL) -> dict[str, Any]:
     return {"methods": [f"{m}@1kHz" for m in methods], "method_specs": {f"{m}@1kHz": m for m in methods},
             "scenarios": ["nominal"], "seeds": [seed], "trials": trials, "time_law": law, "reset_mode": reset_mode,
-            "frame_skip": 1, "limits": limits, "env_kwargs": {"time_law": law, "reset_mode": reset_mode, **LIMITS[limits]},
+            "frame_skip": 1, "limits": limits, "protocol": protocol, "reward_source": "measured",
+            "env_kwargs": {"time_law": law, "reset_mode": reset_mode, **LIMITS[limits], "protocol": protocol,
+                           "reward_source": "measured"},
             "pretrained": None, "workers": workers, "name": name}
 
 
@@ -82,7 +85,7 @@ def series_of_rlc(law: str, trials: int, seed: int, limits: str):
     import dolc_gym
     from baselines import RepetitiveLearningController, run_trials
 
-    env = gym.make(dolc_gym.ENV_ID, time_law=law, **LIMITS[limits])
+    env = gym.make(dolc_gym.ENV_ID, time_law=law, **LIMITS[limits], protocol=DEFAULT_PROTOCOL)
     log = run_trials(env, RepetitiveLearningController(), trials, seed=seed, record_series=True)
     env.close()
     return log
@@ -177,20 +180,24 @@ def main(argv: list[str] | None = None) -> int:
                     help="also run N trials (default 300) with and without the memory filter")
     ap.add_argument("--limits", choices=tuple(LIMITS), default="paper",
                     help="paper (default): no clip, no divergence stop; benchmark: the benchmark's limits")
+    ap.add_argument("--protocol", choices=PROTOCOLS, default=DEFAULT_PROTOCOL,
+                    help="hardware (default) or sim (docs/protocol.md); these methods need no privilege either way")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     ap.add_argument("--quiet", action="store_true", help="no progress output")
     args = ap.parse_args(argv)
     if args.trials < 1 or (args.long is not None and args.long < 1) or args.workers < 1:
         ap.error("--trials, --long and --workers must be >= 1")
-    out = Path(args.out)
+    out = Path(args.out if args.protocol == DEFAULT_PROTOCOL else f"{args.out}-{args.protocol}")  # sim is labelled
     t0 = time.perf_counter()
     try:
         with FolderLock(out):
             prepare_folder(out, resume=False, overwrite=True)
-        cfgs = [_cfg(METHODS, law, "identical", args.trials, args.seed, args.limits, args.workers, law) for law in LAWS]
+        cfgs = [_cfg(METHODS, law, "identical", args.trials, args.seed, args.limits, args.workers, law, args.protocol)
+                for law in LAWS]
         df, status = _run(cfgs, out, args.quiet)
         config = {"command": "reproduce", "trials": args.trials, "seed": args.seed, "limits": args.limits,
+                  "protocol": args.protocol,
                   "env_kwargs": {law: c["env_kwargs"] for law, c in zip(LAWS, cfgs)}, "methods": list(METHODS),
                   "provenance": __import__("dolc_gym.provenance", fromlist=["provenance"]).provenance()}
         _, table, files = write_report(df, out, config, reference=None, marks=MARKS, plots=False,
@@ -210,8 +217,8 @@ def main(argv: list[str] | None = None) -> int:
             long_out = out / "long"
             with FolderLock(long_out):
                 prepare_folder(long_out, resume=False, overwrite=True)
-            cfgs = [_cfg(methods, law, reset, args.long, args.seed, args.limits, args.workers, f"{law}_{reset}")
-                    for law in LAWS for reset, methods in LONG_VARIANTS]
+            cfgs = [_cfg(methods, law, reset, args.long, args.seed, args.limits, args.workers, f"{law}_{reset}",
+                         args.protocol) for law in LAWS for reset, methods in LONG_VARIANTS]
             ldf, st = _run(cfgs, long_out, args.quiet)
             status = max(status, st)
             ldf["method"] = ldf["method"] + np.where(ldf["reset_mode"] == "continuous", " (continuous)", "")

@@ -1,0 +1,144 @@
+"""Regenerate the result tables of README.md and train/README.md from the committed code (``make docs-tables``).
+
+Each table in a README sits between two markers naming a block of :data:`BLOCKS`::
+
+    <!-- table:reproduce -->
+    | method | ... |
+    <!-- /table -->
+
+The block's command runs into ``results/docs-<name>/`` and the table of its ``table.md`` (the
+Markdown table only, not its legend) replaces the lines between the markers, so a README shows
+only what a run of the committed code printed. Usage::
+
+    python -m bench.docs_tables                 # every block
+    python -m bench.docs_tables reproduce race  # some
+    python -m bench.docs_tables --cheap         # the blocks a test re-runs (tests/test_docs_tables.py)
+    python -m bench.docs_tables --check         # compare, write nothing; exit 1 on a difference
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["Block", "BLOCKS", "read_block", "table_of", "comparable", "main"]
+
+ROOT = Path(__file__).resolve().parent.parent
+_BEGIN = re.compile(r"^<!-- table:([A-Za-z0-9_-]+) -->$")
+_END = "<!-- /table -->"
+#: Columns left out of a comparison: wall time varies from run to run.
+VOLATILE = ("s/trial",)
+
+
+@dataclass(frozen=True)
+class Block:
+    """A README table: the command (``argv`` of the console script's ``main``; ``{out}`` is the results
+    folder), the ``table.md`` under it, and whether a test re-runs it (``cheap``: under a minute)."""
+
+    tool: str
+    argv: tuple[str, ...]
+    table: str = "table.md"
+    cheap: bool = False
+
+
+BLOCKS: dict[str, Block] = {
+    "reproduce": Block("reproduce", ("--out", "{out}", "--no-plots", "--quiet"), cheap=True),
+    "reproduce-long": Block("reproduce", ("--out", "{out}", "--long", "--no-plots", "--quiet"), "long/table.md",
+                            cheap=True),
+    "reproduce-long-benchmark": Block("reproduce", ("--out", "{out}", "--long", "--limits", "benchmark", "--no-plots",
+                                                   "--quiet"), "long/table.md", cheap=True),
+    "bench-default": Block("bench", ("--results-dir", "{parent}", "--name", "{name}", "--overwrite", "--no-plots",
+                                     "--quiet")),
+    "race": Block("bench", ("--preset", "race", "--results-dir", "{parent}", "--name", "{name}", "--overwrite",
+                            "--no-plots", "--quiet")),
+}
+FILES = ("README.md", "train/README.md")
+
+
+def run_block(name: str, results: Path) -> list[str]:
+    """Run block ``name`` into ``results/docs-<name>`` and return its table's lines."""
+    block = BLOCKS[name]
+    out = results / f"docs-{name}"
+    argv = [a.format(out=out, parent=results, name=out.name) for a in block.argv]
+    if block.tool == "reproduce":
+        from .reproduce import main as tool
+    else:
+        from .cli import main as tool
+    status = tool(argv)
+    if status != 0:
+        raise RuntimeError(f"block {name}: {block.tool} {' '.join(argv)} exited with {status}")
+    return table_of((out / block.table).read_text())
+
+
+def table_of(markdown: str) -> list[str]:
+    """The first Markdown table of ``markdown`` (its lines)."""
+    lines = markdown.splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith("|"))
+    end = next((i for i in range(start, len(lines)) if not lines[i].startswith("|")), len(lines))
+    return lines[start:end]
+
+
+def comparable(table: list[str]) -> list[list[str]]:
+    """Cells of a table without the :data:`VOLATILE` columns (and without alignment padding)."""
+    rows = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in table]
+    drop = {i for i, h in enumerate(rows[0]) if h in VOLATILE}
+    return [[c for i, c in enumerate(r) if i not in drop] for k, r in enumerate(rows) if k != 1]
+
+
+def read_block(text: str, name: str) -> list[str] | None:
+    """The table lines of block ``name`` in ``text`` (``None``: no such block)."""
+    lines = text.splitlines()
+    for i, ln in enumerate(lines):
+        m = _BEGIN.match(ln.strip())
+        if m and m.group(1) == name:
+            end = lines.index(_END, i)
+            return lines[i + 1:end]
+    return None
+
+
+def write_block(text: str, name: str, table: list[str]) -> str:
+    """``text`` with block ``name``'s lines replaced by ``table``."""
+    lines = text.splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.strip() == f"<!-- table:{name} -->")
+    end = lines.index(_END, i)
+    return "\n".join(lines[:i + 1] + table + lines[end:]) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point (module docstring); returns the exit status."""
+    ap = argparse.ArgumentParser(prog="docs-tables", description=__doc__.split("\n\n")[0])
+    ap.add_argument("names", nargs="*", help=f"blocks to regenerate (default: all of {', '.join(BLOCKS)})")
+    ap.add_argument("--cheap", action="store_true", help="only the blocks a test re-runs")
+    ap.add_argument("--check", action="store_true", help="compare with the READMEs and write nothing")
+    ap.add_argument("--results-dir", default="results")
+    args = ap.parse_args(argv)
+    unknown = [n for n in args.names if n not in BLOCKS]
+    if unknown:
+        ap.error(f"unknown block(s) {unknown}; valid: {list(BLOCKS)}")
+    names = args.names or [n for n, b in BLOCKS.items() if b.cheap or not args.cheap]
+    status = 0
+    for name in names:
+        table = run_block(name, Path(args.results_dir))
+        for rel in FILES:
+            path = ROOT / rel
+            text = path.read_text()
+            old = read_block(text, name)
+            if old is None:
+                continue
+            if args.check:
+                same = comparable(old) == comparable(table)
+                print(f"{rel} {name}: {'same' if same else 'DIFFERS'}")
+                status |= 0 if same else 1
+            elif old != table:
+                path.write_text(write_block(text, name, table))
+                print(f"{rel} {name}: regenerated")
+            else:
+                print(f"{rel} {name}: unchanged")
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
