@@ -20,9 +20,10 @@ FS = 10  # 200 agent steps per trial
 
 
 def flat(metrics):
-    """The env's trial metrics as plain comparable values (exact equality); the runner's agent entry
-    ``memory_restored`` is not part of them."""
-    return [{k: v for k, v in flatten_metrics(m).items() if k != "memory_restored"} for m in metrics]
+    """The env's trial metrics as plain comparable values (exact equality); the runner's entries
+    ``memory_restored`` (the agent's) and ``executions`` (the ledger's) are not part of them."""
+    return [{k: v for k, v in flatten_metrics(m).items() if k not in ("memory_restored", "executions")}
+            for m in metrics]
 
 
 def base_env(**kw):

@@ -187,8 +187,11 @@ def write_comparison(run_dir: Path, cfg: dict[str, Any], logs: dict[str, TrialLo
     train, held = f"{cfg['scenario']}, training trials", f"{cfg['scenario']}, held-out"
     rows: list[dict[str, Any]] = []
 
+    env_kw = cfg.get("env_kwargs", {})
+    stated = {"protocol": env_kw.get("protocol", "unstated"), "reward_source": env_kw.get("reward_source", "unstated")}
+
     def add(method: str, phase: str, seed: int, log_rows: list[dict[str, Any]]) -> None:
-        rows.extend({"method": method, "scenario": phase, "seed": seed, **r} for r in log_rows)
+        rows.extend({"method": method, "scenario": phase, "seed": seed, **stated, **r} for r in log_rows)
 
     train_rows = pd.read_csv(run_dir / "train_metrics.csv").to_dict("records")
     add(policy, train, cfg["seed"], train_rows)
