@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -17,13 +18,13 @@ def zero_phase_lowpass(x: np.ndarray, cutoff_hz: float, dt_s: float, periodic: b
     ``x`` is sampled every ``dt_s`` s along ``axis`` (e.g. ``(n, 2)`` with ``axis=0`` or a batch
     ``(B, n, 2)`` with ``axis=-2``).
 
-    ``periodic=False`` uses forward-backward filtering (:func:`scipy.signal.filtfilt` with its
-    default padding: odd extension by ``3 * max(len(a), len(b))`` samples, 9 for the default order,
-    capped at ``n - 1`` for records too short for it) for trials that each start afresh; SciPy's
-    standard choice, since no measurement favours a longer one. ``periodic=True`` applies the magnitude squared
-    ``|H(f)|^2`` of the same Butterworth filter on the circular spectrum, for continuous repetitive
-    operation where sample ``n`` wraps to sample 0. Either way the effective magnitude response is
-    ``|H|^2`` (-6 dB at ``cutoff_hz``) with zero phase.
+    ``periodic=False``, for trials that each start afresh: forward and backward with Gustafsson's
+    initial conditions (:func:`scipy.signal.filtfilt` with ``method="gust"``: no padding, and
+    forward-backward equals backward-forward), because odd padding, SciPy's default 9 samples or 90,
+    measured worse at the trial edges (docs/convergence.md, "The memory filter's edges").
+    ``periodic=True`` applies the magnitude squared ``|H(f)|^2`` of the same Butterworth filter on
+    the circular spectrum, for continuous repetitive operation where sample ``n`` wraps to sample 0.
+    Either way the effective magnitude response is ``|H|^2`` (-6 dB at ``cutoff_hz``) with zero phase.
     """
     x = np.moveaxis(np.asarray(x, dtype=np.float64), axis, 0)
     fs = 1.0 / dt_s
@@ -37,6 +38,39 @@ def zero_phase_lowpass(x: np.ndarray, cutoff_hz: float, dt_s: float, periodic: b
         gain = (np.abs(h) ** 2).reshape((-1,) + (1,) * (x.ndim - 1))
         y = np.fft.irfft(np.fft.rfft(x, axis=0) * gain, n=n, axis=0)
     else:
-        padlen = min(n - 1, 3 * max(len(a), len(b)))  # SciPy's default, which refuses padlen >= n
-        y = signal.filtfilt(b, a, x, axis=0, padtype="odd", padlen=padlen)
+        y = _filtfilt_gust(b, a, x)
     return np.moveaxis(y, 0, axis)
+
+
+@functools.lru_cache(maxsize=32)
+def _gust_matrices(b: tuple[float, ...], a: tuple[float, ...], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gustafsson's ``pinv(M)`` ``(2 order, n)`` and ``W`` ``(n, 2 order)`` for records of ``n`` samples
+    (the matrices of :func:`scipy.signal.filtfilt` with ``method="gust"``, whole impulse response)."""
+    order = max(len(b), len(a)) - 1
+    obs = np.zeros((n, order))  # the response to a unit initial state, zero input
+    zi = np.zeros(order)
+    zi[0] = 1.0
+    obs[:, 0] = signal.lfilter(b, a, np.zeros(n), zi=zi)[0]
+    for k in range(1, order):
+        obs[k:, k] = obs[:-k, 0]
+    s = signal.lfilter(b, a, obs[::-1], axis=0)
+    m = np.hstack((s[::-1] - obs, obs[::-1] - s))
+    w = np.hstack((s[::-1], obs[::-1]))
+    pinv = np.linalg.pinv(m)
+    pinv.flags.writeable = w.flags.writeable = False
+    return pinv, w
+
+
+def _filtfilt_gust(b: np.ndarray, a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``scipy.signal.filtfilt(b, a, x, axis=0, method="gust")`` (to rounding), with every column of
+    ``x`` computed by the same operations whatever the other columns, so a batch of memories gives the
+    bits of each memory filtered alone (SciPy's batched least squares does not)."""
+    n = x.shape[0]
+    pinv, w = _gust_matrices(tuple(b.tolist()), tuple(a.tolist()), n)
+    y = signal.lfilter(b, a, signal.lfilter(b, a, x, axis=0)[::-1], axis=0)[::-1]  # forward-backward
+    delta = signal.lfilter(b, a, signal.lfilter(b, a, x[::-1], axis=0)[::-1], axis=0) - y  # bf - fb
+    col = (n,) + (1,) * (x.ndim - 1)
+    for k in range(w.shape[1]):  # optimal initial states (sequential sums) and their response
+        ic = np.add.accumulate(pinv[k].reshape(col) * delta, axis=0)[-1]
+        y = y + w[:, k].reshape(col) * ic
+    return y

@@ -72,23 +72,28 @@ def test_memory_filter_is_zero_phase_lowpass(periodic):
         zero_phase_lowpass(x, 600.0, 1e-3, periodic=periodic)
 
 
-def test_trial_filter_is_scipy_filtfilt_with_its_default_padding():
-    """Non-periodic: exactly scipy.signal.filtfilt(b, a, x) with its defaults (odd padding of
-    3 * max(len(a), len(b)) = 9 samples), on a single memory and along axis -2 of a batch; a record
-    too short for 9 samples is padded by n - 1 (SciPy refuses padlen >= n)."""
+def test_trial_filter_is_gustafssons_forward_backward():
+    """Non-periodic: scipy.signal.filtfilt(b, a, x, method="gust") to rounding, on a single memory,
+    along axis -2 of a batch and on a record of 5 samples; a batch gives each memory's bits filtered
+    alone; and Gustafsson's defining property holds: filtering the time-reversed record gives the
+    reversed result (odd padding, SciPy's default, does not)."""
     rng = np.random.default_rng(3)
     x = np.cumsum(rng.normal(size=(400, 2)), axis=0)
     b, a = signal.butter(2, 20.0, fs=1e3)
-    np.testing.assert_allclose(zero_phase_lowpass(x, 20.0, 1e-3, periodic=False), signal.filtfilt(b, a, x, axis=0),
-                               rtol=0, atol=1e-12)
-    batch = np.stack([x, -2.0 * x[::-1]])
-    np.testing.assert_allclose(zero_phase_lowpass(batch, 20.0, 1e-3, periodic=False, axis=-2),
-                               signal.filtfilt(b, a, batch, axis=-2), rtol=0, atol=1e-12)
-    short = x[:6]
-    with pytest.raises(ValueError, match="padlen"):
-        signal.filtfilt(b, a, short, axis=0)
+    y = zero_phase_lowpass(x, 20.0, 1e-3, periodic=False)
+    tol = 1e-12 * np.abs(x).max()
+    np.testing.assert_allclose(y, signal.filtfilt(b, a, x, axis=0, method="gust"), rtol=0, atol=tol)
+    batch = np.stack([x, -2.0 * x[::-1], x[:, ::-1]])
+    yb = zero_phase_lowpass(batch, 20.0, 1e-3, periodic=False, axis=-2)
+    np.testing.assert_allclose(yb, signal.filtfilt(b, a, batch, axis=-2, method="gust"), rtol=0, atol=3 * tol)
+    for k in range(3):
+        assert np.array_equal(yb[k], zero_phase_lowpass(batch[k], 20.0, 1e-3, periodic=False))
+    short = x[:5]
     np.testing.assert_allclose(zero_phase_lowpass(short, 20.0, 1e-3, periodic=False),
-                               signal.filtfilt(b, a, short, axis=0, padlen=5), rtol=0, atol=1e-12)
+                               signal.filtfilt(b, a, short, axis=0, method="gust"), rtol=0, atol=tol)
+    np.testing.assert_allclose(zero_phase_lowpass(x[::-1], 20.0, 1e-3, periodic=False)[::-1], y, rtol=0, atol=tol)
+    odd = signal.filtfilt(b, a, x[::-1], axis=0)[::-1] - signal.filtfilt(b, a, x, axis=0)
+    assert np.abs(odd).max() > 1e-3 * np.abs(x).max()
 
 
 def test_bad_arguments_raise():
