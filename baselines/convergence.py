@@ -30,16 +30,19 @@ Learning laws, per frequency ``w`` (``z = exp(j w dt)``) and trial ``k``:
 * PD-type ILC (:class:`~baselines.ilc.PDTypeILC`): ``u_{k+1} = F[u_k + Lp e_k(i + l) + Ld de_k(i + l)]``
   gives ``T(w) = F(w) (I - z^l (Lp Ge(w) + Ld Gde(w)))``.
 
-The predicted per-trial growth factor is ``rho = max over w (0 .. Nyquist, the trial's harmonics
+The estimated per-trial growth factor is ``rho = max over w (0 .. Nyquist, the trial's harmonics
 m / T) and over the frozen points of the spectral radius of T(w)``; the loop is predicted to
 converge (to zero, or to a floor set by F) when ``rho <= 1 + GROWTH_TOL`` and to diverge otherwise.
-Frozen-time: a component localised near ``t`` grows at the local rate, and the fastest wins, hence
-the maximum over ``t`` (an upper estimate: a low-frequency component cannot be localised in a
-short stretch of the reference; :attr:`Prediction.growth_mean` averages over the reference
-instead). The frequency map is that of an infinitely long trial; on a finite trial (a
-lower-triangular lifted map, whose eigenvalues are all 1 without a memory filter) it bounds the
-growth rate, tight for the low- and mid-frequency modes; a mode near Nyquist shows in the
-Cartesian error only once it dominates.
+``rho`` is an estimate, not a bound: the loop is time-varying along the reference and frozen here
+at points of it, the map is that of an infinitely long trial, and a spectral radius bounds no
+norm (a finite trial's lifted map without a memory filter is unit lower-triangular: all its
+eigenvalues are 1, whatever its transient). Frozen-time: a component localised near ``t`` grows at
+the local rate, and the fastest wins, hence the maximum over ``t`` (it tends to over-estimate: a
+low-frequency component cannot be localised in a short stretch of the reference;
+:attr:`Prediction.growth_mean` averages over the reference instead). How well it does on the
+simulation (precision and recall of its divergence call, measured over predicted growth) is what
+``dolc-atlas`` reports; in the default atlas it is close for the low- and mid-frequency modes, and
+a mode near Nyquist shows in the Cartesian error only once it dominates.
 """
 
 from __future__ import annotations
@@ -255,8 +258,9 @@ class Prediction:
     """The predicted behaviour of one learner on one loop.
 
     Attributes:
-        growth: predicted per-trial growth factor ``rho`` of the learning error (``inf`` if the
-            loop is unstable within a trial): the maximum over frequency and frozen points.
+        growth: estimated per-trial growth factor ``rho`` of the learning error (``inf`` if the
+            loop is unstable within a trial): the maximum over frequency and frozen points of the
+            spectral radius (an estimate, not a bound: module docstring).
         growth_mean: the same with the frozen points averaged (geometric mean over the reference)
             before the maximum over frequency: the rate of a component spread over the whole trial,
             a lower estimate where the growth varies along the reference.

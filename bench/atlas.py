@@ -22,7 +22,12 @@ noise, time law) form a *slice*: one native vector env whose arms differ by lear
 filter and payload (per-arm :class:`~dolc_gym.physics.ArmParams` with the payload folded into link 2,
 exactly what the ``payload`` scenario with ``mass_kg_range = (m, m)`` applies). Slices are the work
 items of :func:`bench.executor.run_items` (process pool or Ray). Beside each simulation the
-prediction of :mod:`baselines.convergence` (the sampled closed loop's trial-to-trial map).
+estimate of :mod:`baselines.convergence`: the sampled closed loop's trial-to-trial map, frozen in
+time along the reference and for an infinitely long trial, so an estimate of the growth per trial
+of a time-varying loop, not a bound (its spectral radius bounds no norm). The summary scores its
+divergence call against the simulated outcome (precision, recall, false alarms among the
+configurations that converged) and tabulates measured over predicted growth against the predicted
+value, over all configurations.
 
 A grid file (YAML) is a mapping of grid keys to lists of values (a full factorial), or
 ``blocks:`` a list of such mappings (their union), optionally with ``trials:``. Keys left out take
@@ -62,7 +67,8 @@ from baselines.rlc import RepetitiveLearningController
 from .executor import Outcome, backend_problem, install_signal_handlers, pinned_threads, run_items
 
 __all__ = ["main", "run_slice", "load_grid", "validate_grid", "expand", "plan_slices", "trial_statistics",
-           "GridError", "DEFAULTS", "DEFAULT_GRID", "PRESETS", "ArmGroups"]
+           "divergence_scores", "growth_by_prediction", "GridError", "DEFAULTS", "DEFAULT_GRID", "PRESETS",
+           "ArmGroups", "PRED_GROWTH_BINS"]
 
 LEARNERS = ("rlc", "pd_ilc")
 TIME_LAWS = ("smooth", "constant")
@@ -100,6 +106,9 @@ RISE_FACTOR = 1.5
 GROWTH_WINDOW = 50
 LINEAR_CAP_MM = 10.0
 MIN_FIT = 10
+#: Upper edges of the predicted-growth bins of :func:`growth_by_prediction` (per-trial factor; the
+#: last bin is everything above, including ``inf``: a loop unstable within a trial).
+PRED_GROWTH_BINS = (1.0, 1.0 + GROWTH_TOL, 1.01, 1.03, 1.1, 1.3)
 #: The files an atlas writes (an earlier atlas's are removed before a new one is written).
 OUTPUT_FILES = ("atlas.csv", "per_trial.csv", "heatmap_*.png", "growth.png", "summary.md", "config.json",
                 "failed_slice_*.txt")
@@ -572,6 +581,66 @@ def trial_statistics(rms_mm: np.ndarray, terminated: np.ndarray, window: int = G
     return out
 
 
+def divergence_scores(predicted: Any, observed: Any) -> dict[str, Any]:
+    """Scores of a divergence call against the simulated outcome, ``"diverges"`` the positive class.
+
+    ``predicted`` and ``observed`` hold ``"diverges"``/``"converges"`` per configuration. Returns the
+    counts ``tp``, ``fp`` (false alarms), ``fn`` (missed divergences), ``tn``, and
+    ``precision = tp / (tp + fp)`` (the predicted divergences that diverged), ``recall = tp / (tp + fn)``
+    (the divergences that were predicted), ``false_alarm_rate = fp / (fp + tn)`` (the converging
+    configurations predicted to diverge); ``nan`` where a denominator is 0.
+
+    >>> s = divergence_scores(["diverges", "diverges", "converges"], ["diverges", "converges", "converges"])
+    >>> [s[k] for k in ("tp", "fp", "fn", "tn", "precision", "recall", "false_alarm_rate")]
+    [1, 1, 0, 1, 0.5, 1.0, 0.5]
+    """
+    pred = np.asarray(predicted) == "diverges"
+    obs = np.asarray(observed) == "diverges"
+    if pred.shape != obs.shape:
+        raise ValueError(f"predicted and observed differ in length: {pred.shape} and {obs.shape}")
+    tp, fp = int(np.sum(pred & obs)), int(np.sum(pred & ~obs))
+    fn, tn = int(np.sum(~pred & obs)), int(np.sum(~pred & ~obs))
+
+    def ratio(a: int, b: int) -> float:
+        return a / b if b else math.nan
+
+    return {"tp": tp, "fp": fp, "fn": fn, "tn": tn, "precision": ratio(tp, tp + fp), "recall": ratio(tp, tp + fn),
+            "false_alarm_rate": ratio(fp, fp + tn)}
+
+
+def growth_by_prediction(df, edges: tuple[float, ...] = PRED_GROWTH_BINS) -> list[dict[str, Any]]:
+    """Measured against predicted growth per trial, binned by the predicted factor ``pred_growth``.
+
+    Every configuration falls in one bin (``(-inf, e0]``, ``(e0, e1]``, ..., ``(e_last, inf)``, and
+    ``inf``: unstable within a trial), whatever either verdict. Per bin: ``n`` configurations,
+    ``observed_diverging``, ``n_fit`` (with a measured growth factor), the median measured factor and
+    the quartiles of ``growth / pred_growth`` (``nan`` for the ``inf`` bin or an empty fit).
+    """
+    pg = df["pred_growth"].to_numpy(dtype=np.float64)
+    g = df["growth"].to_numpy(dtype=np.float64)
+    div = (df["observed"] == "diverges").to_numpy()
+    bounds = [-math.inf, *edges, math.inf]
+    out = []
+    for k in range(len(bounds)):
+        if k < len(bounds) - 1:
+            lo, hi = bounds[k], bounds[k + 1]
+            sel = (pg > lo) & (pg <= hi) & np.isfinite(pg)
+            label = (f"<= {hi:g}" if lo == -math.inf else f"> {lo:g}" if hi == math.inf else f"{lo:g}-{hi:g}")
+        else:
+            lo = hi = math.inf
+            sel = ~np.isfinite(pg)
+            label = "inf (unstable in a trial)"
+        fit = sel & np.isfinite(g)
+        r = g[fit] / pg[fit] if k < len(bounds) - 1 else np.array([])
+        out.append({"pred_growth": label, "low": lo, "high": hi, "n": int(sel.sum()),
+                    "observed_diverging": int((sel & div).sum()), "n_fit": int(fit.sum()),
+                    "median_growth": float(np.median(g[fit])) if fit.any() else math.nan,
+                    "ratio_q25": float(np.quantile(r, 0.25)) if len(r) else math.nan,
+                    "ratio_median": float(np.median(r)) if len(r) else math.nan,
+                    "ratio_q75": float(np.quantile(r, 0.75)) if len(r) else math.nan})
+    return out
+
+
 def _fmt_opt(v: Any) -> str:
     return "none" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:g}"
 
@@ -704,7 +773,8 @@ def plot_heatmaps(df, out: Path) -> list[str]:
 
 
 def plot_growth(df, out: Path) -> list[str]:
-    """Measured vs predicted per-trial growth factor (and vs the prediction at the dominant frequency)."""
+    """Measured vs predicted per-trial growth factor (and vs the prediction at the dominant frequency),
+    and measured / predicted against the predicted factor, coloured by the observed outcome."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -713,7 +783,7 @@ def plot_growth(df, out: Path) -> list[str]:
     d = df[np.isfinite(df["growth"]) & np.isfinite(df["pred_growth"])]
     if d.empty:
         return []
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.6))
     for ax, col, title in ((axes[0], "pred_growth", "predicted growth (max over frequency)"),
                            (axes[1], "pred_growth_at_dominant", "predicted growth at the error's dominant frequency")):
         for learner, marker in zip(LEARNERS, ("o", "s")):
@@ -732,6 +802,19 @@ def plot_growth(df, out: Path) -> list[str]:
         ax.set_xlabel(title)
         ax.set_ylabel("measured growth per trial (Cartesian RMS)")
         ax.legend(fontsize=7)
+    ax = axes[2]
+    for learner, marker in zip(LEARNERS, ("o", "s")):
+        for outcome, colour in (("converges", "tab:green"), ("diverges", "tab:purple")):
+            s = d[(d["learner"] == learner) & (d["observed"] == outcome)]
+            if len(s):
+                ax.scatter(s["pred_growth"], s["growth"] / s["pred_growth"], marker=marker, s=16, c=colour, alpha=0.7,
+                           label=f"{learner}, observed {outcome}")
+    ax.axhline(1.0, color="k", ls="--", lw=0.8)
+    ax.axvline(1.0 + GROWTH_TOL, color="grey", lw=0.5)
+    ax.set_xscale("log")
+    ax.set_xlabel("predicted growth per trial (the estimate)")
+    ax.set_ylabel("measured / predicted growth per trial")
+    ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "growth.png", dpi=110)
     plt.close(fig)
@@ -747,6 +830,16 @@ def _grid_text(grid: dict[str, Any]) -> str:
     rest = ", ".join(f"{k} {_fmt_opt(v) if not isinstance(v, (str, bool)) else v}" for k, v in DEFAULTS.items())
     lines.append(f"- keys a block leaves out: {rest}")
     return "\n".join(lines)
+
+
+def _frac(a: int, b: int) -> str:
+    """``a/b = x %``, or ``a/0 (n/a)``."""
+    return f"{a}/{b} = {100.0 * a / b:.1f} %" if b else f"{a}/0 (n/a)"
+
+
+def _agree_mean_text(df) -> str:
+    """Agreement of the trial-averaged verdict with the simulation, ``k/n = x % agree``."""
+    return _frac(int(df["agree_mean"].sum()), len(df)) + " agree"
 
 
 def summary_markdown(df, grid: dict[str, Any], meta: dict[str, Any]) -> str:
@@ -765,26 +858,43 @@ def summary_markdown(df, grid: dict[str, Any], meta: dict[str, Any]) -> str:
              + f"); {meta['date']}.", "",
              "## Grid", "", _grid_text(grid), "",
              "## Outcome", "",
-             f"- observed: **{n - obs_div} converge, {obs_div} diverge**; predicted: {n - pred_div} converge, "
-             f"{pred_div} diverge",
+             f"- observed: **{n - obs_div} converge, {obs_div} diverge**; predicted (the estimate): {n - pred_div} "
+             f"converge, {pred_div} diverge",
              f"- **agreement of the prediction with the simulation: {agree}/{n} = {100.0 * agree / max(n, 1):.1f} %**"]
     conf = pd.crosstab(df["predicted"], df["observed"]).reindex(index=["converges", "diverges"],
                                                                 columns=["converges", "diverges"], fill_value=0)
     lines += ["", "| predicted \\ observed | converges | diverges |", "|---|---:|---:|"]
     for p in conf.index:
         lines.append(f"| {p} | {conf.loc[p, 'converges']} | {conf.loc[p, 'diverges']} |")
-    dec = df[df["decidable"]]
-    slow = df[~df["decidable"]]
-    agree_mean = int(df["agree_mean"].sum())
-    lines += ["",
-              f"- decidable within the run (predicted convergence, or the fastest predicted mode grows at least 100-fold "
-              f"in {meta['trials']} trials): **{int(dec['agree'].sum())}/{len(dec)} = "
-              f"{100.0 * dec['agree'].sum() / max(len(dec), 1):.1f} %** agree; the other {len(slow)} are predicted to "
-              f"grow too slowly to show in the run ({int((slow['observed'] == 'diverges').sum())} of them did)",
-              f"- with the trial-averaged growth (pred_growth_mean, the frozen points averaged): {agree_mean}/{n} = "
-              f"{100.0 * agree_mean / max(n, 1):.1f} % agree",
+    sc = divergence_scores(df["predicted"], df["observed"])
+    scm = divergence_scores(df["predicted_mean"], df["observed"])
+    lines += ["", f"- **divergence call (positive: diverges): precision {_frac(sc['tp'], sc['tp'] + sc['fp'])}, "
+              f"recall {_frac(sc['tp'], sc['tp'] + sc['fn'])}; false alarms {_frac(sc['fp'], sc['fp'] + sc['tn'])} of "
+              f"the configurations that converged**",
+              f"- with the trial-averaged growth (pred_growth_mean, the frozen points averaged): {_agree_mean_text(df)}; "
+              f"precision {_frac(scm['tp'], scm['tp'] + scm['fp'])}, recall {_frac(scm['tp'], scm['tp'] + scm['fn'])}, "
+              f"false alarms {_frac(scm['fp'], scm['fp'] + scm['tn'])}",
               "- agreement by learner: " + "; ".join(f"{k} {int(v['sum'])}/{int(v['count'])}" for k, v in
                                                    df.groupby("learner")["agree"].agg(["sum", "count"]).iterrows())]
+    slow = df[~df["decidable"]]
+    if len(slow):
+        lines.append(f"- predicted to need more than the run's {meta['trials']} trials to grow 100-fold: {len(slow)} "
+                     f"configurations, of which {int((slow['observed'] == 'diverges').sum())} diverged and "
+                     f"{int((slow['observed'] == 'converges').sum())} converged")
+
+    bins = [b for b in growth_by_prediction(df) if b["n"]]
+    if bins:
+        lines += ["", "Measured over predicted growth per trial, by the predicted factor (all configurations; the "
+                  "prediction is a frozen-time, infinite-trial estimate):", "",
+                  "| predicted growth | configurations | observed diverging | with a measured growth | "
+                  "median measured growth | measured / predicted: median | quartiles |",
+                  "|---|---:|---:|---:|---:|---:|---:|"]
+        for b in bins:
+            med = "-" if math.isnan(b["median_growth"]) else f"{b['median_growth']:.4f}"
+            rat = "-" if math.isnan(b["ratio_median"]) else f"{b['ratio_median']:.4f}"
+            qs = "-" if math.isnan(b["ratio_q25"]) else f"{b['ratio_q25']:.4f}-{b['ratio_q75']:.4f}"
+            lines.append(f"| {b['pred_growth']} | {b['n']} | {b['observed_diverging']} | {b['n_fit']} | {med} | "
+                         f"{rat} | {qs} |")
 
     def rate_ratio(pred_col: str):
         sel = df[(df["observed"] == "diverges") & (df[pred_col] > 1) & np.isfinite(df[pred_col])
@@ -800,8 +910,8 @@ def summary_markdown(df, grid: dict[str, Any], meta: dict[str, Any]) -> str:
             parts.append(f"| {what} | {len(rr)} | {rr.median():.2f} | {rr.quantile(0.25):.2f}-{rr.quantile(0.75):.2f} | "
                          f"{int((np.abs(rr - 1) <= 0.25).sum())} |")
     if parts:
-        lines += ["", "Growth rates of the diverging configurations, measured against predicted (rate = ln of the "
-                  "per-trial growth factor):", "",
+        lines += ["", "Growth rates of the configurations observed to diverge (with a measured and a predicted factor "
+                  "above 1), measured against predicted (rate = ln of the per-trial growth factor):", "",
                   "| against | configurations | median measured/predicted rate | quartiles | within 25 % |",
                   "|---|---:|---:|---:|---:|", *parts]
     tab = df.assign(filt=df["memory_filter_hz"].map(_fmt_opt)).pivot_table(
@@ -831,9 +941,12 @@ def summary_markdown(df, grid: dict[str, Any], meta: dict[str, Any]) -> str:
               f"diverging trial), or a growth above 1 + {GROWTH_TOL:g} per trial that has raised the RMS to "
               f"{RISE_FACTOR:g}x its best; growth: least-squares fit of ln RMS over the last {GROWTH_WINDOW} trials after "
               f"the minimum, before a terminated trial and before the RMS passes {LINEAR_CAP_MM:g} mm",
-              f"- predicted *diverges*: the trial-to-trial map of the sampled loop has a growth factor above "
+              f"- predicted *diverges*: the estimated trial-to-trial map of the sampled loop (linearised and frozen at "
+              f"points of the reference, for an infinitely long trial) has a growth factor (spectral radius) above "
               f"1 + {GROWTH_TOL:g} at some frequency, or the loop is unstable within a trial "
-              "(baselines/convergence.py, docs/convergence.md)"]
+              "(baselines/convergence.py, docs/convergence.md); an estimate of a time-varying loop, not a bound",
+              "- precision: the predicted divergences that diverged; recall: the divergences that were predicted; "
+              "false alarms: the configurations that converged but were predicted to diverge"]
     return "\n".join(lines) + "\n"
 
 
@@ -1078,6 +1191,9 @@ def main(argv: list[str] | None = None) -> int:
         if not args.no_plots:
             files += plot_heatmaps(df, out)
             files += plot_growth(df, out)
+        meta["divergence_call"] = {"pred_growth": divergence_scores(df["predicted"], df["observed"]),
+                                   "pred_growth_mean": divergence_scores(df["predicted_mean"], df["observed"])}
+        meta["growth_by_prediction"] = growth_by_prediction(df)
         meta["wall_s"] = time.perf_counter() - t_start
         text = summary_markdown(df, run["grid"], meta)
         (out / "summary.md").write_text(text)

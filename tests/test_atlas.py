@@ -55,8 +55,12 @@ def test_tiny_preset_writes_the_atlas(tmp_path):
     assert df["agree"].all()
     summary = (out / "summary.md").read_text()
     assert "agreement of the prediction with the simulation" in summary and "wall time" in summary
+    assert "precision" in summary and "recall" in summary and "measured / predicted" in summary
     meta = json.loads((out / "config.json").read_text())
     assert meta["tool"] == "dolc-atlas" and meta["trials"] == 5 and meta["configurations"] == 4
+    calls = meta["divergence_call"]["pred_growth"]  # every configuration agrees: no false alarm, no miss
+    assert calls["fp"] == calls["fn"] == 0 and calls["tp"] == int((df["observed"] == "diverges").sum())
+    assert sum(b["n"] for b in meta["growth_by_prediction"]) == 4
     assert "versions" in meta["provenance"] and meta["grid"]["blocks"][0]["kl"] == [20.0, 500.0]
     # a second run may replace an atlas folder, but not a foreign one
     (tmp_path / "other").mkdir()
@@ -189,3 +193,74 @@ def test_arm_groups_fused_trials_equal_the_step_api_bit_for_bit():
     assert m1 == m2 and np.array_equal(d1, d2)
     assert all(np.array_equal(a, b) for a, b in zip(mem1, mem2))
     assert any(any(row[1] for row in arm) for arm in m1)  # the large-gain arms diverge
+
+
+def _fake_atlas(rows):
+    """An atlas frame from ``(predicted, observed, pred_growth, growth)`` rows (the other columns neutral)."""
+    df = pd.DataFrame(rows, columns=["predicted", "observed", "pred_growth", "growth"])
+    n = len(df)
+    df.insert(0, "config", range(n))
+    for k, v in {"learner": "rlc", "kl": 20.0, "dob_cutoff_hz": 100.0, "memory_filter_hz": None, "payload_kg": 0.0,
+                 "sensor_noise": False, "sim_dt": 1e-3, "reset_mode": "identical", "best_mm": 1.0,
+                 "rms_final_mm": 1.0, "pred_peak_hz": 20.0, "decidable": True, "n_terminated": 0,
+                 "n_memory_restored": 0, "ff_saturated_steps": 0, "torque_saturated_steps": 0}.items():
+        df[k] = [v] * n
+    df["pred_growth_mean"] = df["pred_growth"]
+    df["pred_growth_at_dominant"] = df["pred_growth"]
+    df["predicted_mean"] = df["predicted"]
+    df["agree"] = df["predicted"] == df["observed"]
+    df["agree_mean"] = df["agree"]
+    return df
+
+
+# a hand-made confusion: 3 hits, 2 false alarms, 1 missed divergence, 4 correct "converges"
+CONFUSION = ([("diverges", "diverges")] * 3 + [("diverges", "converges")] * 2 + [("converges", "diverges")]
+             + [("converges", "converges")] * 4)
+
+
+def test_divergence_scores_of_a_hand_made_confusion():
+    """precision = 3 / (3 + 2), recall = 3 / (3 + 1), false alarms = 2 / (2 + 4); no predicted
+    divergence at all: precision undefined (nan), recall 0."""
+    pred, obs = zip(*CONFUSION)
+    s = atlas.divergence_scores(list(pred), list(obs))
+    assert (s["tp"], s["fp"], s["fn"], s["tn"]) == (3, 2, 1, 4)
+    assert s["precision"] == pytest.approx(0.6) and s["recall"] == pytest.approx(0.75)
+    assert s["false_alarm_rate"] == pytest.approx(1 / 3)
+    none = atlas.divergence_scores(["converges"] * 3, ["diverges", "converges", "converges"])
+    assert np.isnan(none["precision"]) and none["recall"] == 0.0 and none["false_alarm_rate"] == 0.0
+    with pytest.raises(ValueError, match="length"):
+        atlas.divergence_scores(["diverges"], ["diverges", "converges"])
+
+
+def test_growth_by_prediction_bins_every_configuration():
+    """Bins by the predicted factor over all configurations, whatever either verdict: two at 0.98
+    (measured 0.97 and 0.98 + no fit), one at 1.005 (measured 1.0), two at 1.05 (measured 1.0, 1.05),
+    one unstable within a trial (inf)."""
+    df = _fake_atlas([("converges", "converges", 0.98, 0.97), ("converges", "converges", 0.98, float("nan")),
+                      ("diverges", "converges", 1.005, 1.0), ("diverges", "converges", 1.05, 1.0),
+                      ("diverges", "diverges", 1.05, 1.05), ("diverges", "diverges", float("inf"), 1.2)])
+    bins = {b["pred_growth"]: b for b in atlas.growth_by_prediction(df)}
+    assert sum(b["n"] for b in bins.values()) == 6
+    low, slow, mid, unstable = bins["<= 1"], bins["1.002-1.01"], bins["1.03-1.1"], bins["inf (unstable in a trial)"]
+    assert (low["n"], low["n_fit"], low["observed_diverging"]) == (2, 1, 0)
+    assert low["ratio_median"] == pytest.approx(0.97 / 0.98) and low["median_growth"] == pytest.approx(0.97)
+    assert (slow["n"], slow["observed_diverging"]) == (1, 0) and slow["ratio_median"] == pytest.approx(1 / 1.005)
+    assert (mid["n"], mid["observed_diverging"]) == (2, 1)
+    assert mid["ratio_median"] == pytest.approx((1.0 / 1.05 + 1.0) / 2)
+    assert mid["ratio_q25"] == pytest.approx(1 / 1.05 + 0.25 * (1 - 1 / 1.05))
+    assert (unstable["n"], unstable["observed_diverging"]) == (1, 1) and np.isnan(unstable["ratio_median"])
+
+
+def test_summary_reports_precision_recall_and_estimate_over_all_configurations():
+    """The summary's headline scores the divergence call on the hand-made confusion (precision 60 %,
+    recall 75 %, false alarms 2 of 6), calls the prediction an estimate and bins measured/predicted
+    growth over all ten configurations."""
+    rows = [(p, o, 1.05 if p == "diverges" else 0.99, 1.0) for p, o in CONFUSION]
+    df = _fake_atlas(rows)
+    meta = {"name": "hand", "trials": 300, "slices": [0], "workers": 1, "backend": "process", "wall_s": 1.0,
+            "estimate_s": float("nan"), "date": "today"}
+    text = atlas.summary_markdown(df, atlas.validate_grid({"kl": [20]}), meta)
+    assert "precision 3/5 = 60.0 %" in text and "recall 3/4 = 75.0 %" in text and "false alarms 2/6 = 33.3 %" in text
+    assert "agreement of the prediction with the simulation: 7/10 = 70.0 %" in text
+    assert "estimate" in text and " bound" not in text.replace("not a bound", "")
+    assert "| <= 1 | 5 | 1 | 5 |" in text and "| 1.03-1.1 | 5 | 3 | 5 |" in text
