@@ -52,8 +52,8 @@ def refuse(what: str) -> None:
     """Raise :class:`ProtocolError` for ``what`` under the hardware protocol (outside :func:`evaluation`)."""
     if not _EVALUATING.get():
         raise ProtocolError(f"the hardware protocol does not allow {what}: a method learns only from trials it "
-                            "executed on the plant (docs/protocol.md); use protocol='sim' (--protocol sim) for "
-                            "privileged replays, which are then counted as executions")
+                            "executed on the plant (docs/protocol.md); under protocol='sim' (--protocol sim) "
+                            "privileged access is allowed and every replay is counted as an execution")
 
 
 def in_evaluation() -> bool:

@@ -89,7 +89,8 @@ def test_untrained_residual_policy_is_its_base_bit_for_bit(name, tmp_path):
 def test_residual_on_each_base_trains_and_checkpoints_the_base(name, tmp_path):
     """A (tiny) PPO residual over each base: base.npz is the base's Agent checkpoint, reloaded by its class."""
     res = train_run(TrainArgs(algo="ppo", scenario=SCEN, trials=2, seed=1, runs_dir=str(tmp_path), progress=False,
-                              override=TINY_PPO + [f"base={json.dumps(BASES[name])}"]))
+                              override=TINY_PPO + [f"base={json.dumps(BASES[name])}"],
+                              protocol="sim" if name == "oracle" else "hardware"))  # the oracle reads the plant
     d = res.run_dir
     spec = normalize_spec(BASES[name])
     doc = json.loads((d / "agent.json").read_text())
@@ -114,7 +115,7 @@ def test_base_checkpoint_errors():
 
 def test_env_bound_base_needs_the_env_to_load(tmp_path):
     res = train_run(TrainArgs(algo="ppo", scenario=SCEN, trials=1, seed=1, runs_dir=str(tmp_path), progress=False,
-                              override=TINY_PPO + ['base={"agent": "OracleFeedforward"}']))
+                              override=TINY_PPO + ['base={"agent": "OracleFeedforward"}'], protocol="sim"))
     with pytest.raises(CheckpointError, match="env="):
         ResidualPolicyAgent.load(res.run_dir)
     assert ResidualPolicyAgent.load(res.run_dir, env=env_()).base == "oracle"
@@ -224,7 +225,7 @@ def test_residual_gate_switches_a_harmful_residual_off():
     ref = run_trials(gym.make(dolc_gym.ENV_ID, frame_skip=FS), make_base(spec), 3, seed=0).metrics
     assert gates == [0.0, 0.0, 0.0]
     assert [r["cartesian_rms_m"] for r in replays] == [m["cartesian_rms_m"] for m in ref]
-    with pytest.raises(ValueError, match="residual_gate needs base_learning='greedy'"):
+    with pytest.raises(ValueError, match="residual_gate='base' needs base_learning='greedy'"):
         make_residual_env(base=spec, residual_gate=True)
 
 

@@ -37,11 +37,12 @@ TINY = {
 }
 RUN_TRIALS_COLUMNS = ["trial", "cartesian_rms_m", "cartesian_mean_m", "cartesian_max_m", "joint_rms_rad_1",
                       "joint_rms_rad_2", "torque_rms_nm_1", "torque_rms_nm_2", "torque_saturated_steps",
-                      "ff_saturated_steps", "n_samples", "diverged", "memory_restored"]
+                      "ff_saturated_steps", "n_samples", "diverged", "memory_restored", "executions"]
 
 
 def flat(metrics):
-    return [flatten_metrics(m) for m in metrics]
+    """Trial metrics as comparable values, without the ledger's count (parallel envs are parallel plants)."""
+    return [{k: v for k, v in flatten_metrics(m).items() if k != "executions"} for m in metrics]
 
 
 def tiny_args(algo, tmp_path, **kw):

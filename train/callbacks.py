@@ -164,6 +164,9 @@ class TrialBudgetCallback(BaseCallback):
                 self.extra[k] = m
                 continue
             res = flatten_metrics(info.get("residual_metrics", {}))
+            if self.training_env.num_envs > 1 and getattr(self.training_env, "envs", None) is not None:
+                # parallel envs are parallel plants: the learner has used all their executions so far
+                m = {**m, "executions": sum(int(_residual_stack(e).ledger.executions) for e in self.training_env.envs)}
             self.metrics[k] = m
             self.extras[k] = {**res, "env_steps": int(self.num_timesteps), "wall_s": round(wall, 4)}
             self._log_trial(k, m)
