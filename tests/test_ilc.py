@@ -252,7 +252,9 @@ def test_save_load_round_trip_bitwise(make_agent, tmp_path):
     for ma, mb in zip(a.metrics, b.metrics):
         assert ma.keys() == mb.keys()
         for k in ma:
-            np.testing.assert_array_equal(ma[k], mb[k])
+            if k != "executions":  # the plants' ledgers: env has run 3 trials more than env2
+                np.testing.assert_array_equal(ma[k], mb[k])
+    assert [m["executions"] for m in a.metrics] == [4, 5] and [m["executions"] for m in b.metrics] == [1, 2]
     np.testing.assert_array_equal(loaded.memory, agent.memory)
     env.close()
     env2.close()

@@ -44,7 +44,9 @@ def env_(**kw):
 
 
 def flat(metrics):
-    return [{k: v for k, v in flatten_metrics(m).items() if k != "memory_restored"} for m in metrics]
+    """Trial metrics as comparable values, without the agent's rollback flag and the plant's ledger count."""
+    return [{k: v for k, v in flatten_metrics(m).items() if k not in ("memory_restored", "executions")}
+            for m in metrics]
 
 
 def base_alone(name, n, seed=3):
@@ -193,18 +195,35 @@ def test_greedy_base_learning_needs_a_policy():
 
 # -- the hybrid is not worse than its base --------------------------------------------------------------
 @pytest.mark.slow
-def test_hybrid_is_not_worse_than_its_base_on_a_short_run(tmp_path):
-    """14 trials on nominal, seed 0 (~1 min): the SAC hybrid of sac.yml (the race's) is at or below its learning
-    controller alone at every trial, equal at trials 1-2 (zero-initialised residual; the base learns alone) and
-    better at trials 5 and 10 (measured: 10 % and 18 %)."""
-    cfg = load_hyperparams("sac", "nominal", variant="hybrid")
-    res = train_run(TrainArgs(algo="sac", variant="hybrid", trials=14, seed=0, runs_dir=str(tmp_path), progress=False))
+def test_replay_hybrid_is_not_worse_than_its_base_on_a_short_run(tmp_path):
+    """14 trials on nominal, seed 0, under sim (privileged replays): the replay hybrid of sac.yml is, as a greedy
+    evaluation, at or below its learning controller alone at every trial, equal at trials 1-2 and better at trials 5
+    and 10; it used 4-5 executions per reported trial for it."""
+    cfg = load_hyperparams("sac", "nominal", variant="hybrid_replay")
+    res = train_run(TrainArgs(algo="sac", variant="hybrid_replay", trials=14, seed=0, runs_dir=str(tmp_path),
+                              progress=False, protocol="sim"))
     env = gym.make(dolc_gym.ENV_ID, frame_skip=FS)
     ref = [m["cartesian_rms_m"] for m in run_trials(env, make_base(cfg["base"], env), 14, seed=0).metrics]
     g = [m["greedy_cartesian_rms_m"] for m in res.log.metrics]
     assert g[:2] == ref[:2]
     assert all(x <= r for x, r in zip(g, ref)), [(k + 1, x, r) for k, (x, r) in enumerate(zip(g, ref)) if x > r]
     assert g[4] < 0.95 * ref[4] and g[9] < 0.95 * ref[9]
+    execs = [m["executions"] for m in res.log.metrics]
+    assert all(4 <= b - a <= 5 for a, b in zip([0] + execs, execs))
+
+
+@pytest.mark.slow
+def test_hardware_hybrid_stays_near_its_base_on_executions_only(tmp_path):
+    """14 trials on nominal, seed 0, hardware protocol: the separated hybrid with the evidence gate uses one execution
+    per trial and its *executed* trials stay within 5 % of the learning controller alone's at every trial."""
+    cfg = load_hyperparams("sac", "nominal", variant="hybrid")
+    res = train_run(TrainArgs(algo="sac", variant="hybrid", trials=14, seed=0, runs_dir=str(tmp_path), progress=False))
+    env = gym.make(dolc_gym.ENV_ID, frame_skip=FS, protocol="hardware")
+    ref = [m["cartesian_rms_m"] for m in run_trials(env, make_base(cfg["base"], env), 14, seed=0).metrics]
+    executed = [m["cartesian_rms_m"] for m in res.log.metrics]
+    assert [m["executions"] for m in res.log.metrics] == list(range(1, 15))
+    assert all(x <= 1.05 * r for x, r in zip(executed, ref)), [(k + 1, x / r) for k, (x, r) in
+                                                               enumerate(zip(executed, ref)) if x > 1.05 * r]
 
 
 def test_residual_gate_switches_a_harmful_residual_off():
@@ -383,7 +402,8 @@ def test_snapshot_gate_drops_a_snapshot_that_the_base_has_outgrown():
     alone = run_trials(gym.make(dolc_gym.ENV_ID, frame_skip=FS), make_base(BASES["rlc"]), 6, seed=0).metrics
     assert snaps == [0, 0, 0, None, None] and env.gate == 0.0
     assert all(d < m["cartesian_rms_m"] for d, m in zip(deployed[:3], alone[1:4]))
-    assert deployed[3:] == [m["cartesian_rms_m"] for m in alone[4:6]]
+    # the gate judges by the reward's (here noise-free, so equal) tip error: the same RMS summed another way
+    assert deployed[3:] == pytest.approx([m["cartesian_rms_m"] for m in alone[4:6]], rel=1e-12)
 
 
 def test_a_deployed_snapshot_is_what_the_saved_agent_acts_with(tmp_path):

@@ -157,15 +157,15 @@ def compare_baselines(run_dir: str | Path, n_trials: int, seed: int, freeze_base
     if rlc_kwargs.get("memory_filter_hz") is None:
         variants["rlc_filtered"] = {**rlc_kwargs, "memory_filter_hz": FILTER_HZ}
     logs: dict[str, TrialLog] = {}
-    env = make_eval_env(cfg)
+    # one plant per seeded sequence: the same trials for every learner, none re-seeded (docs/protocol.md)
     for name, kw in variants.items():
         rlc = RepetitiveLearningController(**kw)
-        logs[f"{name}_train"] = run_trials(env, rlc, cfg["trials"], seed=cfg["seed"], progress=progress,
-                                           desc=f"{name} train")
-        logs[f"{name}_eval"] = run_trials(env, FrozenLearner(rlc) if freeze_base else rlc, n_trials, seed=seed,
-                                          progress=progress, desc=f"{name} eval")
-    logs["zero_ff_eval"] = run_trials(env, ZeroFeedforward(), n_trials, seed=seed, progress=progress, desc="zero eval")
-    env.close()
+        logs[f"{name}_train"] = run_trials(make_eval_env(cfg), rlc, cfg["trials"], seed=cfg["seed"],
+                                           progress=progress, desc=f"{name} train")
+        logs[f"{name}_eval"] = run_trials(make_eval_env(cfg), FrozenLearner(rlc) if freeze_base else rlc, n_trials,
+                                          seed=seed, progress=progress, desc=f"{name} eval")
+    logs["zero_ff_eval"] = run_trials(make_eval_env(cfg), ZeroFeedforward(), n_trials, seed=seed, progress=progress,
+                                      desc="zero eval")
     if write:
         write_comparison(run_dir, cfg, logs, policy_log, seed, freeze_base)
     return logs
