@@ -54,6 +54,8 @@ BLOCKS: dict[str, Block] = {
                                      "--quiet")),
     "race": Block("bench", ("--preset", "race", "--results-dir", "{parent}", "--name", "{name}", "--overwrite",
                             "--no-plots", "--quiet")),
+    "race-long": Block("bench", ("--preset", "race_long", "--results-dir", "{parent}", "--name", "{name}",
+                                 "--overwrite", "--no-plots", "--quiet")),
 }
 FILES = ("README.md", "train/README.md")
 
