@@ -213,7 +213,7 @@ class TwoLinkDOBEnv(gym.Env):
         return self.settings.protocol == "hardware"
 
     @property
-    def np_random(self) -> np.random.Generator:  # type: ignore[override]
+    def np_random(self) -> np.random.Generator:
         """The env's generator (scenario draws, noise); refused under the hardware protocol."""
         if self.hardware:
             refuse("reading the plant's random generator (np_random)")
