@@ -377,7 +377,8 @@ def _protocol_label(r: dict[str, Any]) -> str:
 
 
 def plot_curves(df, records: list[dict[str, Any]], out: Path) -> list[str]:
-    """Learning curves per scenario (executed IQM and 95 % CI; dotted: greedy evaluation) and a final-trial bar chart."""
+    """Learning curves per scenario (executed IQM and 95 % CI; dotted: greedy evaluation), against trials and, where
+    a method used more than one execution per trial, against executions too; and a final-trial bar chart."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -387,10 +388,12 @@ def plot_curves(df, records: list[dict[str, Any]], out: Path) -> list[str]:
     files = []
     groups = list(dict.fromkeys((r["scenario"], r["time_law"]) for r in records))
     multi_law = len({law for _, law in groups}) > 1
-    for scenario, law in groups:
+    replaying = any(r["executions_curve"] != list(range(1, r["n_trials"] + 1)) for r in records)
+    for (scenario, law), x_axis in [(g, x) for g in groups for x in (("trial", "executions") if replaying
+                                                                      else ("trial",))]:
         fig, ax = plt.subplots(figsize=(8, 4.8))
         for r in (r for r in records if (r["scenario"], r["time_law"]) == (scenario, law)):
-            t = np.arange(1, r["n_trials"] + 1)
+            t = np.arange(1, r["n_trials"] + 1) if x_axis == "trial" else np.asarray(r["executions_curve"])
             c = r["curve"]
             line, = ax.semilogy(t, 1e3 * np.asarray(c["iqm"]), label=r["method"])
             ax.fill_between(t, 1e3 * np.asarray(c["ci_low"]), 1e3 * np.asarray(c["ci_high"]), color=line.get_color(),
@@ -399,13 +402,14 @@ def plot_curves(df, records: list[dict[str, Any]], out: Path) -> list[str]:
                 ax.semilogy(t, 1e3 * np.asarray(r["greedy_curve"]["iqm"]), ":", color=line.get_color(),
                             linewidth=1, label=f"{r['method']} (greedy, not executed)")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set_xlabel("trial")
+        ax.set_xlabel("trial" if x_axis == "trial" else "plant executions (median over seeds; replays included)")
         ax.set_ylabel("Cartesian RMS error (mm)")
         ax.set_title(f"{scenario}{f', {law} law' if multi_law else ''}: executed trials, IQM over seeds, 95 % CI")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7, ncol=2)
         fig.tight_layout()
-        name = f"learning_curves_{scenario.replace('+', '_')}{f'_{law}' if multi_law else ''}.png"
+        name = (f"learning_curves_{scenario.replace('+', '_')}{f'_{law}' if multi_law else ''}"
+                f"{'_vs_executions' if x_axis == 'executions' else ''}.png")
         fig.savefig(out / name, dpi=120)
         plt.close(fig)
         files.append(name)

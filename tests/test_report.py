@@ -129,3 +129,15 @@ def test_write_report_layout(tmp_path):
 def test_rate_labels():
     assert (rate_label(1000.0), rate_label(100.0), rate_label(2000.0), rate_label(62.5)) == \
         ("1kHz", "100Hz", "2kHz", "62.5Hz")
+
+
+def test_curves_are_drawn_against_executions_when_a_method_replays(tmp_path):
+    plain = rows("one", [[3e-3, 2e-3]] * 2)
+    (tmp_path / "a").mkdir()
+    _, _, files = write_report(per_trial_frame(plain), tmp_path / "a", {}, plots=True)
+    assert "learning_curves_nominal_vs_executions.png" not in files
+    replay = plain + rows("replayer", [[3e-3, 2e-3]] * 2, executions=lambda s, t: 5 * t)
+    (tmp_path / "b").mkdir()
+    _, _, files = write_report(per_trial_frame(replay), tmp_path / "b", {}, plots=True)
+    assert {"learning_curves_nominal.png", "learning_curves_nominal_vs_executions.png"} <= set(files)
+    assert (tmp_path / "b" / "learning_curves_nominal_vs_executions.png").stat().st_size > 1000
