@@ -16,7 +16,11 @@ online PPO residual at 100 Hz; the benchmark's limits (``--limits benchmark``: +
 feed-forward clip, stops at 1 rad joint error or 50 rad/s), every engagement of which is marked
 in the tables.
 
-Protocol: seed ``s`` of a scenario is the trial sequence of ``gymnasium.make(...).reset(seed=s)``
+Protocol (``docs/protocol.md``): ``--protocol hardware`` (default) lets a method learn only from its
+own executions and measured signals; ``--protocol sim`` allows privileged copies of the plant, each
+counted, and labels the run (folder ``<name>-sim``, a ``protocol`` column in every row).
+
+Trials: seed ``s`` of a scenario is the trial sequence of ``gymnasium.make(...).reset(seed=s)``
 followed by unseeded resets, identical for every method (the env draws the scenario from its own
 generator, whatever the agent does). Learners start from scratch. A *unit* is one method (at one
 control rate) on one scenario and one seed; each is written atomically to ``units/`` with its
