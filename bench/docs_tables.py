@@ -50,8 +50,7 @@ BLOCKS: dict[str, Block] = {
                             cheap=True),
     "reproduce-long-benchmark": Block("reproduce", ("--out", "{out}", "--long", "--limits", "benchmark", "--no-plots",
                                                    "--quiet"), "long/table.md", cheap=True),
-    "bench-default": Block("bench", ("--results-dir", "{parent}", "--name", "{name}", "--overwrite", "--no-plots",
-                                     "--quiet")),
+    "bench-default": Block("bench", ("--results-dir", "{parent}", "--name", "{name}", "--overwrite", "--quiet")),
     "race": Block("bench", ("--preset", "race", "--results-dir", "{parent}", "--name", "{name}", "--overwrite",
                             "--no-plots", "--quiet")),
     "race-long": Block("bench", ("--preset", "race_long", "--results-dir", "{parent}", "--name", "{name}",
@@ -73,6 +72,24 @@ def run_block(name: str, results: Path) -> list[str]:
     if status != 0:
         raise RuntimeError(f"block {name}: {block.tool} {' '.join(argv)} exited with {status}")
     return table_of((out / block.table).read_text())
+
+
+def reuse_block(name: str, folder: Path, allow_code_change: bool = False) -> list[str]:
+    """The table of a finished run of block ``name``'s command in ``folder``; refused if that run's code is not
+    this checkout's, unless ``allow_code_change`` (then both hashes and the run's commit are printed)."""
+    from dolc_gym.provenance import read_json
+
+    from .units import code_hash
+
+    cfg = read_json(folder / "config.json")
+    ran, now = cfg.get("code_hash"), code_hash()
+    if ran != now:
+        commit = (cfg.get("provenance", {}).get("git") or {}).get("commit")
+        msg = f"{folder} was computed by code {ran} (commit {commit}), this checkout is {now}"
+        if not allow_code_change:
+            raise SystemExit(f"{msg}: re-run the block, or pass --allow-code-change and say so beside the table")
+        print(f"warning: {msg}", file=sys.stderr)
+    return table_of((folder / BLOCKS[name].table).read_text())
 
 
 def table_of(markdown: str) -> list[str]:
@@ -116,14 +133,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cheap", action="store_true", help="only the blocks a test re-runs")
     ap.add_argument("--check", action="store_true", help="compare with the READMEs and write nothing")
     ap.add_argument("--results-dir", default="results")
+    ap.add_argument("--from", dest="source", default=None,
+                    help="with one block: take the table from this finished run of the block's command (its folder) "
+                         "instead of running it; refused if that run's code differs from this checkout's")
+    ap.add_argument("--allow-code-change", action="store_true", help="with --from: accept a run of other code")
     args = ap.parse_args(argv)
     unknown = [n for n in args.names if n not in BLOCKS]
     if unknown:
         ap.error(f"unknown block(s) {unknown}; valid: {list(BLOCKS)}")
     names = args.names or [n for n, b in BLOCKS.items() if b.cheap or not args.cheap]
     status = 0
+    if args.source is not None and len(names) != 1:
+        ap.error("--from takes exactly one block name")
     for name in names:
-        table = run_block(name, Path(args.results_dir))
+        table = run_block(name, Path(args.results_dir)) if args.source is None else reuse_block(name, Path(args.source),
+                                                                                      args.allow_code_change)
         for rel in FILES:
             path = ROOT / rel
             text = path.read_text()
