@@ -33,15 +33,17 @@ dolc_gym/TwoLinkDOB-v0:
   policy_kwargs:
     net_arch: [64, 64]
     log_std_init: -1.0
-# The hybrid (`--variant hybrid`, bench method `ppo_hybrid`): as in sac.yml (the base learns alone, snapshot gate,
-# residual penalty; measured for SAC in train/README.md).
+# The hybrid (`--variant hybrid`, bench method `ppo_hybrid`): the residual on top of the paper's learning
+# controller as in sac.yml's hybrid, within the hardware protocol (one execution per trial): the base learns with the
+# residual's predicted contribution separated out, the evidence gate sets the residual's authority from past
+# executions; residual penalty. Measured for SAC (train/README.md); this file keeps its own network and update ratio.
 hybrid:
   env_wrapper:
     - train.wrappers.zoo_residual_wrapper:
         residual_scale_nm: [10.0, 5.0]
-        base_learning: alone
+        base_learning: separated
         residual_penalty: 0.5
-        residual_gate: snapshot
+        residual_gate: evidence
         base: {agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20.0}}
 # Many arms: 64 arms of the native vector env in one compiled pass (`--variant many_arms`, train/native_vec.py),
 # arm i playing the trials of seed + i; the budget counts the trials of all arms.

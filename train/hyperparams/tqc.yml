@@ -41,14 +41,14 @@ dolc_gym/TwoLinkDOB-v0:
   policy_kwargs:
     net_arch: [256, 256, 256] # SAC search: {64x64, 256x256, 256x256x256}; the four best trials all 3 x 256
 # The hybrid (`--variant hybrid`, bench method `tqc_hybrid`): the residual on top of the paper's learning
-# controller, as in sac.yml's hybrid (the base learns alone, the snapshot gate deploys the best of {the current
-# policy, the deployed snapshot, no residual} as the next trial's controller; residual penalty). Measured for SAC
-# (sac.yml); this file keeps its own network and update-to-data ratio.
+# controller as in sac.yml's hybrid, within the hardware protocol (one execution per trial): the base learns with the
+# residual's predicted contribution separated out, the evidence gate sets the residual's authority from past
+# executions; residual penalty. Measured for SAC (train/README.md); this file keeps its own network and update ratio.
 hybrid:
   env_wrapper:
     - train.wrappers.zoo_residual_wrapper:
         residual_scale_nm: [10.0, 5.0]
-        base_learning: alone
+        base_learning: separated
         residual_penalty: 0.5     # |a|^2 weight: 0.005 per step at a = 0.1 (1 N m), the tracking reward at 0.7 mm
-        residual_gate: snapshot
+        residual_gate: evidence
         base: {agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20.0}}
