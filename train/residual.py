@@ -177,7 +177,9 @@ def resolve_config(args: TrainArgs) -> dict[str, Any]:
 def _run_dir(args: TrainArgs, cfg: dict[str, Any]) -> Path:
     scen = re.sub(r"[^A-Za-z0-9+._-]", "_", cfg["scenario"])
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    base = Path(args.runs_dir) / f"{scen}__{args.algo}__{spec_label(cfg.get('base'))}__{args.seed}__{stamp}"
+    protocol = cfg.get("env", {}).get("protocol", args.protocol)
+    tag = "" if protocol == "hardware" else f"__{protocol}"  # a sim run is labelled in its name
+    base = Path(args.runs_dir) / f"{scen}__{args.algo}__{spec_label(cfg.get('base'))}__{args.seed}{tag}__{stamp}"
     path, i = base, 1
     while path.exists():
         path, i = base.with_name(f"{base.name}-{i}"), i + 1
