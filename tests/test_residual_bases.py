@@ -174,7 +174,8 @@ def test_greedy_base_learning_ignores_the_exploration(tmp_path):
     memory evolves exactly as the learning controller alone, although the trials are explored;
     base_learning=online integrates the exploration noise."""
     over = ["noise_type=normal", "noise_std=0.2", "learning_starts=100000"]
-    greedy = _run("td3", tmp_path / "g", 3, over + ["wrapper.base_learning=greedy"], "hybrid")
+    greedy = _run("td3", tmp_path / "g", 3, over + ["wrapper.base_learning=greedy", "wrapper.residual_gate=none"],
+                  "hybrid")
     online = _run("td3", tmp_path / "o", 3, over + ["wrapper.base_learning=online", "wrapper.residual_gate=none"], "hybrid")
     cfg = load_hyperparams("td3", "nominal", variant="hybrid")
     ref = run_trials(gym.make(dolc_gym.ENV_ID, frame_skip=FS), RepetitiveLearningController(**cfg["base"]["kwargs"]),

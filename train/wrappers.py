@@ -382,6 +382,7 @@ class ResidualWrapper(gym.Wrapper):
         self.ledger = u.ledger
         self._view = measured_info if self.hardware else (lambda info: info)
         self._trial = -1  # trials reported (episodes), from 0; under hardware replays are not episodes
+        self._replays_execute = self.hardware and base_learning in ("greedy", "alone")
         if self.hardware and base_learning in ("greedy", "alone"):
             seq = env
             while seq is not u:
@@ -424,7 +425,7 @@ class ResidualWrapper(gym.Wrapper):
         """Reset the env and start the base controller's trial."""
         obs, info = self.env.reset(seed=seed, options=options)
         self._trial = 0 if seed is not None else self._trial + 1
-        if self.hardware:
+        if self._replays_execute:  # replays took plant trials: report the episode's index
             info["trial"] = self._trial
         self._replay = None
         if self.base_learning in ("greedy", "alone"):  # the base at the trial's start (and, under sim, the plant's copy)
@@ -563,7 +564,7 @@ class ResidualWrapper(gym.Wrapper):
         tau_base = self.base_agent.act(*self._base_view(self._obs, self._info))
         tau = tau_base + tau_res
         obs, reward, terminated, truncated, info = self.env.step(tau)
-        if self.hardware:
+        if self._replays_execute:  # replays took plant trials: report the episode's index
             info["trial"] = self._trial
         if self._response is not None:
             self._response.advance(tau_res)
