@@ -93,10 +93,11 @@ def test_clipped_step_count_is_the_trial_metric(limit, amp, freq, seed):
        freq=st.floats(0.25, 5.0), scenario=st.sampled_from(SCENARIOS), seed=seeds,
        time_law=st.sampled_from(["smooth", "constant"]))
 def test_mean_reward_is_the_cartesian_rms(kind, amp, freq, scenario, seed, time_law):
-    """sqrt(-mean per-simulation-step reward) x 1 mm == trial_metrics['cartesian_rms_m'] (1e-9 relative); the
-    agent's reward at frame_skip 10 is the mean over its 10 simulation steps, so the per-step mean is the
-    mean of the agent rewards weighted by their simulation steps."""
-    env = gym.make(dolc_gym.ENV_ID, frame_skip=10, scenario=scenario, time_law=time_law)
+    """With reward_source='true': sqrt(-mean per-simulation-step reward) x 1 mm == trial_metrics['cartesian_rms_m']
+    (1e-9 relative); the agent's reward at frame_skip 10 is the mean over its 10 simulation steps, so the per-step
+    mean is the mean of the agent rewards weighted by their simulation steps. (The default measured reward, the
+    measured angles' tip error, is checked in tests/test_protocol.py.)"""
+    env = gym.make(dolc_gym.ENV_ID, frame_skip=10, scenario=scenario, time_law=time_law, reward_source="true")
     env.reset(seed=seed)
     amp = np.asarray(amp)
     total = 0.0
