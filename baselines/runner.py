@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from dolc_gym.protocol import measured_info
+from dolc_gym.protocol import info_view
 
 from .agent import Agent
 
@@ -65,9 +65,8 @@ class TrialLog:
 
 
 def _view(env: Any):
-    """What the agent may see of an info dict: everything (``sim``) or :func:`measured_info` (``hardware``)."""
-    settings = getattr(env.unwrapped, "settings", None)
-    return measured_info if getattr(settings, "protocol", "sim") == "hardware" else (lambda info: info)
+    """What the agent may see of an info dict (:func:`dolc_gym.protocol.info_view` of the env's protocol)."""
+    return info_view(getattr(getattr(env.unwrapped, "settings", None), "protocol", "sim"))
 
 
 def _progress_bar(n_trials: int, desc: str):

@@ -27,7 +27,7 @@ from typing import Any, Iterator
 
 __all__ = ["PROTOCOLS", "DEFAULT_PROTOCOL", "REWARD_SOURCES", "ProtocolError", "ExecutionLedger",
            "TRUE_INFO_KEYS", "MEASURED_TRIAL_KEYS", "measured_info", "evaluation", "evaluation_copy",
-           "in_evaluation", "refuse"]
+           "in_evaluation", "refuse", "info_view", "copy_plant"]
 
 #: The protocols (module docstring); ``hardware`` is the default of every command-line tool.
 PROTOCOLS = ("hardware", "sim")
@@ -118,3 +118,20 @@ def measured_info(info: dict[str, Any]) -> dict[str, Any]:
     if m is not None:
         out["trial_metrics"] = {k: m[k] for k in MEASURED_TRIAL_KEYS if k in m}
     return out
+
+
+def info_view(protocol: str):
+    """What a method may see of an info dict under ``protocol``: :func:`measured_info` or everything (``sim``)."""
+    return measured_info if protocol == "hardware" else (lambda info: info)
+
+
+def copy_plant(plant: Any, memo: dict, hardware: bool) -> Any:
+    """``__deepcopy__`` of a plant: refused under hardware (outside :func:`evaluation`), else field by field."""
+    if hardware:
+        refuse("copying the plant (copy.deepcopy)")
+    cls = type(plant)
+    new = object.__new__(cls)
+    memo[id(plant)] = new
+    for key, value in plant.__dict__.items():
+        new.__dict__[key] = copy.deepcopy(value, memo)
+    return new

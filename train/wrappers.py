@@ -43,7 +43,7 @@ from gymnasium import spaces
 
 from baselines.agent import Agent
 from dolc_gym.envs import OBS_SLICES, TwoLinkDOBEnv
-from dolc_gym.protocol import measured_info
+from dolc_gym.protocol import info_view
 
 from .bases import base_label, base_spec, make_base
 
@@ -380,7 +380,7 @@ class ResidualWrapper(gym.Wrapper):
         #: execution on the plant (the next trial of the sequence, fresh noise), counted in ``ledger``.
         self.hardware = u.hardware
         self.ledger = u.ledger
-        self._view = measured_info if self.hardware else (lambda info: info)
+        self._view = info_view(u.settings.protocol)
         self._trial = -1  # trials reported (episodes), from 0; under hardware replays are not episodes
         self._replays_execute = self.hardware and base_learning in ("greedy", "alone")
         if self.hardware and base_learning in ("greedy", "alone"):

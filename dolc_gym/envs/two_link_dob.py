@@ -125,7 +125,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 
 from .._checks import real_array
-from ..protocol import ExecutionLedger, in_evaluation, refuse
+from ..protocol import ExecutionLedger, copy_plant, in_evaluation, refuse
 from ..sim import INFO_NAMES, OBS_DIM, OBS_SLICES, RESET_MODES, BatchSim, SimSettings
 
 if TYPE_CHECKING:
@@ -231,12 +231,7 @@ class TwoLinkDOBEnv(gym.Env):
         return self._np_random
 
     def __deepcopy__(self, memo: dict) -> "TwoLinkDOBEnv":
-        if self.hardware:
-            refuse("copying the plant (copy.deepcopy)")
-        new = type(self).__new__(type(self))
-        memo[id(self)] = new
-        for key, value in self.__dict__.items():
-            new.__dict__[key] = copy.deepcopy(value, memo)
+        new = copy_plant(self, memo, self.hardware)
         new._on_copy = self._on_copy or not in_evaluation()
         return new
 

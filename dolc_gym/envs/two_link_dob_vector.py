@@ -27,7 +27,6 @@ scenario from its own generator ``np.random.default_rng``-compatible stream seed
 
 from __future__ import annotations
 
-import copy
 from typing import Any, Sequence
 
 import numpy as np
@@ -38,7 +37,7 @@ from gymnasium.vector.utils import batch_space
 
 from .._checks import real_array
 from ..physics import ArmParams
-from ..protocol import refuse
+from ..protocol import copy_plant, refuse
 from ..sim import OBS_DIM, BatchSim, SimSettings
 from .two_link_dob import learning_settings
 
@@ -115,13 +114,7 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         self._reset_called = False
 
     def __deepcopy__(self, memo: dict) -> "TwoLinkDOBVectorEnv":
-        if self.settings.protocol == "hardware":
-            refuse("copying the plant (copy.deepcopy)")
-        new = type(self).__new__(type(self))
-        memo[id(self)] = new
-        for key, value in self.__dict__.items():
-            new.__dict__[key] = copy.deepcopy(value, memo)
-        return new
+        return copy_plant(self, memo, self.settings.protocol == "hardware")
 
     def __getstate__(self) -> dict[str, Any]:
         if self.settings.protocol == "hardware":
