@@ -50,6 +50,7 @@ import numpy as np
 import scipy.linalg
 from scipy import signal
 
+from dolc_gym._checks import NON_NEGATIVE, POSITIVE, real_pair
 from dolc_gym.control import DOBConfig, FeedbackGains
 from dolc_gym.sim import OBS_SLICES
 
@@ -60,23 +61,6 @@ __all__ = ["DTypeILC", "PDTypeILC", "NormOptimalILC", "closed_loop_error_tf"]
 
 #: Default memory limit of :class:`NormOptimalILC`'s lifted model (bytes): 2 GiB.
 DEFAULT_MAX_LIFTED_BYTES = 2 << 30
-
-
-def _pair(value: Any, name: str, positive: bool = False) -> np.ndarray:
-    """A finite, non-negative (or positive) scalar or per-joint pair as a float64 ``(2,)`` array."""
-    try:
-        a = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number or a pair of numbers, got {value!r}") from None
-    if a.shape == ():
-        a = np.array([a, a])
-    if a.shape != (2,) or not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be a finite scalar or pair (one per joint), got {value!r}")
-    if positive and np.any(a <= 0):
-        raise ValueError(f"{name} must be positive, got {a.tolist()}")
-    if not positive and np.any(a < 0):
-        raise ValueError(f"{name} must be non-negative, got {a.tolist()}")
-    return a
 
 
 def closed_loop_error_tf(mn: float, bn: float, kp: float, kv: float) -> tuple[np.ndarray, np.ndarray]:
@@ -242,7 +226,7 @@ class DTypeILC(_TrialILC):
 
     def __init__(self, gamma: Any = (21.0, 20.4)) -> None:
         super().__init__()
-        self.gamma = _pair(gamma, "gamma")
+        self.gamma = np.array(real_pair(gamma, "gamma", "non-negative and finite", NON_NEGATIVE))
 
     def _update(self, u, e, de):
         return u + self.gamma * de
@@ -287,8 +271,8 @@ class PDTypeILC(_TrialILC):
     def __init__(self, lp: Any = (100.0, 100.0), ld: Any = (20.0, 20.0), lead: int = 10,
                  q_cutoff_hz: float | None = 30.0) -> None:
         super().__init__()
-        self.lp = _pair(lp, "lp")
-        self.ld = _pair(ld, "ld")
+        self.lp = np.array(real_pair(lp, "lp", "non-negative and finite", NON_NEGATIVE))
+        self.ld = np.array(real_pair(ld, "ld", "non-negative and finite", NON_NEGATIVE))
         if isinstance(lead, bool) or not isinstance(lead, (int, np.integer)) or lead < 1:
             raise ValueError(f"lead must be an integer >= 1 (samples), got {lead!r}")
         self.lead = int(lead)
@@ -372,11 +356,12 @@ class NormOptimalILC(_TrialILC):
             raise ValueError("w_du + w_u must be positive (G^T G alone is ill-conditioned)")
         self.w_du, self.w_u = float(w_du), float(w_u)
         dob, fb = DOBConfig(), FeedbackGains()
-        self.mn = _pair(dob.nominal_inertia if nominal_inertia is None else nominal_inertia, "nominal_inertia",
-                        positive=True)
-        self.bn = _pair(dob.nominal_damping if nominal_damping is None else nominal_damping, "nominal_damping")
-        self.kp = _pair(fb.kp if kp is None else kp, "kp")
-        self.kv = _pair(fb.kv if kv is None else kv, "kv")
+        self.mn = np.array(real_pair(dob.nominal_inertia if nominal_inertia is None else nominal_inertia,
+                                     "nominal_inertia", "positive and finite, in kg m^2", POSITIVE))
+        self.bn = np.array(real_pair(dob.nominal_damping if nominal_damping is None else nominal_damping,
+                                     "nominal_damping", "non-negative and finite", NON_NEGATIVE))
+        self.kp = np.array(real_pair(fb.kp if kp is None else kp, "kp", "non-negative and finite", NON_NEGATIVE))
+        self.kv = np.array(real_pair(fb.kv if kv is None else kv, "kv", "non-negative and finite", NON_NEGATIVE))
         if np.any(self.kp + self.kv <= 0):
             raise ValueError("kp + kv must be positive per joint (the nominal closed loop must be stable)")
         self._g: np.ndarray | None = None  # (2, n, n) lifted model

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from dolc_gym._checks import NON_NEGATIVE, real_pair
 from dolc_gym.control import filtered_error
 from dolc_gym.sim import OBS_SLICES
 
@@ -66,12 +67,17 @@ class RepetitiveLearningController(Agent):
     def __init__(self, kl: Any = (20.0, 20.0), mode: str = "repetitive", memory_filter_hz: float | None = None,
                  forgetting: float = 0.0) -> None:
         super().__init__()
-        kl = np.asarray(kl, dtype=np.float64)
-        if kl.shape == ():
-            kl = np.array([kl, kl])
-        per_arm = kl.ndim == 2 and kl.shape[0] >= 1 and kl.shape[1] == 2
-        if (kl.shape != (2,) and not per_arm) or not np.all(np.isfinite(kl)) or np.any(kl < 0):
-            raise ValueError(f"kl must be a non-negative scalar, pair or (B, 2) array of pairs, got {kl.tolist()}")
+        # kl: a scalar or pair (real_pair); a (B, 2) array or list of pairs is one pair per arm (real_pair per row)
+        accepts = "non-negative and finite, in N m per unit of r"
+        if (isinstance(kl, np.ndarray) and kl.ndim == 2) or (isinstance(kl, (list, tuple)) and len(kl) > 0 and all(
+                isinstance(row, (list, tuple)) or (isinstance(row, np.ndarray) and row.ndim == 1) for row in kl)):
+            if len(kl) == 0:
+                raise ValueError(f"kl must be {accepts}: a scalar, a pair or a (B, 2) array of pairs with B >= 1, "
+                                 f"got shape {kl.shape}")
+            kl = np.array([real_pair(row, f"kl[{b}]", accepts, NON_NEGATIVE, scalar=False, of=f"one per joint of arm {b}")
+                           for b, row in enumerate(kl)])
+        else:
+            kl = np.array(real_pair(kl, "kl", accepts, NON_NEGATIVE))
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; valid: {list(MODES)}")
         if memory_filter_hz is not None and not (np.isfinite(memory_filter_hz) and memory_filter_hz > 0):

@@ -14,7 +14,7 @@ from typing import Any, Callable
 import numpy as np
 
 __all__ = ["SettingTypeError", "is_real", "got", "real", "real_pair", "integer", "boolean", "real_array", "check_choice",
-           "FINITE", "POSITIVE", "NON_NEGATIVE"]
+           "FINITE", "POSITIVE", "NON_NEGATIVE", "POSITIVE_OR_INF"]
 
 
 class SettingTypeError(ValueError, TypeError):
@@ -24,6 +24,8 @@ class SettingTypeError(ValueError, TypeError):
 FINITE: Callable[[float], bool] = math.isfinite
 POSITIVE: Callable[[float], bool] = lambda x: math.isfinite(x) and x > 0  # noqa: E731
 NON_NEGATIVE: Callable[[float], bool] = lambda x: math.isfinite(x) and x >= 0  # noqa: E731
+#: Positive, ``inf`` allowed (a bound that may be "none"); NaN refused.
+POSITIVE_OR_INF: Callable[[float], bool] = lambda x: x > 0  # noqa: E731
 
 
 def is_real(value: Any) -> bool:
@@ -49,7 +51,15 @@ def real(value: Any, name: str, accepts: str, ok: Callable[[float], bool] = FINI
 def real_pair(value: Any, name: str, accepts: str, ok: Callable[[float], bool] = FINITE, *,
               scalar: bool = True, of: str = "one per joint") -> tuple[float, float]:
     """A pair of real numbers (``of``: what the two are), each passing ``ok``; with ``scalar`` a
-    single real number stands for both."""
+    single real number stands for both.
+
+    The one validator of per-joint pairs (gains, limits, scales, ranges): a real scalar, a list or
+    tuple of two reals, or an int/float array of shape ``()``/``(2,)``; bools and strings raise
+    :class:`SettingTypeError`. Callers wanting an array wrap it: ``np.array(real_pair(...))``.
+
+    >>> real_pair(2, "kp", "non-negative and finite", NON_NEGATIVE)
+    (2.0, 2.0)
+    """
     if scalar and is_real(value):
         items: tuple[Any, ...] = (value, value)
     elif isinstance(value, np.ndarray) and value.dtype.kind in "iuf" and value.shape in (((), (2,)) if scalar else ((2,),)):

@@ -15,7 +15,17 @@ from typing import TYPE_CHECKING, Any, Sequence, TypeVar, overload
 import numpy as np
 
 from . import loop as L
-from ._checks import NON_NEGATIVE, POSITIVE, SettingTypeError, boolean, check_choice, integer, real
+from ._checks import (
+    NON_NEGATIVE,
+    POSITIVE,
+    POSITIVE_OR_INF,
+    SettingTypeError,
+    boolean,
+    check_choice,
+    integer,
+    real,
+    real_pair,
+)
 from .control import DOBConfig, FeedbackGains, design_dob, dirty_derivative_tf, discretise
 from .metrics import metrics_from_sums, trial_metrics
 from .physics import ArmParams, _fk, _holding_terms
@@ -57,6 +67,8 @@ BENCHMARK_LIMITS: dict[str, float] = {"action_limit_nm": 100.0, "max_joint_error
 #: The paper's setting: no actuator or feed-forward limit and no stop other than a non-finite state.
 PAPER_LITERAL_LIMITS: dict[str, None] = {"action_limit_nm": None, "max_joint_error_rad": None,
                                          "max_joint_velocity_rad_s": None}
+# what action_limit_nm / torque_limit_nm accept (``real_pair`` with POSITIVE_OR_INF; None: no bound)
+_LIMIT_ACCEPTS = "None or positive (inf: no bound), in N m"
 #: Names of the per-joint info entries in the order of an info row (offsets 0, 2, 4, ...).
 INFO_NAMES = tuple(name for name, _ in sorted(INFO_PAIRS, key=lambda p: p[1]))
 assert sorted(i for _, i in INFO_PAIRS) == list(range(0, 2 * len(INFO_PAIRS), 2))
@@ -137,24 +149,6 @@ def _coerce(value: Any, cls: type[_T], name: str) -> _T:
         except TypeError as exc:
             raise TypeError(f"bad {name} settings {value!r}: {exc}") from exc
     raise TypeError(f"{name} must be a {cls.__name__}, a dict or None, got {type(value).__name__}")
-
-
-def _limit_pair(value: Any, name: str) -> np.ndarray:
-    """A per-joint torque bound (N m); ``None`` means no bound (``inf``)."""
-    if value is None:
-        return np.full(2, np.inf)
-    if isinstance(value, (bool, np.bool_)) or (isinstance(value, (list, tuple)) and any(
-            isinstance(v, (bool, np.bool_)) for v in value)):
-        raise ValueError(f"{name} must be None or a positive scalar or pair (N m), got {value!r}")
-    try:
-        a = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be None or a positive scalar or pair (N m), got {value!r}") from None
-    if a.shape == ():
-        a = np.array([a, a])
-    if a.shape != (2,) or np.any(np.isnan(a)) or np.any(a <= 0):
-        raise ValueError(f"{name} must be None or a positive scalar or pair (N m), got {value!r}")
-    return a
 
 
 def _stop_bound(value: Any, name: str, unit: str) -> float:
@@ -253,8 +247,10 @@ class SimSettings:
         return cls(
             task=task, params=params, dob=dob, gains=gains, scenario=scen, sim_dt=float(sim_dt), n_steps=int(n),
             frame_skip=int(frame_skip), rk4_substeps=int(rk4_substeps), reset_mode=reset_mode,
-            action_limit_nm=_limit_pair(action_limit_nm, "action_limit_nm"),
-            torque_limit_nm=None if torque_limit_nm is None else _limit_pair(torque_limit_nm, "torque_limit_nm"),
+            action_limit_nm=np.full(2, np.inf) if action_limit_nm is None else np.array(
+                real_pair(action_limit_nm, "action_limit_nm", _LIMIT_ACCEPTS, POSITIVE_OR_INF)),
+            torque_limit_nm=None if torque_limit_nm is None else np.array(
+                real_pair(torque_limit_nm, "torque_limit_nm", _LIMIT_ACCEPTS, POSITIVE_OR_INF)),
             max_joint_error_rad=max_err, max_joint_velocity_rad_s=max_vel,
             divergence_penalty=float(divergence_penalty), record=bool(record), reward_source=reward_source,
             protocol=protocol,

@@ -552,3 +552,19 @@ def test_valid_inputs_of_numpy_and_python_types_work_identically():
     assert isinstance(alt.task.period_s, float) and type(alt.task.direction) is int
     SimSettings.build(dob=DOBConfig(cutoff_hz=499.0), scenario="sensor_noise+nonrepeating",
                       scenario_params={"sensor_noise": {"velocity_cutoff_hz": 499.0}})
+
+
+@pytest.mark.parametrize("build, field", [
+    (lambda v: SimSettings.build(action_limit_nm=v), "action_limit_nm"),
+    (lambda v: SimSettings.build(torque_limit_nm=v), "torque_limit_nm"),
+    (lambda v: PDTypeILC(lp=v), "lp"),
+    (lambda v: NormOptimalILC(nominal_inertia=v), "nominal_inertia"),
+    (lambda v: RepetitiveLearningController(kl=v), "kl"),
+    (lambda v: RepetitiveLearningController(kl=[[1.0, 2.0], v if isinstance(v, tuple) else (v, 1.0)]), r"kl\[1\]"),
+])
+@pytest.mark.parametrize("value", [True, "10", (1.0, True), (1.0, 2.0, 3.0), math.nan])
+def test_per_joint_pairs_share_one_validator(build, field, value):
+    """Every per-joint pair goes through ``_checks.real_pair``: bools, strings, wrong lengths and NaN
+    raise ValueError naming the field (limits, ILC gains, the RLC gain and its per-arm rows)."""
+    with pytest.raises(ValueError, match=field):
+        build(value)

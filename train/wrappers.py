@@ -42,6 +42,7 @@ import numpy as np
 from gymnasium import spaces
 
 from baselines.agent import Agent
+from dolc_gym._checks import POSITIVE, real_pair
 from dolc_gym.envs import OBS_SLICES, TwoLinkDOBEnv
 from dolc_gym.protocol import info_view
 
@@ -149,16 +150,9 @@ def residual_torque(action: Any, residual_scale_nm: np.ndarray) -> tuple[np.ndar
 
 
 def scale_pair(value: Any, name: str) -> np.ndarray:
-    """A positive, finite per-joint scale ``(2,)`` (N m) from a scalar or pair; ``ValueError`` names ``name``."""
-    try:
-        a = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive scalar or pair (N m), got {value!r}") from None
-    if a.shape == ():
-        a = np.array([a, a])
-    if a.shape != (2,) or not np.all(np.isfinite(a)) or np.any(a <= 0):
-        raise ValueError(f"{name} must be a positive, finite scalar or pair (N m), got {value!r}")
-    return a
+    """A positive, finite per-joint scale ``(2,)`` (N m) from a scalar or pair: :func:`dolc_gym._checks.real_pair`
+    as an array (``ValueError`` names ``name``)."""
+    return np.array(real_pair(value, name, "positive and finite, in N m", POSITIVE))
 
 
 def _dob_env(env: gym.Env) -> TwoLinkDOBEnv:
