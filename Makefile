@@ -40,10 +40,10 @@ reproduce: $(BIN)/.installed
 	$(BIN)/python -m bench.reproduce
 
 demo: $(BIN)/.installed
-	$(BIN)/python -m dolc_gym.demo
+	$(BIN)/python -m bench.demo
 
 speed: $(BIN)/.installed
-	$(BIN)/pip install -q -e ".[bench]"
+	$(BIN)/pip install -q -e ".[speed]"
 	$(BIN)/python benchmarks/env_speed.py
 	$(BIN)/python benchmarks/speed_suite.py
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import uuid
 import zipfile
 import zlib
 from abc import ABC, abstractmethod
@@ -28,6 +27,8 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
+
+from dolc_gym.io import to_jsonable, write_atomic
 
 __all__ = ["Agent", "FusedPlan", "CheckpointError", "TrialTiming", "memory_state", "restore_memory", "trial_memory"]
 
@@ -42,19 +43,6 @@ class CheckpointError(ValueError):
 #: Reset-info entries (besides the timing) a time-indexed memory depends on, when the env reports
 #: them (:func:`dolc_gym.envs.two_link_dob.learning_settings`): recorded in checkpoints and compared.
 SETTING_KEYS = ("time_law", "sim_dt_s", "frame_skip", "gains", "dob")
-
-
-def _jsonable(value: Any) -> Any:
-    """``value`` with tuples as lists and NumPy scalars/arrays as Python numbers/lists."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -86,7 +74,7 @@ class TrialTiming:
         self.control_dt_s = float(control_dt_s)
         self.period_s = float(period_s)
         self.reset_mode = str(reset_mode)
-        self.settings = _jsonable(dict(settings or {}))
+        self.settings = to_jsonable(dict(settings or {}), nonfinite="keep")
         self.from_checkpoint = bool(from_checkpoint)
 
     @classmethod
@@ -229,16 +217,12 @@ class Agent(ABC):
                 "dtypes": {k: a.dtype.str for k, a in arrays.items()}}
         payload = dict(arrays)
         payload[_META_KEY] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
-        try:
-            with open(tmp, "xb") as fh:
+        def savez(tmp: Path) -> None:
+            with open(tmp, "xb") as fh:  # a file object: np.savez would append ".npz" to a path
                 # numpy's stub has `allow_pickle: bool` beside `**kwds`, and mypy checks **payload against both
                 np.savez(fh, **payload)  # type: ignore[arg-type]
-            os.replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
-        return path
+
+        return write_atomic(path, savez)
 
     @classmethod
     def load(cls, path: str | os.PathLike, max_bytes: int | None = None) -> "Agent":

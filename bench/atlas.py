@@ -1014,7 +1014,7 @@ def _load() -> tuple[float | None, int]:
     """The 1-minute load average (``None`` where unknown) and the usable CPUs."""
     import os
 
-    from dolc_gym.provenance import usable_cpus
+    from dolc_gym.results.provenance import usable_cpus
 
     try:
         return os.getloadavg()[0], usable_cpus()
@@ -1050,7 +1050,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def resolve(args: argparse.Namespace) -> dict[str, Any]:
     """The run's configuration from the command line (raises :class:`UsageError` / :class:`GridError`)."""
-    from dolc_gym.provenance import usable_cpus
+    from dolc_gym.results.provenance import usable_cpus
 
     if args.grid is not None:
         grid = load_grid(args.grid)
@@ -1081,7 +1081,7 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _prepare_out(out: Path) -> None:
-    from dolc_gym.provenance import read_json
+    from dolc_gym.io import read_json
 
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} exists and is not a folder")
@@ -1103,7 +1103,8 @@ def _prepare_out(out: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run the atlas; returns the exit status (0 ok, 1 a slice failed, 2 bad arguments or grid, 130/143 interrupted)."""
 
-    from dolc_gym.provenance import provenance, write_json_atomic
+    from dolc_gym.io import write_json_atomic
+    from dolc_gym.results.provenance import provenance
 
     t_start = time.perf_counter()
     argv = sys.argv[1:] if argv is None else list(argv)

@@ -30,7 +30,7 @@ A unit that fails is recorded under ``failures/`` and the others go on; the exit
 any failed, 130 after SIGINT, 143 after SIGTERM, 2 for bad arguments. Results do not depend on
 ``--workers``.
 
-Outputs in ``results/<name>/`` (:mod:`dolc_gym.report`): ``table.md`` (also printed),
+Outputs in ``results/<name>/`` (:mod:`dolc_gym.results.report`): ``table.md`` (also printed),
 ``per_trial.csv``, ``summary.json``, ``config.json`` (settings and provenance),
 ``learning_curves_*.png``, ``final_rms.png``.
 """
@@ -44,8 +44,9 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+from dolc_gym.io import read_json, write_json_atomic
 from dolc_gym.protocol import DEFAULT_PROTOCOL, PROTOCOLS, REWARD_SOURCES
-from dolc_gym.provenance import provenance, read_json, usable_cpus, write_json_atomic
+from dolc_gym.results.provenance import provenance, usable_cpus
 from dolc_gym.scenarios import make_scenario
 from dolc_gym.sim import BENCHMARK_LIMITS, PAPER_LITERAL_LIMITS
 
@@ -112,7 +113,7 @@ def _version() -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
-    from dolc_gym.report import rate_label  # noqa: F401  (documented in the epilog)
+    from dolc_gym.results.report import rate_label  # noqa: F401  (documented in the epilog)
 
     ap = _Parser(prog="dolc-bench", description=__doc__.split("\n\n")[0],
                  formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -312,7 +313,7 @@ def plan(cfg: dict[str, Any], done: dict) -> list[Item]:
 
 
 def per_trial_rows(cfg: dict[str, Any], valid: dict) -> list[dict[str, Any]]:
-    """Flat per-trial rows of every valid unit (the input of :func:`dolc_gym.report.per_trial_frame`)."""
+    """Flat per-trial rows of every valid unit (the input of :func:`dolc_gym.results.report.per_trial_frame`)."""
     import numpy as np
 
     from baselines.runner import flatten_metrics
@@ -365,7 +366,7 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
     """Run (or finish) the configuration ``cfg`` into the folder ``out`` (prepared by the caller,
     locked) and write the report; returns ``(exit status, summary)`` with status 0, or 1 if a unit
     failed."""
-    from dolc_gym.report import per_trial_frame, write_report
+    from dolc_gym.results.report import per_trial_frame, write_report
 
     units = out / "units"
     failures = out / "failures"

@@ -5,7 +5,7 @@ Usage::
     python -m bench.curves results/race sac_hybrid@100Hz rlc_filtered@100Hz [--scenario nominal]
 
 prints, for every trial, each method's executed IQM over seeds with its 95 % CI (the report's
-statistics, :func:`dolc_gym.report.summarise`), the ratio of the two IQMs and each method's
+statistics, :func:`dolc_gym.results.report.summarise`), the ratio of the two IQMs and each method's
 executions (median over seeds), as a Markdown table; and how many trials are within 5 % of the
 reference or better.
 """
@@ -23,7 +23,7 @@ def curve_table(run: Path, method: str, reference: str, scenario: str | None = N
     """The Markdown table (module docstring) and counts ``{"trials", "within_5pct", "better"}``."""
     import pandas as pd
 
-    from dolc_gym.report import _mm, per_trial_frame, summarise
+    from dolc_gym.results.report import _mm, per_trial_frame, summarise
 
     df = pd.read_csv(Path(run) / "per_trial.csv")
     if scenario is not None:

@@ -77,7 +77,7 @@ def run_block(name: str, results: Path) -> list[str]:
 def reuse_block(name: str, folder: Path, allow_code_change: bool = False) -> list[str]:
     """The table of a finished run of block ``name``'s command in ``folder``; refused if that run's code is not
     this checkout's, unless ``allow_code_change`` (then both hashes and the run's commit are printed)."""
-    from dolc_gym.provenance import read_json
+    from dolc_gym.io import read_json
 
     from .units import code_hash
 

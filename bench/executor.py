@@ -27,54 +27,14 @@ import threading
 import time
 import traceback
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, field
 from typing import Any, Callable
+
+from .work import Item, Outcome, execute_item, pinned_threads
 
 __all__ = ["Item", "Outcome", "backend_problem", "run_items", "execute_item", "pinned_threads", "install_signal_handlers"]
 
-#: One work item: (method label, scenario, seeds).
-Item = tuple[str, str, tuple[int, ...]]
 #: Attempts of an item whose worker process died before giving up on it.
 MAX_ATTEMPTS = 2
-
-
-@dataclass
-class Outcome:
-    """How one work item ended."""
-
-    status: str  # "ok" | "failed"
-    results: dict[int, list[dict[str, Any]]] = field(default_factory=dict)
-    error: str = ""
-    wall_s: float = 0.0
-
-
-class pinned_threads:
-    """Context: BLAS/OpenMP pools (threadpoolctl) and numba at one thread, as in every worker."""
-
-    def __enter__(self) -> "pinned_threads":
-        from threadpoolctl import threadpool_limits
-
-        self._limits = threadpool_limits(limits=1)
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self._limits.restore_original_limits()
-
-
-def execute_item(item: Item, cfg: dict[str, Any]) -> Outcome:
-    """Run one item (in whatever process); exceptions become a ``failed`` outcome."""
-    from .methods import resolve_method, run_unit
-
-    label, scenario, seeds = item
-    t0 = time.perf_counter()
-    try:
-        run = resolve_method(cfg["method_specs"][label], cfg["frame_skip"])
-        with pinned_threads():
-            res = run_unit(run, scenario, list(seeds), cfg["trials"], cfg["env_kwargs"],
-                           {"pretrained": cfg.get("pretrained"), "trust_pickle": cfg.get("trust_pickle", False)})
-        return Outcome("ok", res, wall_s=time.perf_counter() - t0)
-    except Exception:  # recorded with its traceback; the run goes on
-        return Outcome("failed", error=traceback.format_exc(), wall_s=time.perf_counter() - t0)
 
 
 def _die_with_parent(parent: int) -> None:

@@ -33,7 +33,7 @@ from baselines import (
     run_trials,
     run_trials_vector,
 )
-from dolc_gym.report import rate_label
+from dolc_gym.results.report import rate_label
 
 __all__ = ["Method", "MethodRun", "METHODS", "DEFAULT_METHODS", "RL_FRAME_SKIP", "resolve_method", "run_unit"]
 

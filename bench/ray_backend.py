@@ -25,7 +25,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Callable
 
-from .executor import Outcome, execute_item
+from .work import Outcome, execute_item
 
 __all__ = ["run_items_ray", "THREAD_ENV"]
 

@@ -17,7 +17,7 @@ paper-literal settings by default (no feed-forward clip, no divergence stop: the
 * ``fb_only``: feedback alone (no DOB).
 
 Each law is one :func:`bench.cli.execute` run into ``<out>/<law>/`` (units, resume, failures as
-``dolc-bench``); the combined report (:func:`dolc_gym.report.write_report`: ``table.md``,
+``dolc-bench``); the combined report (:func:`dolc_gym.results.report.write_report`: ``table.md``,
 ``per_trial.csv``, ``summary.json``, ``config.json``) and the figures go to ``<out>/``:
 ``fig4_<law>.png`` (RMS and mean error vs iteration, as Fig. 4), ``fig5_<law>.png`` (Cartesian X/Y
 position error over time and iteration, 3-D, as Fig. 5), ``fig6_<law>.png`` (velocity error, as
@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from dolc_gym.protocol import DEFAULT_PROTOCOL, PROTOCOLS
-from dolc_gym.report import per_trial_frame, write_report
+from dolc_gym.results.report import per_trial_frame, write_report
 
 from .cli import LIMITS, execute, method_legend, per_trial_rows
 from .units import FolderError, FolderLock, prepare_folder
@@ -199,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         config = {"command": "reproduce", "trials": args.trials, "seed": args.seed, "limits": args.limits,
                   "protocol": args.protocol,
                   "env_kwargs": {law: c["env_kwargs"] for law, c in zip(LAWS, cfgs)}, "methods": list(METHODS),
-                  "provenance": __import__("dolc_gym.provenance", fromlist=["provenance"]).provenance()}
+                  "provenance": __import__("dolc_gym.results.provenance", fromlist=["provenance"]).provenance()}
         _, table, files = write_report(df, out, config, reference=None, marks=MARKS, plots=False,
                                        title=f"Paper Sec. 4, nominal task, seed {args.seed}, {args.limits} limits",
                                        legend="Methods:\n" + method_legend(list(METHODS)))

@@ -19,14 +19,14 @@ dolc-bench made it (``--overwrite`` deletes nothing else) and, while a run write
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import re
 import shutil
 from pathlib import Path
 from typing import Any
 
-from dolc_gym.provenance import read_json, to_jsonable, versions, write_json_atomic
+from dolc_gym.io import json_bytes, read_json, to_jsonable, write_json_atomic
+from dolc_gym.results.provenance import versions
 
 __all__ = ["UNIT_FORMAT", "MARKER", "unit_path", "unit_record", "load_unit", "settings_hash", "code_hash",
            "FolderLock", "FolderError", "prepare_folder", "check_name"]
@@ -44,13 +44,9 @@ class FolderError(RuntimeError):
     """The results folder cannot be used as asked (exists, foreign, locked, other settings)."""
 
 
-def _canon(data: Any) -> bytes:
-    return json.dumps(to_jsonable(data), sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
-
-
 def settings_hash(settings: dict[str, Any]) -> str:
     """A short hash of JSON-serialisable settings (key order does not matter)."""
-    return hashlib.sha256(_canon(settings)).hexdigest()[:16]
+    return hashlib.sha256(json_bytes(settings)).hexdigest()[:16]
 
 
 def code_hash() -> str:
@@ -73,7 +69,7 @@ def unit_path(units: Path, method: str, scenario: str, seed: int) -> Path:
 def unit_record(identity: dict[str, Any], trials: list[dict[str, Any]], wall_s: float) -> dict[str, Any]:
     """The stored form of a unit, with its checksum."""
     body = {"format": UNIT_FORMAT, "identity": identity, "wall_s": float(wall_s), "trials": to_jsonable(trials)}
-    return {**body, "checksum": hashlib.sha256(_canon(body)).hexdigest()}
+    return {**body, "checksum": hashlib.sha256(json_bytes(body)).hexdigest()}
 
 
 def load_unit(path: Path, expected: dict[str, Any]) -> tuple[dict[str, Any] | None, str | None]:
@@ -89,7 +85,7 @@ def load_unit(path: Path, expected: dict[str, Any]) -> tuple[dict[str, Any] | No
         return None, f"not a {UNIT_FORMAT} file"
     body = {k: rec.get(k) for k in ("format", "identity", "wall_s", "trials")}
     try:
-        ok = hashlib.sha256(_canon(body)).hexdigest() == rec.get("checksum")
+        ok = hashlib.sha256(json_bytes(body)).hexdigest() == rec.get("checksum")
     except (TypeError, ValueError):
         ok = False
     if not ok:

@@ -34,6 +34,7 @@ import numpy as np
 from scipy import signal
 
 from ._checks import NON_NEGATIVE, POSITIVE, SettingTypeError, integer, real, real_pair
+from .io import to_jsonable
 from .physics import ArmParams
 
 __all__ = [
@@ -346,11 +347,7 @@ class Scenario:
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """``{component name: its settings}``, JSON-serialisable."""
-        return {c.name: _jsonable(dataclasses.asdict(c)) for c in self.components}
-
-
-def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+        return {c.name: to_jsonable(dataclasses.asdict(c), nonfinite="keep") for c in self.components}
 
 
 def _component(item: str | Disturbance, params: dict[str, dict[str, Any]]) -> Disturbance:

@@ -1,6 +1,7 @@
 """Packaging and Gymnasium conventions: registration, TimeLimit, entry points, metadata files."""
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -141,16 +142,56 @@ def test_string_form_registers_without_import_in_a_fresh_interpreter():
 
 
 # ---------------------------------------------------------------- entry points
-def test_python_m_dolc_gym_runs_the_demo_cli():
+def test_python_m_dolc_gym_checks_the_env_alone():
     p = run(sys.executable, "-m", "dolc_gym", "--help")
     assert p.returncode == 0, p.stderr
     assert "--seed" in p.stdout and "--version" in p.stdout
     p = run(sys.executable, "-m", "dolc_gym", "--version")
-    assert (p.returncode, p.stdout.strip()) == (0, f"dolc-demo {dolc_gym.__version__}")
+    assert (p.returncode, p.stdout.strip()) == (0, f"dolc_gym {dolc_gym.__version__}")
+
+
+#: what the env package must work without (the `report` and `rl` extras, plotting)
+_EXTRAS_ONLY = ("pandas", "rliable", "plotly", "torch", "tabulate", "arch", "tqdm", "threadpoolctl", "matplotlib",
+                "stable_baselines3", "yaml", "ray")
+
+
+def test_core_dependencies_are_the_env_alone():
+    import tomllib
+
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    names = {re.split(r"[<>=!~ \[]", d, maxsplit=1)[0].lower() for d in deps}
+    assert names == {"gymnasium", "numpy", "scipy", "numba", "pillow"}
+
+
+def test_env_and_learners_run_with_no_extra_importable():
+    """With every extra's package made unimportable, the env steps, the vector env runs and a learner
+    learns: the env package and baselines import nothing of the results layer or RL stack."""
+    code = (
+        "import sys, importlib.abc\n"
+        f"BLOCK = {_EXTRAS_ONLY!r}\n"
+        "class Block(importlib.abc.MetaPathFinder):\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] in BLOCK:\n"
+        "            raise ModuleNotFoundError(f'blocked: {name}')\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "import gymnasium as gym, numpy as np, dolc_gym\n"
+        "from baselines import RepetitiveLearningController, run_trials\n"
+        "env = gym.make(dolc_gym.ENV_ID)\n"
+        "log = run_trials(env, RepetitiveLearningController(), 2, seed=0)\n"
+        "venv = gym.make_vec(dolc_gym.ENV_ID, num_envs=2, vectorization_mode='vector_entry_point')\n"
+        "venv.reset(seed=0); venv.step(np.zeros((2, 2)))\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in BLOCK or m.startswith('dolc_gym.results'))\n"
+        "print('rms', *[round(1e3 * m['cartesian_rms_m'], 1) for m in log.metrics], 'loaded', bad)\n"
+    )
+    p = run(sys.executable, "-c", code)
+    assert p.returncode == 0, p.stderr
+    words = p.stdout.split()
+    assert words[0] == "rms" and float(words[2]) < float(words[1]), p.stdout  # the learner learnt
+    assert p.stdout.strip().endswith("loaded []"), p.stdout
 
 
 def test_dolc_demo_version(capsys):
-    from dolc_gym.demo import main
+    from bench.demo import main
 
     with pytest.raises(SystemExit) as exc:
         main(["--version"])

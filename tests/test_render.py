@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import dolc_gym
+from bench.demo import main as demo_main
 from dolc_gym import render as R
-from dolc_gym.demo import main as demo_main
 from dolc_gym.envs.two_link_dob import TwoLinkDOBEnv
 from dolc_gym.envs.two_link_dob_vector import TwoLinkDOBVectorEnv
 from dolc_gym.physics import ArmParams, inverse_kinematics

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from dolc_gym.report import LEARNING_DIVERGENCE, per_trial_frame, rate_label, summarise, write_report
+from dolc_gym.results.report import LEARNING_DIVERGENCE, per_trial_frame, rate_label, summarise, write_report
 
 
 def rows(method, curves, **extra):
@@ -36,7 +36,7 @@ def test_iqm_equals_scipy_trim_mean():
     import numpy as np
     from scipy.stats import trim_mean
 
-    from dolc_gym.report import _iqm_axis0
+    from dolc_gym.results.report import _iqm_axis0
 
     x = np.random.default_rng(3).lognormal(size=(10, 7))
     for n in (1, 2, 3, 4, 5, 9, 10):

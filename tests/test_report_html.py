@@ -19,8 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from dolc_gym.report import per_trial_frame, table_parts, write_report
-from dolc_gym.report_html import COLOURS, curve_figures
+from dolc_gym.results.report import per_trial_frame, table_parts, write_report
+from dolc_gym.results.report_html import COLOURS, curve_figures
 
 #: A method name that would be markup if it were not escaped.
 TRICKY = 'x<i>y</i>&"q"@100Hz'

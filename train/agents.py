@@ -49,6 +49,7 @@ import yaml
 
 from baselines.agent import Agent, CheckpointError
 from baselines.rlc import RepetitiveLearningController
+from dolc_gym.io import write_atomic
 
 from .bases import BaseSpecError, base_label, base_spec, load_base, normalize_spec, save_base
 from .config import ALGOS, algo_class
@@ -149,12 +150,6 @@ def _box_spec(space: Any, where: str) -> dict[str, Any]:
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def _write_atomic(path: Path, write) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    os.replace(tmp, path)
 
 
 class FrozenLearner(Agent):
@@ -345,7 +340,7 @@ class ResidualPolicyAgent(Agent):
         description = self.describe_policy()  # fails before anything is written
         path.mkdir(parents=True, exist_ok=True)
         weights = {k: v.detach().to("cpu").clone() for k, v in self.policy.state_dict().items()}
-        _write_atomic(path / POLICY_FILE, lambda p: torch.save(weights, p))
+        write_atomic(path / POLICY_FILE, lambda p: torch.save(weights, p))
         description["sha256"] = _sha256(path / POLICY_FILE)
         inner = self.base_controller
         if isinstance(self.base_agent, FrozenLearner):  # save the frozen state, not the last trial's
@@ -355,7 +350,7 @@ class ResidualPolicyAgent(Agent):
         doc = {"format_version": AGENT_FORMAT_VERSION, **self.config(),
                "obs_scale": observation_layout(self.include_reference, self.normalize_obs)[1].tolist(),
                "env_timing": self.env_timing, "policy": description}
-        _write_atomic(path / AGENT_FILE, lambda p: p.write_text(json.dumps(doc, indent=2) + "\n"))
+        write_atomic(path / AGENT_FILE, json.dumps(doc, indent=2) + "\n")
         return path
 
     @classmethod

@@ -27,7 +27,7 @@ feedback + DOB alone (:class:`baselines.simple.ZeroFeedforward`), on the identic
    zero feed-forward, on the same evaluation trials.
 
 Both go, with the policy's own training and evaluation trials, into ``RUN_DIR/compare/`` in the
-benchmark's results layout (:func:`dolc_gym.report.write_report`: ``per_trial.csv``, ``table.md``,
+benchmark's results layout (:func:`dolc_gym.results.report.write_report`: ``per_trial.csv``, ``table.md``,
 ``summary.json`` with IQM/CI entries, ``config.json`` with provenance).
 
 If the configured learning controller has no memory filter (the paper's law, which drifts after
@@ -140,7 +140,7 @@ def compare_baselines(run_dir: str | Path, n_trials: int, seed: int, freeze_base
                       write: bool = True) -> dict[str, TrialLog]:
     """The learning controller and zero feed-forward on the run's training and evaluation trials.
 
-    Writes the benchmark's results layout (:func:`dolc_gym.report.write_report`) to
+    Writes the benchmark's results layout (:func:`dolc_gym.results.report.write_report`) to
     ``RUN_DIR/compare/``: ``per_trial.csv``, ``table.md``, ``summary.json``, ``config.json``. Its
     "scenario" column names the phase: ``<scenario>, training trials`` (seed ``seed`` of the run,
     trials 1..M, learning) and ``<scenario>, held-out`` (the evaluation seed, frozen learners).
@@ -176,8 +176,8 @@ def write_comparison(run_dir: Path, cfg: dict[str, Any], logs: dict[str, TrialLo
     """The comparison in the benchmark's layout (see :func:`compare_baselines`); returns the folder."""
     import pandas as pd
 
-    from dolc_gym.provenance import provenance
-    from dolc_gym.report import per_trial_frame, rate_label, write_report
+    from dolc_gym.results.provenance import provenance
+    from dolc_gym.results.report import per_trial_frame, rate_label, write_report
 
     out = run_dir / "compare"
     out.mkdir(exist_ok=True)

@@ -1,4 +1,4 @@
-"""Provenance of a training run (:mod:`dolc_gym.provenance` plus torch threads) and YAML output."""
+"""Provenance of a training run (:mod:`dolc_gym.results.provenance` plus torch threads) and YAML output."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ from typing import Any
 
 import yaml
 
-from dolc_gym.provenance import git_commit, provenance, to_jsonable, write_json_atomic
+from dolc_gym.io import to_jsonable, write_json_atomic
+from dolc_gym.results.provenance import git_commit, provenance
 
 __all__ = ["versions", "git_commit", "has_tensorboard", "write_json", "write_yaml", "to_jsonable"]
 
@@ -19,7 +20,7 @@ def has_tensorboard() -> bool:
 
 
 def versions() -> dict[str, Any]:
-    """:func:`dolc_gym.provenance.provenance` flattened as a training run records it: library
+    """:func:`dolc_gym.results.provenance.provenance` flattened as a training run records it: library
     versions, ``git``, machine, plus torch's thread count and whether tensorboard is installed."""
     import torch
 
@@ -29,7 +30,7 @@ def versions() -> dict[str, Any]:
 
 
 def write_json(path: Path, data: Any) -> None:
-    """Write ``data`` as indented JSON, atomically (:func:`dolc_gym.provenance.write_json_atomic`)."""
+    """Write ``data`` as indented JSON, atomically (:func:`dolc_gym.io.write_json_atomic`)."""
     write_json_atomic(path, data)
 
 

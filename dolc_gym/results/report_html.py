@@ -1,8 +1,8 @@
 """``report.html``: the report as one self-contained page (no network: plotly.js and the data inlined).
 
-Written by :func:`dolc_gym.report.write_report` beside ``table.md``; it shows
+Written by :func:`dolc_gym.results.report.write_report` beside ``table.md``; it shows
 
-* the comparison table, cell for cell the one of ``table.md`` (:func:`dolc_gym.report.table_parts`;
+* the comparison table, cell for cell the one of ``table.md`` (:func:`dolc_gym.results.report.table_parts`;
   limited cells keep their dagger †), its legend and the run's legend;
 * the learning curves, one interactive plot (plotly) per scenario and time law: the executed IQM over
   seeds of every method with its 95 % CI band, a dotted line for the greedy evaluation (never executed) of
@@ -26,8 +26,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from .provenance import to_jsonable
-from .report import DEFINITIONS, table_parts
+from dolc_gym.io import to_jsonable, write_atomic
 
 __all__ = ["write_html", "curve_figures"]
 
@@ -200,26 +199,26 @@ def _provenance_html(prov: Any) -> str:
 
 
 def write_html(records: list[dict[str, Any]], config: dict[str, Any], out_path: str | os.PathLike,
-               title: str | None = None, legend: str = "", marks: Iterable[int] = (1, 5, 20),
-               definitions: dict[str, str] | None = None) -> Path:
+               table: tuple[list[dict[str, str]], list[str], list[str]], definitions: dict[str, str],
+               title: str | None = None, legend: str = "") -> Path:
     """Write the report page to ``out_path`` (atomically) and return its path.
 
     Args:
-        records: :func:`dolc_gym.report.summarise` output.
+        records: :func:`dolc_gym.results.report.summarise` output.
         config: the run's configuration (``config.json``), with its ``provenance``.
         out_path: the file to write (``report.html`` of the results folder).
+        table: ``(rows, align, legend lines)`` of :func:`dolc_gym.results.report.table_parts`, the
+            cells of ``table.md``.
+        definitions: the definitions shown (as in summary.json).
         title: the page's heading (default: "dolc_gym report" and the run's name).
         legend: extra Markdown shown after the table (e.g. the method names).
-        marks: trials the table reports (plus the last), as for ``table.md``.
-        definitions: the definitions shown (default :data:`dolc_gym.report.DEFINITIONS`, as in summary.json).
     """
     out_path = Path(out_path)
     if title is None:
         title = "dolc_gym report" + (f": {config['name']}" if isinstance(config, dict) and config.get("name") else "")
-    rows, align, legend_lines = table_parts(records, marks)
-    table = _table_html(rows, align) if rows else "<p>(no results)</p>"
+    rows, align, legend_lines = table
+    table_html = _table_html(rows, align) if rows else "<p>(no results)</p>"
     table_legend = "".join(f"<p>{_e(line)}</p>" for line in legend_lines if line.strip())
-    defs = definitions if definitions is not None else DEFINITIONS
     config_json = json.dumps(to_jsonable({k: v for k, v in config.items() if k != "provenance"}), indent=2,
                              ensure_ascii=False)
     page = f"""<!DOCTYPE html>
@@ -235,7 +234,7 @@ def write_html(records: list[dict[str, Any]], config: dict[str, Any], out_path: 
 <nav><a href="#table">Table</a><a href="#curves">Learning curves</a><a href="#definitions">Definitions</a>
 <a href="#provenance-section">Provenance</a><a href="#configuration">Configuration</a></nav>
 <h2 id="table">Comparison</h2>
-{table}
+{table_html}
 <div class="legend">{table_legend}</div>
 <div class="legend">{_markdown_lite(legend)}</div>
 <h2 id="curves">Learning curves</h2>
@@ -243,7 +242,7 @@ def write_html(records: list[dict[str, Any]], config: dict[str, Any], out_path: 
 dotted: the greedy evaluation (never executed) of methods that explore. Click a legend entry to hide a method, drag to zoom, double-click to reset.</p>
 {_plots_html(records)}
 <h2 id="definitions">Definitions</h2>
-<dl>{"".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in defs.items())}</dl>
+<dl>{"".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in definitions.items())}</dl>
 <h2 id="provenance-section">Provenance</h2>
 {_provenance_html(config.get("provenance"))}
 <h2 id="configuration">Configuration</h2>
@@ -251,7 +250,4 @@ dotted: the greedy evaluation (never executed) of methods that explore. Click a 
 </body>
 </html>
 """
-    tmp = out_path.with_name(f".{out_path.name}.{os.getpid()}.tmp")
-    tmp.write_text(page, encoding="utf-8")
-    os.replace(tmp, out_path)
-    return out_path
+    return write_atomic(out_path, page)

@@ -7,7 +7,7 @@ Every comparison of the project (``dolc-bench``, the paper reproduction, ``train
 ``per_trial.csv``   one row per method, scenario, seed and trial (:func:`per_trial_frame`), no wall times
 ``summary.json``    one record per method and scenario (:func:`summarise`) and the definitions
 ``table.md``        the comparison table (:func:`markdown_table`) and its legend
-``config.json``     the run's settings and :func:`dolc_gym.provenance.provenance`
+``config.json``     the run's settings and :func:`dolc_gym.results.provenance.provenance`
 ``*.png``           learning curves per scenario and the final-trial bar chart
 ==================  ==========================================================================
 
@@ -46,7 +46,9 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from .provenance import write_json_atomic
+from dolc_gym.io import write_atomic, write_json_atomic
+
+from .report_html import write_html
 
 __all__ = ["per_trial_frame", "summarise", "markdown_table", "write_report", "plot_curves", "report_trials",
            "table_parts", "LIMIT_COLUMNS", "LEARNING_DIVERGENCE", "BOOTSTRAP_REPS", "DEFINITIONS", "rate_label",
@@ -312,7 +314,7 @@ def markdown_table(records: list[dict[str, Any]], marks: Iterable[int] = (1, 5, 
 def table_parts(records: list[dict[str, Any]],
                 marks: Iterable[int] = (1, 5, 20)) -> tuple[list[dict[str, str]], list[str], list[str]]:
     """The comparison table as ``(rows, alignment, legend lines)``: each row maps a column name to its
-    cell text; one formatting for :func:`markdown_table` and the HTML page (:mod:`dolc_gym.report_html`)."""
+    cell text; one formatting for :func:`markdown_table` and the HTML page (:mod:`dolc_gym.results.report_html`)."""
     if not records:
         return [], [], []
     n_max = max(r["n_trials"] for r in records)
@@ -463,18 +465,16 @@ def write_report(df, out: str | os.PathLike, config: dict[str, Any], reference: 
     out = Path(out)
     records = summarise(df, reference, marks)
     table = markdown_table(records, marks)
-    tmp = out / f".per_trial.csv.{os.getpid()}.tmp"
-    df.drop(columns=[c for c in TIMING_COLUMNS if c in df]).to_csv(tmp, index=False, float_format="%.17g")
-    os.replace(tmp, out / "per_trial.csv")
+    rows = df.drop(columns=[c for c in TIMING_COLUMNS if c in df])
+    write_atomic(out / "per_trial.csv", lambda tmp: rows.to_csv(tmp, index=False, float_format="%.17g"))
     write_json_atomic(out / "summary.json", {"config": config, "reference": reference, "definitions": DEFINITIONS,
                                              "records": records})
     text = (f"# {title}\n\n" if title else "") + table + ("\n\n" + legend if legend else "") + "\n"
-    (out / "table.md").write_text(text)
+    write_atomic(out / "table.md", text)
     write_json_atomic(out / "config.json", config)
     files = ["per_trial.csv", "summary.json", "table.md", "config.json"]
-    from .report_html import write_html  # report.html: plotly (inlined, offline) is a dependency of the report
-
-    files.append(write_html(records, config, out / "report.html", title=title, legend=legend, marks=marks).name)
+    files.append(write_html(records, config, out / "report.html", table_parts(records, marks), DEFINITIONS,
+                            title=title, legend=legend).name)
     if plots:
         files += plot_curves(df, records, out)
     return records, table, files

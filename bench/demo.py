@@ -1,6 +1,7 @@
 """Roll out one trial of each base configuration with zero feed-forward and print its metrics.
 
-Usage: ``python -m dolc_gym.demo [--seed S] [--version]`` (also ``python -m dolc_gym``, ``dolc-demo``).
+Usage: ``dolc-demo [--seed S] [--version]`` (also ``python -m bench.demo``; ``python -m dolc_gym``
+prints the table alone, from the env package).
 Configurations: feedback + DOB with the smooth and constant time laws (the paper's first trial,
 before any learning) and feedback alone (no DOB).
 
@@ -25,30 +26,11 @@ from typing import TYPE_CHECKING, Any, Callable, cast
 import gymnasium as gym
 import numpy as np
 
-from . import ENV_ID, __version__
+from dolc_gym import ENV_ID, __version__
+from dolc_gym.selfcheck import print_table
 
 if TYPE_CHECKING:
-    from .envs.two_link_dob import TwoLinkDOBEnv
-
-CONFIGS = (
-    ("feedback + DOB, smooth law", {"time_law": "smooth"}),
-    ("feedback + DOB, constant law", {"time_law": "constant"}),
-    ("feedback only (no DOB), smooth law", {"time_law": "smooth", "dob": False}),
-    ("feedback only (no DOB), constant law", {"time_law": "constant", "dob": False}),
-)
-
-
-def rollout(seed: int = 0, **env_kwargs) -> dict:
-    """Run one trial with zero feed-forward torque; return its ``trial_metrics``."""
-    env = gym.make(ENV_ID, **env_kwargs)
-    env.reset(seed=seed)
-    zero = np.zeros(2)
-    while True:
-        _, _, terminated, truncated, info = env.step(zero)
-        if terminated or truncated:
-            env.close()
-            return info["trial_metrics"]
-
+    from dolc_gym.envs.two_link_dob import TwoLinkDOBEnv
 
 # ------------------------------------------------------------------------------------- videos
 def _size(text: str) -> tuple[int, int]:
@@ -63,7 +45,7 @@ def _size(text: str) -> tuple[int, int]:
 
 def render_every_for(fps: float, **env_kwargs: Any) -> int:
     """Agent steps per frame for a real-time video at about ``fps`` frames per second."""
-    from .sim import SimSettings
+    from dolc_gym.sim import SimSettings
 
     if not fps > 0:
         raise ValueError(f"fps must be positive, got {fps!r}")
@@ -154,9 +136,8 @@ def record_learning(path: str | Path | None, n_trials: int = 20, seed: int = 0, 
                     size: tuple[int, int] = (480, 240), fps: float = 10.0) -> list[dict[str, Any]]:
     """The paper's learning law (:class:`baselines.RepetitiveLearningController`, eq. 16, Kl = 20)
     for ``n_trials`` trials; with ``path``, a video of trial 1 (left) beside trial ``n_trials``."""
-    from baselines import RepetitiveLearningController  # lazily: dolc_gym does not depend on baselines
-
-    from .render import side_by_side
+    from baselines import RepetitiveLearningController
+    from dolc_gym.render import side_by_side
 
     kw: dict[str, Any] = {"scenario": scenario}
     mode = "rgb_array" if path is not None else None
@@ -216,16 +197,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"wrote {args.video}: {n} trial(s) of feedback + DOB, zero feed-forward, {args.scenario}; "
               f"Cartesian RMS {rms} mm; {time.perf_counter() - t0:.1f} s wall")
         return
-    print("| configuration | Cartesian RMS (mm) | mean (mm) | max (mm) | joint RMS (mrad) | RMS torque (N m) |")
-    print("|---|---:|---:|---:|---:|---:|")
-    for name, kw in CONFIGS:
-        m = rollout(args.seed, **kw)
-        jr = ", ".join(f"{1e3 * v:.2f}" for v in m["joint_rms_rad"])
-        tr = ", ".join(f"{v:.1f}" for v in m["torque_rms_nm"])
-        print(f"| {name} | {1e3 * m['cartesian_rms_m']:.3f} | {1e3 * m['cartesian_mean_m']:.3f} | "
-              f"{1e3 * m['cartesian_max_m']:.3f} | {jr} | {tr} |")
-    print(f"\n(one trial of T = 2 s at 1 kHz each; nominal scenario; {time.perf_counter() - t0:.1f} s wall)")
-
+    print_table(args.seed)
+    print(f"({time.perf_counter() - t0:.1f} s wall)")
 
 if __name__ == "__main__":
     main()
