@@ -208,15 +208,10 @@ class DTypeILC(_TrialILC):
     there, contraction ~``1 - (b w / a)^2``).
 
     Default ``Gamma = Kv + Mn = (21.0, 20.4)`` N m s/rad (eq. 48-49: ``Mn = (1.0, 0.4)``,
-    ``Kv = 20``): the fastest gain above, and the fastest of the gains tried on the default env
-    (``Gamma = c Mn`` with c = 1, 10, 20, 40, and 15): trial 20 is at 0.11x the first trial's
-    Cartesian RMS with the smooth law (``20 Mn = (20, 8)``: 0.25x, joint 2 learns slower;
-    ``40 Mn``: the error first grows). Known behaviour of the unfiltered law: the real loop has
-    some 20 deg more lag than the nominal model at 30-200 Hz on joint 1 (the DOB cannot fully hide
-    the true inertia), where ``|1 - Gamma P| > 1`` by ~1 %, so after about 50-100 trials a 15 Hz
-    (Cartesian) component slowly grows back; with the constant-speed law the unremovable start
-    mismatch drives the memory near ``t = 0`` into the action limit from trial ~20 on. Use
-    :class:`PDTypeILC` (Q-filter) for long runs.
+    ``Kv = 20``): the fastest gain above, and the fastest of the gains tried on the default env.
+    The unfiltered law does not converge for ever on the real loop (a 15 Hz component grows back
+    after about 50-100 trials): use :class:`PDTypeILC` (Q-filter) for long runs. Gains tried and
+    the long-run behaviour: docs/tuning_history.md, "DTypeILC".
 
     Args:
         gamma: learning gain ``Gamma`` per joint (N m per rad/s), non-negative scalar or pair.
@@ -249,13 +244,10 @@ class PDTypeILC(_TrialILC):
     Arimoto's PID-type laws [1].
 
     Defaults ``Lp = 100`` N m/rad, ``Ld = 20`` N m s/rad, ``lead = 10`` samples, ``q_cutoff_hz = 30``,
-    chosen by a grid over Lp in {20, 50, 100}, lead in {1, 5, 10, 15, 20}, cutoff in {10, 20, 30}
-    Hz on the default env at 1 kHz, both time laws, 200 trials. On the nominal model the error at
-    DC shrinks by ``1 - Lp/(Kv + Kp) = 0.69`` per trial; ``Ld = Kv`` is the paper's weight of ``de``
-    in ``r = e + de``. A lead of 5 samples or less makes the constant-speed law (start mismatch)
-    slowly diverge after ~15 trials; 10 samples keeps both laws monotone over 200 trials; longer
-    leads converge to a larger residual. A 30 Hz Q lets the smooth law reach ~1 um (20 Hz: ~5 um);
-    10 Hz is too low for the constant law. ``lead`` counts *agent* samples: the default is 10 ms at
+    chosen by a grid on the default env at 1 kHz (both time laws, 200 trials; docs/tuning_history.md,
+    "PDTypeILC"): on the nominal model the error at DC shrinks by ``1 - Lp/(Kv + Kp) = 0.69`` per
+    trial; ``Ld = Kv`` is the paper's weight of ``de`` in ``r = e + de``; a 10-sample lead keeps both
+    laws monotone over 200 trials. ``lead`` counts *agent* samples: the default is 10 ms at
     the default 1 kHz; with ``frame_skip=10`` (10 ms steps) use ``lead=1`` -- 10 samples = 100 ms
     there makes the learning diverge within 10 trials.
 

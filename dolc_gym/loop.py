@@ -43,14 +43,10 @@ from .control import _command, _dob_joint, _feedback, _filtered_error, _lumped_d
 from .physics import _fk, _jac, _rk4
 
 #: OpenMP settings applied (``os.environ.setdefault``: a value set before importing this module
-#: wins) before numba loads its OpenMP runtime, which it does when it starts its threads at the
-#: first threaded kernel call: idle OpenMP workers sleep at once instead of spinning (libgomp spins
-#: ~3 ms after every parallel region by default, Intel's runtime 200 ms). Spinning workers compete
-#: with the main thread for the cores: on 2 cores beside one busy process the threaded kernel ran
-#: 2.4-4x slower (the 1000-seed learning-controller sweep 3x, 15-27x with more load beside it);
-#: with sleeping workers 0.8-1.7x (``benchmarks/contention.py``). The price is a wake-up per call:
-#: small batches (64 arms) run up to ~30 % slower on a quiet machine (larger ones and the sweep
-#: do not). Set ``OMP_WAIT_POLICY=ACTIVE`` (or ``GOMP_SPINCOUNT``) first to spin instead.
+#: wins) before numba loads its OpenMP runtime: idle OpenMP workers sleep at once instead of
+#: spinning, because spinning workers compete with the main thread for the cores on a loaded
+#: machine. Set ``OMP_WAIT_POLICY=ACTIVE`` (or ``GOMP_SPINCOUNT``) first to spin instead.
+#: Measurements: docs/kernel_notes.md, "OpenMP wait policy".
 OPENMP_DEFAULTS = {"OMP_WAIT_POLICY": "PASSIVE", "KMP_BLOCKTIME": "0"}
 for _name, _value in OPENMP_DEFAULTS.items():
     os.environ.setdefault(_name, _value)
@@ -59,8 +55,8 @@ for _name, _value in OPENMP_DEFAULTS.items():
 def _load_pip_tbb() -> str | None:
     """Let numba find a pip-installed oneTBB (``pip install tbb``), its first-choice threading layer.
 
-    TBB's work-stealing pool needs no barrier with a preempted worker: beside a busy process it was
-    the fastest layer measured, and on a quiet machine as fast as spinning OpenMP or faster. pip puts
+    TBB's work-stealing pool needs no barrier with a preempted worker (the fastest layer beside a
+    busy process; docs/kernel_notes.md, "Threading layer"). pip puts
     ``libtbb.so.12`` in ``<prefix>/lib``, which the loader does not search in a virtualenv (numba
     issue 6108), so numba falls back to OpenMP; loading it by full path first makes numba's
     ``dlopen("libtbb.so.12")`` find it. Returns the path loaded, or None (nothing to do or found).
@@ -143,11 +139,9 @@ _JIT: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 #: Arms per block: the kernel works through the batch in blocks of this many arms (8 AVX-512
 #: vectors per row; a block's rows, ~150 x 64 x 8 B, stay in the L2 cache); the threaded kernel hands
-#: blocks to threads. Measured at N = 16384 (one thread per arm-step): 16 arms were slower than 32,
-#: 64 a little faster.
+#: blocks to threads. Block sizes measured: docs/kernel_notes.md, "Block size and row stride".
 LANES = 64
-#: Stride of a block's rows (doubles). Padded strides (LANES + 8, LANES + 40, against store-buffer
-#: "4K aliasing") were tried against the vector env's bimodal rate at N = 16384 and did not help.
+#: Stride of a block's rows (doubles): unpadded (padding did not help; docs/kernel_notes.md).
 ROW = LANES
 # scratch rows per block (arm index innermost): the reference and disturbance samples of the step
 (G_QD, G_DQD, G_QN, G_XN, G_TE, G_NZ) = range(0, 12, 2)
@@ -536,8 +530,8 @@ def _make_step(begin, substep, finish):
         ``dist (Bd, Nd, ND)`` with ``Bd`` in {1, B} and ``Nd`` in {1, N+1} (broadcast), ``filt
         (3, 2, 9)`` packed filters (Q, Q Pn^-1, velocity estimator), ``cfg (NC,)``, ``rec (B, N+1,
         NR)`` (written only if ``record``), ``status (B,)``, ``scratch (C, NSCRATCH * ROW)`` the
-        blocks' working rows (allocated once by the caller: allocating them per call made the
-        step's time depend on how the C heap had been left by the Python code in between). Arms with a non-zero ``status`` are
+        blocks' working rows (allocated once by the caller: per-call allocation made the step time
+        erratic; docs/kernel_notes.md, "Scratch rows"). Arms with a non-zero ``status`` are
         skipped; an arm whose next state would be non-finite or beyond the bounds is not advanced
         and gets ``status`` 1 (non-finite) or 2 (bound).
         """

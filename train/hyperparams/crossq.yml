@@ -2,7 +2,7 @@
 #   python -m rl_zoo3.train --algo crossq --env dolc_gym/TwoLinkDOB-v0 --gym-packages dolc_gym \
 #       --conf-file train/hyperparams/crossq.yml
 #   python -m train.residual --algo crossq [--variant hybrid] [--override key=value ...]
-# Chosen values and why: transferred from the SAC search (train/README.md) where the semantics match (gamma,
+# Chosen values and why: transferred from the SAC search (docs/tuning_history.md) where the semantics match (gamma,
 # learning rate, exploration, actor size); CrossQ's own design otherwise: no target networks, batch
 # (re)normalisation, update-to-data ratio 1, policy delay 3, a wide critic (sb3-contrib's default 1024).
 # Not searched (compute budget): check with train/search.py --algo crossq.
@@ -24,19 +24,17 @@ dolc_gym/TwoLinkDOB-v0:
   callback:
     - train.warmup.ResidualStart:
         zero_init: true       # the deterministic policy starts as the base exactly
-        initial_std: 0.041    # SAC search: initial exploration std 0.041 of the scale (2 N m, 0.6 N m)
+        initial_std: 0.041    # as SAC: initial exploration std, fraction of the scale (2 N m, 0.6 N m)
         warmup: policy        # learning_starts acts with the policy (base + its small noise), not uniform
-  learning_rate: 1.76e-3      # SAC search: log-uniform [1e-4, 3e-3]; the best trial; <= 2e-4 learns too slowly
+  learning_rate: 1.76e-3      # as SAC (searched)
   buffer_size: 1000000        # never full: a 20-trial run stores 4000 transitions
   learning_starts: 200        # one warm-up trial (the base plus small noise) before the first update
   batch_size: 256
-  gamma: 0.9                  # SAC search: {0.9, 0.95, 0.98, 0.99}; 10 steps = 0.1 s, about the settling time of
-                              # the DOB-compensated loop to a torque impulse (w_n ~ 18 rad/s, zeta ~ 0.6)
+  gamma: 0.9                  # as SAC: horizon ~10 steps = 0.1 s, the compensated loop's settling time
   train_freq: 1
   gradient_steps: 1           # CrossQ is designed for UTD 1 (no target networks)
   policy_delay: 3             # CrossQ's default
-  ent_coef: auto_1.0          # SAC search: initial entropy coefficient {1, 0.1, 0.01}; smaller starts explored too
-                              # little (0.01: 2.38 mm vs 1.38 mm)
+  ent_coef: auto_1.0          # as SAC: initial entropy coefficient 1 (searched)
   policy_kwargs:
     net_arch: {pi: [256, 256, 256], qf: [1024, 1024]}   # actor as the SAC search; CrossQ's wide critic
 # The hybrid (`--variant hybrid`, bench method `crossq_hybrid`): the residual on top of the paper's learning

@@ -1,7 +1,7 @@
 # PPO residual policy over feedback + DOB, in rl-baselines3-zoo's format (see train/config.py):
 #   python -m rl_zoo3.train --algo ppo --env dolc_gym/TwoLinkDOB-v0 --gym-packages dolc_gym \
 #       --conf-file train/hyperparams/ppo.yml
-# Main entry: the earlier tuning for one env (500 trials: 0.24 mm frozen); not searched here (PPO is the
+# Main entry: the earlier single-env tuning (docs/tuning_history.md, "ppo.yml"); not searched here (PPO is the
 # many-arms learner, the `many_arms` variant below). gSDE: `use_sde: true` (with `sde_sample_freq`).
 dolc_gym/TwoLinkDOB-v0:
   n_timesteps: 100000         # 500 trials of 200 agent steps (T = 2 s at 100 Hz)

@@ -2,7 +2,7 @@
 #   python -m rl_zoo3.train --algo td3 --env dolc_gym/TwoLinkDOB-v0 --gym-packages dolc_gym \
 #       --conf-file train/hyperparams/td3.yml
 #   python -m train.residual --algo td3 [--variant hybrid] [--override key=value ...]
-# Chosen values and why: transferred from the SAC search (train/README.md) where the semantics match (gamma,
+# Chosen values and why: transferred from the SAC search (docs/tuning_history.md) where the semantics match (gamma,
 # update-to-data ratio, network size); TD3 explores with Gaussian action noise instead of an entropy
 # bonus: std 0.1 of the scale (5 N m, 1.5 N m), about where SAC's tuned std settles. Not searched.
 dolc_gym/TwoLinkDOB-v0:

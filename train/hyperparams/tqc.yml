@@ -3,9 +3,8 @@
 #       --conf-file train/hyperparams/tqc.yml
 #   python -m train.residual --algo tqc [--variant hybrid] [--override key=value ...]
 # Chosen values and why: TQC is SAC with distributional (truncated quantile) critics and the same
-# hyperparameter semantics, so the settings found by the SAC search (train/search.py, train/README.md)
-# are transferred; measured with them, 20 trials, seed 0: mean greedy RMS of trials 18-20 1.15 mm
-# (SAC 1.38 mm). TQC's own defaults: 25 quantiles x 2 critics, 2 top quantiles dropped per net.
+# hyperparameter semantics, so the settings found by the SAC search are transferred (the result with them:
+# docs/tuning_history.md, "tqc.yml"). TQC's own defaults: 25 quantiles x 2 critics, 2 top quantiles dropped per net.
 dolc_gym/TwoLinkDOB-v0:
   n_timesteps: 4000           # 20 trials of 200 agent steps (T = 2 s at 100 Hz): the race's budget
   policy: MlpPolicy
@@ -24,22 +23,19 @@ dolc_gym/TwoLinkDOB-v0:
   callback:
     - train.warmup.ResidualStart:
         zero_init: true       # the deterministic policy starts as the base exactly
-        initial_std: 0.041    # SAC search: initial exploration std 0.041 of the scale (2 N m, 0.6 N m)
+        initial_std: 0.041    # as SAC: initial exploration std, fraction of the scale (2 N m, 0.6 N m)
         warmup: policy        # learning_starts acts with the policy (base + its small noise), not uniform
-  learning_rate: 1.76e-3      # SAC search: log-uniform [1e-4, 3e-3]; the best trial; <= 2e-4 learns too slowly
+  learning_rate: 1.76e-3      # as SAC (searched)
   buffer_size: 1000000        # never full: a 20-trial run stores 4000 transitions
   learning_starts: 200        # one warm-up trial (the base plus small noise) before the first update
   batch_size: 256
   tau: 0.005
-  gamma: 0.9                  # SAC search: {0.9, 0.95, 0.98, 0.99}; 10 steps = 0.1 s, about the settling time of
-                              # the DOB-compensated loop to a torque impulse (w_n ~ 18 rad/s, zeta ~ 0.6)
+  gamma: 0.9                  # as SAC: horizon ~10 steps = 0.1 s, the compensated loop's settling time
   train_freq: 1
-  gradient_steps: 2           # SAC search: update-to-data ratio {1, 2, 4}; 4 doubled the wall time for no gain
-                              # within 20 trials, 1 was clearly worse
-  ent_coef: auto_1.0          # SAC search: initial entropy coefficient {1, 0.1, 0.01}; smaller starts explored too
-                              # little (0.01: 2.38 mm vs 1.38 mm)
+  gradient_steps: 2           # as SAC: update-to-data ratio (searched)
+  ent_coef: auto_1.0          # as SAC: initial entropy coefficient 1 (searched)
   policy_kwargs:
-    net_arch: [256, 256, 256] # SAC search: {64x64, 256x256, 256x256x256}; the four best trials all 3 x 256
+    net_arch: [256, 256, 256] # as SAC (searched)
 # The hybrid (`--variant hybrid`, bench method `tqc_hybrid`): the residual on top of the paper's learning
 # controller as in sac.yml's hybrid, within the hardware protocol (one execution per trial): the base learns with the
 # residual's predicted contribution separated out, the evidence gate sets the residual's authority from past
