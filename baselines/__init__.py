@@ -1,6 +1,9 @@
-"""Non-neural agents acting through the environment's feed-forward torque, and the rollout runner."""
+"""Non-neural agents acting through the environment's feed-forward torque, and the rollout runner.
 
-from .agent import Agent, CheckpointError
+Importing the package registers the controllers in :data:`CONTROLLERS` (one import line each).
+"""
+
+from .agent import CONTROLLERS, Agent, CheckpointError, Variant, controller, register
 from .ilc import DTypeILC, NormOptimalILC, PDTypeILC
 from .oracle import OracleFeedforward
 from .rlc import RepetitiveLearningController
@@ -9,7 +12,11 @@ from .simple import NominalFeedforward, ZeroFeedforward
 
 __all__ = [
     "Agent",
+    "CONTROLLERS",
     "CheckpointError",
+    "Variant",
+    "controller",
+    "register",
     "RepetitiveLearningController",
     "ZeroFeedforward",
     "NominalFeedforward",

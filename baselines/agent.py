@@ -10,7 +10,14 @@ A trial, as the runner drives it::
     agent.end_trial(obs, info)              # info["trial_metrics"] of the finished trial
 
 Learning memory lives in the agent and persists across trials; the environment stays resettable
-and deterministic. Checkpoints are one ``.npz`` file holding the agent's arrays and a JSON
+and deterministic.
+
+Each controller class declares once what the rest of the project needs to know of it (class
+attributes :attr:`Agent.key`, :attr:`~Agent.label`, :attr:`~Agent.learns`, :attr:`~Agent.needs_env`,
+:attr:`~Agent.privileged`, :attr:`~Agent.variants`) and is added to :data:`CONTROLLERS` by the
+:func:`register` decorator: that one registry serves the benchmark's methods, the residual's bases
+and the checkpoint loader. Adding a controller is its file plus one import line in
+``baselines/__init__.py``. Checkpoints are one ``.npz`` file holding the agent's arrays and a JSON
 metadata entry (class, format version, constructor settings, scalars), read with
 ``allow_pickle=False`` and validated on load.
 """
@@ -20,17 +27,21 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import zipfile
 import zlib
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from dataclasses import field as _field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
 from dolc_gym.io import to_jsonable, write_atomic
 
-__all__ = ["Agent", "FusedPlan", "CheckpointError", "TrialTiming", "memory_state", "restore_memory", "trial_memory"]
+__all__ = ["Agent", "FusedPlan", "CheckpointError", "TrialTiming", "Variant", "CONTROLLERS", "register", "controller",
+           "memory_state", "restore_memory", "trial_memory"]
 
 FORMAT_VERSION = 1
 _META_KEY = "__meta_json__"
@@ -128,6 +139,15 @@ class FusedPlan:
         self.table, self.gain, self.log = table, gain, bool(log)
 
 
+@dataclass(frozen=True)
+class Variant:
+    """Another benchmark method of the same class: its label, constructor and env settings."""
+
+    label: str
+    kwargs: dict[str, Any] = _field(default_factory=dict)
+    env: dict[str, Any] = _field(default_factory=dict)
+
+
 class Agent(ABC):
     """Base class of the project's controllers (see the module docstring).
 
@@ -135,15 +155,36 @@ class Agent(ABC):
     :meth:`load_state_dict`; :meth:`config` returns the constructor settings used to rebuild them.
     """
 
-    name: ClassVar[str] = "agent"
+    #: The one name of the controller: benchmark method, residual base, run directories, tables.
+    key: ClassVar[str] = "agent"
+    #: A readable description (the benchmark's ``--list``).
+    label: ClassVar[str] = ""
+    #: Has a memory learnt across trials (a checkpoint holds it; parallel envs would split it).
+    learns: ClassVar[bool] = False
+    #: Built from the env it acts in, ``cls.from_env(env, **kwargs)`` (one env per seed).
+    needs_env: ClassVar[bool] = False
+    #: Reads the true plant: runs under the ``sim`` protocol only, and its rows say so.
+    privileged: ClassVar[bool] = False
+    #: Further benchmark methods of the class, ``{method key: Variant}`` (e.g. ``rlc_filtered``).
+    variants: ClassVar[dict[str, Variant]] = {}
 
     def __init__(self) -> None:
+        self._name: str | None = None
         self.timing: TrialTiming | None = None
         self.step_index = 0
         self.trials_seen = 0
         #: Whether the last :meth:`end_trial` discarded the trial and kept (rolled back) the memory
         #: it started with, as after a diverged trial: a bool, or ``(B,)`` bools for a batch.
         self.memory_restored: Any = False
+
+    @property
+    def name(self) -> str:
+        """This agent's display name: :attr:`key` unless set (``frozen_rlc``, ``sac_residual_fb_dob``)."""
+        return getattr(self, "_name", None) or type(self).key
+
+    @name.setter
+    def name(self, value: str) -> None:
+        self._name = str(value)
 
     # -- trial protocol -------------------------------------------------------------------------
     def begin_trial(self, info: dict[str, Any]) -> None:
@@ -403,3 +444,42 @@ def restore_memory(state: dict[str, Any]) -> tuple[np.ndarray | None, TrialTimin
     if not isinstance(settings, dict) or not set(settings) <= set(SETTING_KEYS):
         raise ValueError(f"env_settings must be a dict with keys from {list(SETTING_KEYS)}, got {settings!r}")
     return mem.copy(), TrialTiming(n, dt, period, reset_mode, settings, from_checkpoint=True)
+
+
+#: The registered controllers, ``{key: class}`` (:func:`register`).
+CONTROLLERS: dict[str, type[Agent]] = {}
+_A = TypeVar("_A", bound=type[Agent])
+_KEY = re.compile(r"^[a-z][a-z0-9_]*$")
+
+
+def register(cls: _A) -> _A:
+    """Class decorator: add a controller to :data:`CONTROLLERS` under its :attr:`Agent.key`.
+
+    Raises:
+        ValueError: a key (or variant key) that is not ``[a-z][a-z0-9_]*``, or is taken by another class.
+    """
+    keys = [cls.key, *cls.variants]
+    taken = {k: c for c in CONTROLLERS.values() if c is not cls for k in [c.key, *c.variants]}
+    for k in keys:
+        if not _KEY.match(k):
+            raise ValueError(f"{cls.__name__}: key {k!r} must be lower-case letters, digits and '_'")
+        if k in taken:
+            raise ValueError(f"{cls.__name__}: key {k!r} is {taken[k].__name__}'s")
+    if not cls.label:
+        raise ValueError(f"{cls.__name__}: a registered controller declares a label")
+    CONTROLLERS[cls.key] = cls
+    return cls
+
+
+def controller(name: str) -> type[Agent]:
+    """The registered class of a key or class name (``"rlc"`` or ``"RepetitiveLearningController"``).
+
+    Raises:
+        KeyError: neither (the message lists the keys).
+    """
+    if name in CONTROLLERS:
+        return CONTROLLERS[name]
+    for cls in CONTROLLERS.values():
+        if cls.__name__ == name:
+            return cls
+    raise KeyError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLERS)}")

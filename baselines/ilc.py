@@ -54,7 +54,7 @@ from dolc_gym._checks import NON_NEGATIVE, POSITIVE, real_pair
 from dolc_gym.control import DOBConfig, FeedbackGains
 from dolc_gym.sim import OBS_SLICES
 
-from .agent import Agent, FusedPlan, TrialTiming, memory_state, restore_memory, trial_memory
+from .agent import Agent, FusedPlan, TrialTiming, memory_state, register, restore_memory, trial_memory
 from .filters import zero_phase_lowpass
 
 __all__ = ["DTypeILC", "PDTypeILC", "NormOptimalILC", "closed_loop_error_tf"]
@@ -82,7 +82,7 @@ def closed_loop_error_tf(mn: float, bn: float, kp: float, kv: float) -> tuple[np
 class _TrialILC(Agent):
     """Shared machinery: per-trial memory ``(n, 2)`` (or ``(B, n, 2)``), error records, checkpoints."""
 
-    name = "ilc"
+    learns = True
 
     def __init__(self) -> None:
         super().__init__()
@@ -193,6 +193,7 @@ class _TrialILC(Agent):
         self.memory, self.timing = restore_memory(state)
 
 
+@register
 class DTypeILC(_TrialILC):
     """Arimoto's D-type ILC [1]: ``u_{k+1}(i) = u_k(i) + Gamma de_k(i + 1)``.
 
@@ -217,7 +218,8 @@ class DTypeILC(_TrialILC):
         gamma: learning gain ``Gamma`` per joint (N m per rad/s), non-negative scalar or pair.
     """
 
-    name = "d_ilc"
+    key = "ilc_d"
+    label = "Arimoto D-type ILC"
 
     def __init__(self, gamma: Any = (21.0, 20.4)) -> None:
         super().__init__()
@@ -230,6 +232,7 @@ class DTypeILC(_TrialILC):
         return {"gamma": self.gamma.tolist()}
 
 
+@register
 class PDTypeILC(_TrialILC):
     """PD-type robust ILC: ``u_{k+1} = Q[u_k + Lp e_k(i + lead) + Ld de_k(i + lead)]``.
 
@@ -258,7 +261,8 @@ class PDTypeILC(_TrialILC):
         q_cutoff_hz: Q-filter cutoff (Hz, below the agent's Nyquist frequency) or ``None``.
     """
 
-    name = "pd_ilc"
+    key = "ilc_pd_q"
+    label = "PD-type ILC with lead and Q-filter"
 
     def __init__(self, lp: Any = (100.0, 100.0), ld: Any = (20.0, 20.0), lead: int = 10,
                  q_cutoff_hz: float | None = 30.0) -> None:
@@ -295,6 +299,7 @@ class PDTypeILC(_TrialILC):
         return {"lp": self.lp.tolist(), "ld": self.ld.tolist(), "lead": self.lead, "q_cutoff_hz": self.q_cutoff_hz}
 
 
+@register
 class NormOptimalILC(_TrialILC):
     """Norm-optimal ILC [3, 7] in lifted form on the DOB-compensated nominal model.
 
@@ -330,7 +335,8 @@ class NormOptimalILC(_TrialILC):
             steps per trial); a resource setting, not part of :meth:`config`.
     """
 
-    name = "no_ilc"
+    key = "ilc_norm_opt"
+    label = "norm-optimal ILC (lifted, nominal model)"
 
     def __init__(self, w_du: float = 1e-6, w_u: float = 0.0, nominal_inertia: Any = None,
                  nominal_damping: Any = None, kp: Any = None, kv: Any = None,

@@ -21,7 +21,7 @@ import numpy as np
 from dolc_gym.control import design_dob, dirty_derivative_tf, discretise, feedback_torque
 from dolc_gym.physics import ArmParams, holding_torque, inverse_dynamics
 
-from .agent import Agent
+from .agent import Agent, register
 
 __all__ = ["ZOH_RULES", "OracleFeedforward", "inverse_dynamics"]
 
@@ -43,6 +43,7 @@ def _run_filter(f, u: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return y, x
 
 
+@register
 class OracleFeedforward(Agent):
     """Feed-forward from the true model of the current trial, through the DOB (``docs/oracle.md``).
 
@@ -57,7 +58,11 @@ class OracleFeedforward(Agent):
             no effect without ``sensor_noise``).
     """
 
-    name = "oracle_ff"
+    key = "oracle"
+    label = ("oracle: the true drawn plant's inverse dynamics through the DOB (a privileged reference, sim "
+             "protocol; not a bound)")
+    needs_env = True
+    privileged = True
 
     def __init__(self, env, zoh: str = "average", params: ArmParams | dict | None = None,
                  compensate_measurements: bool = False) -> None:

@@ -32,7 +32,7 @@ from dolc_gym._checks import NON_NEGATIVE, real_pair
 from dolc_gym.control import filtered_error
 from dolc_gym.sim import OBS_SLICES
 
-from .agent import Agent, FusedPlan, TrialTiming, memory_state, restore_memory, trial_memory
+from .agent import Agent, FusedPlan, TrialTiming, Variant, memory_state, register, restore_memory, trial_memory
 from .filters import zero_phase_lowpass
 
 __all__ = ["RepetitiveLearningController", "MODES", "learning_law"]
@@ -51,6 +51,11 @@ def learning_law(memory: np.ndarray, r: np.ndarray, kl: np.ndarray) -> np.ndarra
     return memory + kl * r
 
 
+#: Memory-filter cutoff (Hz) of the filtered learning controller (method ``rlc_filtered``).
+FILTERED_MEMORY_HZ = 20.0
+
+
+@register
 class RepetitiveLearningController(Agent):
     """Repetitive learning feed-forward ``tau_l`` of eq. (16); memory persists across trials.
 
@@ -62,7 +67,15 @@ class RepetitiveLearningController(Agent):
         forgetting: forgetting factor in ``[0, 1)``, default 0.
     """
 
-    name = "rlc"
+    key = "rlc"
+    label = "repetitive learning controller, eq. 16 applied literally (paper)"
+    learns = True
+    variants = {
+        "rlc_ilc": Variant("repetitive learning controller, eq. 16 read as a previous-trial update (mode='ilc')",
+                           {"mode": "ilc"}),
+        "rlc_filtered": Variant(f"repetitive learning + {FILTERED_MEMORY_HZ:g} Hz zero-phase memory filter",
+                                {"memory_filter_hz": FILTERED_MEMORY_HZ}),
+    }
 
     def __init__(self, kl: Any = (20.0, 20.0), mode: str = "repetitive", memory_filter_hz: float | None = None,
                  forgetting: float = 0.0) -> None:

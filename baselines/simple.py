@@ -9,15 +9,18 @@ import numpy as np
 from dolc_gym.control import DOBConfig
 from dolc_gym.sim import OBS_SLICES
 
-from .agent import Agent, FusedPlan
+from .agent import Agent, FusedPlan, Variant, register
 
 __all__ = ["ZeroFeedforward", "NominalFeedforward"]
 
 
+@register
 class ZeroFeedforward(Agent):
     """``tau_ff = 0``: feedback + DOB only, the paper's first trial (or feedback only with ``dob=False``)."""
 
-    name = "zero_ff"
+    key = "fb_dob"
+    label = "feedback + DOB, zero feed-forward"
+    variants = {"fb_only": Variant("feedback only (no DOB), eq. 14", env={"dob": False})}
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         """Return zeros (N m), shape ``obs.shape[:-1] + (2,)``."""
@@ -40,6 +43,7 @@ class ZeroFeedforward(Agent):
         self.step_index = self.timing.steps_per_trial
 
 
+@register
 class NominalFeedforward(Agent):
     """Nominal-model feed-forward ``tau_ff = Mn ddq_d + Bn dq_d`` (eq. 12 without ``tau_d~``).
 
@@ -51,7 +55,9 @@ class NominalFeedforward(Agent):
         nominal_inertia, nominal_damping: ``Mn`` (kg m^2), ``Bn`` (N m s/rad); defaults eq. (48).
     """
 
-    name = "nominal_ff"
+    key = "nominal_ff"
+    label = "the nominal model's inverse dynamics of the reference as feed-forward (no learning)"
+    needs_env = True
 
     def __init__(self, ddq_d: Any, nominal_inertia=(1.0, 0.4), nominal_damping=(1.0, 1.0)) -> None:
         super().__init__()

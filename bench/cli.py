@@ -50,8 +50,11 @@ from dolc_gym.results.provenance import provenance, usable_cpus
 from dolc_gym.scenarios import make_scenario
 from dolc_gym.sim import BENCHMARK_LIMITS, PAPER_LITERAL_LIMITS
 
+from ._cli import Parser as _Parser
+from ._cli import UnitProgress as Progress
+from ._cli import UsageError
 from .executor import Item, Outcome, backend_problem, install_signal_handlers, run_items
-from .methods import DEFAULT_METHODS, METHODS, resolve_method
+from .methods import DEFAULT_METHODS, METHODS, PLUGIN_ERRORS, method, resolve_method, source_hash
 from .units import (
     FolderError,
     FolderLock,
@@ -72,15 +75,6 @@ LIMITS = {"benchmark": BENCHMARK_LIMITS, "paper": PAPER_LITERAL_LIMITS}
 #: Settings that define a results folder (a resume must match them).
 IDENTITY = ("methods", "scenarios", "seeds", "trials", "time_law", "reset_mode", "frame_skip", "limits", "pretrained",
             "protocol", "reward_source")
-
-
-class UsageError(Exception):
-    """A bad command line: printed as one line, exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, no usage dump
-        raise UsageError(message)
 
 
 def _csv_list(text: str) -> list[str]:
@@ -159,9 +153,14 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def method_legend(specs: list[str]) -> str:
-    """A Markdown legend of method names or labels."""
-    return "\n".join(f"- `{s}`: {METHODS[s.split('@')[0]].label}" for s in specs)
+def method_legend(specs: list[str], method_specs: dict[str, str] | None = None) -> str:
+    """A Markdown legend of method names or row labels (``method_specs``: row label -> the spec given)."""
+    given = method_specs or {}
+    return "\n".join(f"- `{s}`: {method(given.get(s, s).split('@')[0]).label}" for s in specs)
+
+
+def _kind(cfg: dict[str, Any], label: str) -> str:
+    return method(cfg["method_specs"][label].split("@")[0]).kind
 
 
 def apply_preset(args: argparse.Namespace) -> argparse.Namespace:
@@ -266,8 +265,11 @@ def _unit_settings(cfg: dict[str, Any], label: str) -> str:
     pre = cfg["pretrained"] if run.name == "pretrained" else None
     if "_pretrained_hash" not in cfg:
         cfg["_pretrained_hash"] = _run_dir_hash(cfg["pretrained"])
-    return settings_hash({"env": cfg["env_kwargs"], "frame_skip": run.frame_skip, "method_env": run.method.env_kwargs,
-                          "pretrained": pre, "pretrained_files": cfg["_pretrained_hash"] if pre else None})
+    settings = {"env": cfg["env_kwargs"], "frame_skip": run.frame_skip, "method_env": run.method.env_kwargs,
+                "pretrained": pre, "pretrained_files": cfg["_pretrained_hash"] if pre else None}
+    if run.method.source is not None:  # a user's method: its source files are part of the identity
+        settings["source"] = {"path": run.method.source, "files": source_hash(run.method)}
+    return settings_hash(settings)
 
 
 def _expected(cfg: dict[str, Any], label: str, scenario: str, seed: int) -> dict[str, Any]:
@@ -303,13 +305,12 @@ def plan(cfg: dict[str, Any], done: dict) -> list[Item]:
             missing = tuple(s for s in cfg["seeds"] if (label, scenario, s) not in done)
             if not missing:
                 continue
-            if METHODS[label.split("@")[0]].kind == "vector":
+            if _kind(cfg, label) == "vector":
                 todo.append((label, scenario, missing))
             else:
                 todo += [(label, scenario, (s,)) for s in missing]
     # heaviest first so a pool stays busy
-    return sorted(todo, key=lambda u: (METHODS[u[0].split("@")[0]].kind != "sb3",
-                                       METHODS[u[0].split("@")[0]].kind == "vector"))
+    return sorted(todo, key=lambda u: (_kind(cfg, u[0]) != "sb3", _kind(cfg, u[0]) == "vector"))
 
 
 def per_trial_rows(cfg: dict[str, Any], valid: dict) -> list[dict[str, Any]]:
@@ -330,35 +331,6 @@ def per_trial_rows(cfg: dict[str, Any], valid: dict) -> list[dict[str, Any]]:
                          "wall_s_per_trial": rec["wall_s"] / n,
                          **flatten_metrics({k: np.asarray(v) if isinstance(v, list) else v for k, v in m.items()})})
     return rows
-
-
-class Progress:
-    """Units done out of the total: a tqdm bar on a terminal, one plain line per item otherwise."""
-
-    def __init__(self, total: int, quiet: bool) -> None:
-        self.total, self.done, self.quiet = total, 0, quiet
-        self.t0 = time.perf_counter()
-        self.bar = None
-        if not quiet and total and sys.stderr.isatty():
-            from tqdm.auto import tqdm
-
-            self.bar = tqdm(total=total, unit="unit", desc="dolc-bench")
-
-    def update(self, item: Item, outcome: Outcome) -> None:
-        n = len(item[2])
-        self.done += n
-        what = f"{item[0]} / {item[1]} / seed{'s' if n > 1 else ''} {','.join(map(str, item[2]))}"
-        if self.bar is not None:
-            self.bar.update(n)
-            self.bar.set_postfix_str(f"{item[0]} / {item[1]}" + (" FAILED" if outcome.status != "ok" else ""))
-        elif not self.quiet:
-            print(f"[{self.done}/{self.total} units, {time.perf_counter() - self.t0:.0f} s] {what}: "
-                  f"{'done' if outcome.status == 'ok' else 'FAILED'} in {outcome.wall_s:.1f} s", file=sys.stderr,
-                  flush=True)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
 
 
 def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_change: bool = False,
@@ -467,7 +439,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.list:
             from dolc_gym.scenarios import SCENARIOS
 
-            print("methods (NAME or NAME@RATE):\n" + method_legend(list(METHODS)))
+            print("methods (NAME or NAME@RATE; or module:attr of your own, docs/your_method.md):\n"
+                  + method_legend(list(METHODS)))
+            if PLUGIN_ERRORS:
+                print("\nplugins that did not load (entry points dolc_gym.methods):\n"
+                      + "\n".join(f"- `{k}`: {v}" for k, v in PLUGIN_ERRORS.items()))
             print("\nscenario components (combine with '+'): " + ", ".join(SCENARIOS))
             from .presets import PRESETS
 
@@ -485,7 +461,7 @@ def main(argv: list[str] | None = None) -> int:
         prepare_folder(out, args.resume, args.overwrite)
         status, summary = execute(cfg, out, resume=args.resume, allow_version_change=args.allow_version_change,
                                   plots=not args.no_plots, quiet=args.quiet,
-                                  legend="Methods:\n" + method_legend(cfg["methods"]))
+                                  legend="Methods:\n" + method_legend(cfg["methods"], cfg["method_specs"]))
     except FolderError as exc:
         print(f"dolc-bench: error: {exc}", file=sys.stderr)
         return 2

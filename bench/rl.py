@@ -1,11 +1,11 @@
 """Stable-Baselines3 methods of the benchmark (needs the ``rl`` extra).
 
-* ``<algo>_residual`` (``ppo``, ``sac``, ``tqc``, ...): a residual policy over feedback + DOB trained
-  *online on the benchmark's trials*: :func:`train.residual.train_run` with the unit's seed and the
-  settings of ``train/hyperparams/<algo>.yml``, so trial ``k`` of the learning curve is the env's
-  trial ``k`` of that seed, exactly as for every other learner.
-* ``<algo>_hybrid``: the same residual on top of the learning controller (the file's ``hybrid``
-  variant: its ``base`` entry).
+* ``<algo>_residual`` (every algorithm of :data:`train.algos.ALGOS`): a residual policy over
+  feedback + DOB trained *online on the benchmark's trials*: :func:`train.residual.train_run` with
+  the unit's seed and the settings of ``train/hyperparams/<algo>.yml``, so trial ``k`` of the
+  learning curve is the env's trial ``k`` of that seed, exactly as for every other learner.
+* ``<algo>_<variant>``: the file's other entries (``hybrid``: the residual on top of the learning
+  controller, its ``base`` entry), as :mod:`bench.methods` generates them.
 * ``pretrained``: the frozen policy of ``--pretrained RUN_DIR`` run deterministically on the trials,
   at the control rate it was trained at (its base, if it learns, frozen too).
 
@@ -25,26 +25,14 @@ import gymnasium as gym
 import dolc_gym
 from baselines import run_trials
 
-__all__ = ["run_sb3_unit", "ONLINE"]
+__all__ = ["run_sb3_unit", "ENV_KEYS"]
 
-#: method -> (algorithm, variant of its hyperparameter file: None = the main entry, a residual over feedback + DOB)
-ONLINE = {"ppo_residual": ("ppo", None), "sac_residual": ("sac", None), "tqc_residual": ("tqc", None),
-          "ppo_hybrid": ("ppo", "hybrid"), "sac_hybrid": ("sac", "hybrid"), "tqc_hybrid": ("tqc", "hybrid"),
-          "sac_hybrid_replay": ("sac", "hybrid_replay")}
-
-
-#: env settings of the benchmark passed to training as ``env.<key>=<value>`` overrides.
-_ENV_KEYS = ("time_law", "reset_mode", "frame_skip", "action_limit_nm", "max_joint_error_rad",
-             "max_joint_velocity_rad_s", "protocol", "reward_source")
+#: env settings of the benchmark that reach training (as values: :attr:`train.residual.TrainArgs.env`).
+ENV_KEYS = ("time_law", "reset_mode", "frame_skip", "action_limit_nm", "max_joint_error_rad",
+            "max_joint_velocity_rad_s", "protocol", "reward_source")
 
 
-def _yaml_value(v: Any) -> str:
-    import json
-
-    return json.dumps(v.tolist() if hasattr(v, "tolist") else v)  # JSON is YAML: null, numbers, lists, strings
-
-
-def run_sb3_unit(method: str, env_kw: dict[str, Any], seeds: list[int], n_trials: int,
+def run_sb3_unit(method: Any, env_kw: dict[str, Any], seeds: list[int], n_trials: int,
                  options: dict[str, Any]) -> dict[int, list[dict[str, Any]]]:
     """Per-trial metrics of an SB3 method for every seed (see the module docstring).
 
@@ -54,19 +42,18 @@ def run_sb3_unit(method: str, env_kw: dict[str, Any], seeds: list[int], n_trials
 
     torch.set_num_threads(1)
     scenario = env_kw["scenario"]
-    env_overrides = [f"env.{k}={_yaml_value(env_kw[k])}" for k in _ENV_KEYS if k in env_kw]
+    env = {k: env_kw[k] for k in ENV_KEYS if k in env_kw}
     out: dict[int, list[dict[str, Any]]] = {}
-    if method in ONLINE:
+    if method.algo is not None:
         from train.residual import TrainArgs, train_run
 
-        algo, variant = ONLINE[method]
         for s in seeds:
             with tempfile.TemporaryDirectory(prefix="dolc-bench-") as runs:
-                args = TrainArgs(algo=algo, scenario=scenario, variant=variant, trials=n_trials, seed=s, runs_dir=runs,
-                                 progress=False, override=list(env_overrides), greedy=True)
+                args = TrainArgs(algo=method.algo, scenario=scenario, variant=method.variant, trials=n_trials, seed=s,
+                                 runs_dir=runs, progress=False, env=dict(env), greedy=True)
                 out[s] = train_run(args).log.metrics
         return out
-    if method == "pretrained":
+    if method.name == "pretrained":
         from train.agents import ResidualPolicyAgent
         from train.evaluate import load_run_config
 
@@ -74,7 +61,7 @@ def run_sb3_unit(method: str, env_kw: dict[str, Any], seeds: list[int], n_trials
         if not run_dir:
             raise ValueError("method 'pretrained' needs --pretrained RUN_DIR")
         cfg = load_run_config(run_dir)
-        kw = {**cfg["env_kwargs"], **{k: env_kw[k] for k in _ENV_KEYS if k in env_kw and k != "frame_skip"},
+        kw = {**cfg["env_kwargs"], **{k: v for k, v in env.items() if k != "frame_skip"},
               "scenario": scenario}
         for s in seeds:
             env = gym.make(dolc_gym.ENV_ID, **kw)
@@ -83,4 +70,4 @@ def run_sb3_unit(method: str, env_kw: dict[str, Any], seeds: list[int], n_trials
             out[s] = run_trials(env, agent, n_trials, seed=s).metrics
             env.close()
         return out
-    raise ValueError(f"{method!r} is not an SB3 method")
+    raise ValueError(f"{method.name!r} is not an SB3 method")

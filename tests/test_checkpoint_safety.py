@@ -146,7 +146,7 @@ def test_trust_pickle_loads_a_genuine_old_run_dir_and_converts_it(runs, tmp_path
     obs = _obs_batch()
     want = run.model.predict(obs, deterministic=True)[0]
     old = ResidualPolicyAgent.load(d, trust_pickle=True)
-    assert old.model is not None and old.name == "sac_residual_feedback"
+    assert old.model is not None and old.name == "sac_residual_fb_dob"
     assert np.array_equal(old.policy.predict(obs, deterministic=True)[0], want)
     assert old.env_timing == {"frame_skip": 10, "sim_dt_s": pytest.approx(1e-3), "control_dt_s": 0.01,
                               "steps_per_trial": 200}
@@ -174,7 +174,7 @@ def test_reloaded_policy_acts_bit_identically(runs, algo):
     rng_before = torch.get_rng_state()
     agent = ResidualPolicyAgent.load(d)
     assert torch.equal(torch.get_rng_state(), rng_before)  # rebuilding leaves the caller's RNG alone
-    assert agent.model is None and agent.name == f"{algo}_residual_feedback"
+    assert agent.model is None and agent.name == f"{algo}_residual_fb_dob"
     assert type(agent.policy) is type(run.model.policy)
 
     obs = _obs_batch()

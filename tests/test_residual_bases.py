@@ -27,12 +27,12 @@ FS = 10
 SCEN = "payload+coulomb"  # drawn per seed: the oracle must read the realisation
 #: every base of the allow-list (and the two learning-controller variants); ILC at 100 Hz: lead 1 step
 BASES = {
-    "feedback": None,
+    "fb_dob": None,
     "rlc": {"agent": "RepetitiveLearningController", "kwargs": {}},
     "rlc_filtered": {"agent": "RepetitiveLearningController", "kwargs": {"memory_filter_hz": 20.0}},
-    "pd_ilc": {"agent": "PDTypeILC", "kwargs": {"lead": 1}},
-    "d_ilc": {"agent": "DTypeILC", "kwargs": {}},
-    "no_ilc": {"agent": "NormOptimalILC", "kwargs": {}},
+    "ilc_pd_q": {"agent": "PDTypeILC", "kwargs": {"lead": 1}},
+    "ilc_d": {"agent": "DTypeILC", "kwargs": {}},
+    "ilc_norm_opt": {"agent": "NormOptimalILC", "kwargs": {}},
     "oracle": {"agent": "OracleFeedforward", "kwargs": {}},
     "nominal_ff": {"agent": "NominalFeedforward", "kwargs": {}},
 }

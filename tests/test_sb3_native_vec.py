@@ -63,7 +63,7 @@ def test_train_run_on_64_native_arms_writes_a_pretrained_run_dir(tmp_path):
     assert "greedy_cartesian_rms_m" not in res.log.metrics[0]  # no shadows on the native batch
     env = gym.make(dolc_gym.ENV_ID, frame_skip=10)
     agent = ResidualPolicyAgent.load(res.run_dir, env=env)
-    assert agent.name == "ppo_residual_feedback"
+    assert agent.name == "ppo_residual_fb_dob"
     assert len(run_trials(env, agent, 1, seed=0).metrics) == 1
     with pytest.raises(ValueError, match="whole number of trials per arm"):
         train_run(TrainArgs(algo="ppo", trials=100, runs_dir=str(tmp_path), progress=False, native_arms=64))

@@ -70,7 +70,7 @@ def sac_run(tmp_path_factory):
 def test_tiny_run_writes_every_artifact(algo, tmp_path):
     res = train_run(tiny_args(algo, tmp_path, seed=1, eval_trials=2))
     d = res.run_dir
-    assert d.parent == tmp_path and d.name.startswith(f"nominal__{algo}__feedback__1__")
+    assert d.parent == tmp_path and d.name.startswith(f"nominal__{algo}__fb_dob__1__")
     for name in ("config.yaml", "versions.json", "policy.pt", "agent.json", "base.npz", "train_metrics.csv",
                  "summary.json", "eval_metrics.csv", "eval_summary.json"):
         assert (d / name).is_file(), name
@@ -94,7 +94,7 @@ def test_tiny_run_writes_every_artifact(algo, tmp_path):
     assert cfg["base"] == {"agent": "ZeroFeedforward", "kwargs": {}}
     assert json.loads((d / "agent.json").read_text())["base"] == {"agent": "ZeroFeedforward", "kwargs": {},
                                                                     "file": "base.npz"}
-    assert ResidualPolicyAgent.load(d).name == f"{algo}_residual_feedback"
+    assert ResidualPolicyAgent.load(d).name == f"{algo}_residual_fb_dob"
 
 
 def test_load_and_evaluate_reproduce_the_saved_policy_exactly(sac_run):

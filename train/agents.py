@@ -4,7 +4,7 @@
 :func:`baselines.runner.run_trials` and the benchmark run it beside every other controller on the
 bare env (no wrapper)::
 
-    agent = ResidualPolicyAgent.load("runs/nominal__sac__feedback__0__...")
+    agent = ResidualPolicyAgent.load("runs/nominal__sac__fb_dob__0__...")
     log = run_trials(env, agent, 10, seed=10_000)
 
 It computes exactly what :class:`train.wrappers.ResidualWrapper` applies during training:
@@ -16,7 +16,7 @@ Run-directory files (nothing in them is un-pickled when loading):
 * ``policy.pt``: the policy's ``state_dict`` (tensors only), written by ``torch.save`` and read by
   ``torch.load(..., weights_only=True)``;
 * ``agent.json``: everything needed to rebuild the policy around those weights: the algorithm, the
-  policy class (from an allow-list, :data:`POLICY_CLASSES`), its constructor keywords (``net_arch``,
+  policy class (from an allow-list, :func:`train.algos.policy_classes`), its constructor keywords (``net_arch``,
   ``activation_fn`` by name from an allow-list, ...), the observation and action spaces (shapes,
   bounds, dtype), the SHA-256 of ``policy.pt``, the residual settings and the control timing;
 * ``base.npz``: the base controller (its class and settings, and its learnt memory), a pickle-free
@@ -51,13 +51,14 @@ from baselines.agent import Agent, CheckpointError
 from baselines.rlc import RepetitiveLearningController
 from dolc_gym.io import write_atomic
 
+from .algos import ALGOS, is_class_path, policy_class, policy_classes
 from .bases import BaseSpecError, base_label, base_spec, load_base, normalize_spec, save_base
-from .config import ALGOS, algo_class
+from .config import algo_class
 from .warmup import last_policy_layer, zero_init_last_layer
 from .wrappers import DEFAULT_RESIDUAL_SCALE_NM, observation_layout, policy_observation, residual_torque, scale_pair
 
 __all__ = ["FrozenLearner", "ResidualPolicyAgent", "UnsafeCheckpointError", "zero_init_last_layer",
-           "last_policy_layer", "POLICY_CLASSES"]
+           "last_policy_layer"]
 
 #: SB3 archive of earlier run directories (pickle inside): read only with ``trust_pickle=True``.
 MODEL_FILE = "model.zip"
@@ -76,9 +77,6 @@ CONFIG_FILE = "config.yaml"
 #: version 3 describes the base as ``{"agent", "kwargs", "file"}`` (version 2: ``"feedback"``/``"rlc"``).
 AGENT_FORMAT_VERSION = 3
 READABLE_FORMAT_VERSIONS = (2, 3)
-#: Policy classes that may be rebuilt from ``agent.json``, per algorithm (``type(policy).__name__``).
-POLICY_CLASSES = {"sac": ("SACPolicy",), "td3": ("TD3Policy",), "ppo": ("ActorCriticPolicy",),
-                  "tqc": ("TQCPolicy",), "crossq": ("CrossQPolicy",)}
 #: Policy keywords whose value is a class, written by name; the names that may be read back.
 CLASS_KWARGS = {
     "activation_fn": ("ReLU", "Tanh", "ELU", "LeakyReLU", "GELU", "SiLU"),
@@ -93,18 +91,21 @@ class UnsafeCheckpointError(CheckpointError):
     """The run directory holds the policy only in a format whose loader un-pickles (SB3's ``model.zip``)."""
 
 
-def _policy_class(algo: str, name: str) -> type:
-    from stable_baselines3.common.policies import ActorCriticPolicy
-    from stable_baselines3.sac.policies import SACPolicy
-    from stable_baselines3.td3.policies import TD3Policy
+def _own_algo(model: Any) -> str:
+    """The :data:`train.algos.ALGOS` name of an SB3 model's class, else its class path (a user's algorithm)."""
+    cls = type(model)
+    for name, algo in ALGOS.items():
+        if cls.__name__ == algo.cls.rpartition(":")[2] and algo_class(name) is cls:
+            return name
+    return f"{cls.__module__}:{cls.__qualname__}"
 
-    if algo in ("tqc", "crossq"):
-        from sb3_contrib.crossq.policies import CrossQPolicy
-        from sb3_contrib.tqc.policies import TQCPolicy
 
-        return {("tqc", "TQCPolicy"): TQCPolicy, ("crossq", "CrossQPolicy"): CrossQPolicy}[(algo, name)]
-    return {("sac", "SACPolicy"): SACPolicy, ("td3", "TD3Policy"): TD3Policy,
-            ("ppo", "ActorCriticPolicy"): ActorCriticPolicy}[(algo, name)]
+def _run_algo(cfg: dict[str, Any], where: Any) -> str:
+    """``agent.json``'s ``algo``: a table name or a user's class path (recorded, never imported)."""
+    algo = _field(cfg, "algo", str, where)
+    if algo not in ALGOS and not is_class_path(algo):
+        raise CheckpointError(f"{where}: algo {algo!r} is neither one of {list(ALGOS)} nor a class path")
+    return algo
 
 
 def _class_kwarg(key: str, name: str) -> type:
@@ -200,7 +201,7 @@ class ResidualPolicyAgent(Agent):
         freeze_base: restore the base controller's state at every trial start (see
             :class:`FrozenLearner`); ``False`` lets a learning base keep learning across trials.
         algo: one of :data:`train.config.ALGOS`; needed only if ``model`` is a policy of a class
-            outside :data:`POLICY_CLASSES` (otherwise inferred).
+            outside :func:`train.algos.policy_classes` (otherwise inferred).
         env_timing: the training env's ``{"frame_skip", "sim_dt_s", "control_dt_s",
             "steps_per_trial"}``; if given, a trial at another control step is refused.
         residual_gate: gain of the residual, in [0, 1] (the training wrapper's residual gate at the
@@ -237,10 +238,10 @@ class ResidualPolicyAgent(Agent):
         except BaseSpecError as exc:
             raise ValueError(str(exc)) from None
         if isinstance(model, BaseAlgorithm):
-            self.model, self.policy, own = model, model.policy, type(model).__name__.lower()
+            self.model, self.policy, own = model, model.policy, _own_algo(model)
         elif isinstance(model, BasePolicy):
             self.model, self.policy = None, model
-            own = next((a for a, names in POLICY_CLASSES.items() if type(model).__name__ in names), algo)
+            own = next((a for a, spec in ALGOS.items() if type(model).__name__ == spec.policy_name), algo)
         else:
             raise TypeError(f"model must be an SB3 model or policy, got {type(model).__name__}")
         if own is None:
@@ -309,11 +310,12 @@ class ResidualPolicyAgent(Agent):
 
         Raises:
             ValueError: the policy's class or a keyword cannot be written without pickle (not in
-                :data:`POLICY_CLASSES` / :data:`CLASS_KWARGS`).
+                :func:`train.algos.policy_classes` / :data:`CLASS_KWARGS`).
         """
         cls_name = type(self.policy).__name__
-        if cls_name not in POLICY_CLASSES.get(self.algo, ()) or _policy_class(self.algo, cls_name) is not type(self.policy):
-            raise ValueError(f"{self.algo} policy class {cls_name} is not one of {list(POLICY_CLASSES.get(self.algo, ()))}")
+        allowed = [ALGOS[self.algo].policy_name] if self.algo in ALGOS else sorted(policy_classes())
+        if cls_name not in allowed or policy_class(cls_name) is not type(self.policy):
+            raise ValueError(f"{self.algo} policy class {cls_name} is not one of {allowed}")
         kwargs: dict[str, Any] = {}
         for key, value in self.policy._get_constructor_parameters().items():
             if key in _SPACE_ARGS or value is None:  # None: the constructor's default (SB3 writes it so)
@@ -373,7 +375,7 @@ class ResidualPolicyAgent(Agent):
                 SB3's ``model.zip``, which SB3 un-pickles: **this runs code from the file**; pass it
                 only for files you trust. Ignored when the directory has a ``policy.pt`` description.
             env: the env the agent will act in; needed only by env-bound bases (the oracle, the
-                nominal feed-forward: :data:`train.bases.ENV_BOUND`).
+                nominal feed-forward: ``needs_env``).
 
         Raises:
             UnsafeCheckpointError: only a ``model.zip`` and ``trust_pickle`` is false.
@@ -390,7 +392,7 @@ class ResidualPolicyAgent(Agent):
                     f"it. If you trust where it comes from, pass trust_pickle=True (python -m train.evaluate "
                     f"--trust-pickle), or convert it once to the pickle-free format with "
                     f"ResidualPolicyAgent.load(run_dir, trust_pickle=True).save(run_dir); otherwise retrain")
-            algo = _field(cfg, "algo", str, path / AGENT_FILE, choices=ALGOS)
+            algo = _field(cfg, "algo", str, path / AGENT_FILE, choices=tuple(ALGOS))
             try:
                 model = algo_class(algo).load(path / MODEL_FILE, device="cpu")
             except FileNotFoundError:
@@ -405,7 +407,7 @@ class ResidualPolicyAgent(Agent):
             if timing is not None:
                 timing = _checked_timing(timing, f"{path / AGENT_FILE} env_timing")
         where = path / AGENT_FILE
-        algo = _field(cfg, "algo", str, where, choices=ALGOS)
+        algo = _run_algo(cfg, where)
         base_entry, base_file = _base_entry(cfg, where)
         include_reference = _field(cfg, "include_reference", bool, where)
         normalize_obs = _field(cfg, "normalize_obs", bool, where)
@@ -634,15 +636,15 @@ def _box(spec: Any, where: str):
 def _rebuild_policy(path: Path, cfg: dict[str, Any]):
     """The SB3 policy described by ``agent.json``'s ``policy`` entry, with the weights of ``policy.pt``."""
     where = f"{path / AGENT_FILE} policy"
-    algo = _field(cfg, "algo", str, path / AGENT_FILE, choices=ALGOS)
+    algo = _run_algo(cfg, path / AGENT_FILE)
     desc = cfg["policy"]
     if not isinstance(desc, dict):
         raise CheckpointError(f"{where}: must be a mapping, got {desc!r}")
     name = desc.get("class")
-    if name not in POLICY_CLASSES[algo]:
-        raise CheckpointError(f"{where}.class: {name!r} is not an allowed {algo} policy class "
-                              f"(allowed: {list(POLICY_CLASSES[algo])})")
-    pcls = _policy_class(algo, name)
+    allowed = [ALGOS[algo].policy_name] if algo in ALGOS else sorted(policy_classes())
+    if name not in allowed:
+        raise CheckpointError(f"{where}.class: {name!r} is not an allowed {algo} policy class (allowed: {allowed})")
+    pcls = policy_class(name)
     kwargs = desc.get("kwargs")
     if not isinstance(kwargs, dict):
         raise CheckpointError(f"{where}.kwargs: must be a mapping, got {kwargs!r}")

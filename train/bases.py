@@ -4,11 +4,13 @@ A base is written in a config (and in a run directory's ``agent.json``) as::
 
     base: {agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20.0}}
 
-``agent`` is a class name from the allow-list :data:`BASE_AGENTS` (nothing else is ever imported
-or built from a config), ``kwargs`` its constructor settings, checked against the constructor's
-signature. ``base: null`` (or no entry) is :class:`baselines.simple.ZeroFeedforward`: feedback +
-DOB only, the pure residual. Bases that read the env (the oracle, the nominal model's
-feed-forward) are built from the env they act in (:data:`ENV_BOUND`).
+``agent`` names a registered controller (:data:`baselines.CONTROLLERS`, the allow-list: nothing
+else is ever imported or built from a config) by class name or by its key (``rlc``), ``kwargs`` its
+constructor settings, checked against the constructor's signature. ``base: null`` (or no entry) is
+:class:`baselines.simple.ZeroFeedforward`: feedback + DOB only, the pure residual. Bases that read
+the env (``needs_env``: the oracle, the nominal model's feed-forward) are built from the env they
+act in; bases that do not learn (``learns``) need no checkpoint file. All of that is read from the
+class's own declaration (:class:`baselines.agent.Agent`).
 
 Checkpoints go through the Agent protocol: :func:`save_base` writes the base with
 :meth:`baselines.agent.Agent.save` (``.npz`` + JSON metadata, no pickle) and :func:`load_base`
@@ -24,33 +26,14 @@ import os
 from pathlib import Path
 from typing import Any
 
-from baselines import (
-    CheckpointError,
-    DTypeILC,
-    NominalFeedforward,
-    NormOptimalILC,
-    OracleFeedforward,
-    PDTypeILC,
-    RepetitiveLearningController,
-    ZeroFeedforward,
-)
+from baselines import CONTROLLERS, CheckpointError, controller
 from baselines.agent import Agent
 
-__all__ = ["BASE_AGENTS", "ENV_BOUND", "STATELESS", "BASE_LABELS", "BaseSpecError", "normalize_spec", "make_base", "base_spec",
-           "base_label", "save_base", "load_base", "spec_label", "FEEDBACK"]
+__all__ = ["BASE_AGENTS", "BaseSpecError", "normalize_spec", "make_base", "base_spec", "base_label", "save_base",
+           "load_base", "spec_label", "FEEDBACK"]
 
-#: Agent classes a residual may sit on (``base.agent`` names one of them).
-BASE_AGENTS: dict[str, type[Agent]] = {c.__name__: c for c in (
-    ZeroFeedforward, RepetitiveLearningController, PDTypeILC, DTypeILC, NormOptimalILC, OracleFeedforward,
-    NominalFeedforward)}
-#: Bases built from the env they act in (``cls.from_env(env, **kwargs)``).
-ENV_BOUND = ("OracleFeedforward", "NominalFeedforward")
-#: Bases without a learnt memory: a missing checkpoint file rebuilds them from their spec alone.
-STATELESS = ("ZeroFeedforward", "OracleFeedforward", "NominalFeedforward")
-#: Short names of the bases, used in run-directory and agent names (``tqc_residual_rlc``).
-BASE_LABELS = {"ZeroFeedforward": "feedback", "RepetitiveLearningController": "rlc", "PDTypeILC": "pd_ilc",
-               "DTypeILC": "d_ilc", "NormOptimalILC": "no_ilc", "OracleFeedforward": "oracle",
-               "NominalFeedforward": "nominal_ff"}
+#: Agent classes a residual may sit on, by class name (the spec's ``agent``): the registered controllers.
+BASE_AGENTS: dict[str, type[Agent]] = {c.__name__: c for c in CONTROLLERS.values()}
 #: The spec of feedback + DOB only.
 FEEDBACK = {"agent": "ZeroFeedforward", "kwargs": {}}
 #: Constructor arguments that are not settings (the env of env-bound bases; resource limits).
@@ -82,9 +65,11 @@ def normalize_spec(spec: Any) -> dict[str, Any]:
     extra = sorted(set(spec) - {"agent", "kwargs"})
     if extra:
         raise BaseSpecError(f"unknown base key(s) {extra}; a base is {{agent: NAME, kwargs: {{...}}}}")
-    name = spec.get("agent")
-    if name not in BASE_AGENTS:
-        raise BaseSpecError(f"unknown base agent {name!r}; valid: {sorted(BASE_AGENTS)}")
+    try:
+        name = controller(spec.get("agent")).__name__  # a key names its class
+    except (KeyError, TypeError):
+        raise BaseSpecError(f"unknown base agent {spec.get('agent')!r}; valid: {sorted(BASE_AGENTS)} "
+                            f"or their keys {sorted(CONTROLLERS)}") from None
     kwargs = spec.get("kwargs") or {}
     if not isinstance(kwargs, dict):
         raise BaseSpecError(f"base.kwargs must be a mapping, got {kwargs!r}")
@@ -104,7 +89,7 @@ def make_base(spec: Any, env: Any = None) -> Agent:
     """
     spec = normalize_spec(spec)
     cls, kwargs = BASE_AGENTS[spec["agent"]], spec["kwargs"]
-    if spec["agent"] in ENV_BOUND:
+    if cls.needs_env:
         if env is None:
             raise BaseSpecError(f"base {spec['agent']} reads the env it acts in; build it with the env")
         return cls.from_env(env, **kwargs)
@@ -123,9 +108,10 @@ def base_spec(agent: Agent) -> dict[str, Any]:
 
 
 def base_label(agent_or_spec: Any) -> str:
-    """Short name of a base (``feedback``, ``rlc``, ``pd_ilc``, ...)."""
-    name = agent_or_spec["agent"] if isinstance(agent_or_spec, dict) else type(agent_or_spec).__name__
-    return BASE_LABELS.get(name, name)
+    """The key of a base (``fb_dob``, ``rlc``, ``ilc_pd_q``, ...): :attr:`baselines.agent.Agent.key`."""
+    if isinstance(agent_or_spec, dict):
+        return controller(agent_or_spec["agent"]).key
+    return type(agent_or_spec).key
 
 
 def spec_label(spec: Any) -> str:
@@ -142,7 +128,7 @@ def save_base(agent: Agent, path: str | os.PathLike) -> Path:
 def load_base(path: str | os.PathLike, spec: Any, env: Any = None) -> Agent:
     """Read a base checkpoint back with :meth:`Agent.load` of the class ``spec`` names.
 
-    Env-bound bases (:data:`ENV_BOUND`) are rebuilt from ``env`` and the spec's settings, then their
+    Env-bound bases (``needs_env``) are rebuilt from ``env`` and the spec's settings, then their
     state is restored from the same (validated) file; the file's class and settings must match.
 
     Raises:
@@ -157,12 +143,12 @@ def load_base(path: str | os.PathLike, spec: Any, env: Any = None) -> Agent:
         raise CheckpointError(f"{path}: {exc}") from None
     cls = BASE_AGENTS[spec["agent"]]
     if not path.is_file():
-        if spec["agent"] in STATELESS:  # nothing learnt: the spec is all there is
-            if spec["agent"] in ENV_BOUND and env is None:
+        if not cls.learns:  # nothing learnt: the spec is all there is
+            if cls.needs_env and env is None:
                 raise CheckpointError(f"{path}: the base {spec['agent']} reads the env it acts in; load it with env=")
             return make_base(spec, env)
         raise CheckpointError(f"{path}: missing; the run's base {spec['agent']} (a learner) is checkpointed there")
-    if spec["agent"] not in ENV_BOUND:
+    if not cls.needs_env:
         agent = cls.load(path)
     else:
         if env is None:

@@ -55,6 +55,11 @@ from typing import Any
 import numpy as np
 import yaml
 
+from dolc_gym.io import to_jsonable
+
+from . import algos as _algos
+from .algos import ALGOS, AlgorithmError
+
 __all__ = [
     "ALGOS",
     "ConfigError",
@@ -74,8 +79,6 @@ __all__ = [
     "validate_config",
 ]
 
-#: Algorithms with a hyperparameter file (SAC, TD3, PPO from SB3; TQC, CrossQ from sb3-contrib).
-ALGOS = ("sac", "td3", "ppo", "tqc", "crossq")
 #: The env id the files are keyed by (``python -m rl_zoo3.train --env dolc_gym/TwoLinkDOB-v0``).
 ENV_ID = "dolc_gym/TwoLinkDOB-v0"
 #: The zoo's ``env_wrapper`` entry (and the only wrapper the files may name).
@@ -117,18 +120,11 @@ class LinearSchedule:
 
 
 def algo_class(algo: str):
-    """The SB3 / sb3-contrib class of ``algo`` (``"sac"``, ``"td3"``, ``"ppo"``, ``"tqc"``, ``"crossq"``)."""
-    if algo not in ALGOS:
-        raise ConfigError(f"unknown algo {algo!r}; valid: {list(ALGOS)}")
-    if algo in ("tqc", "crossq"):
-        try:
-            import sb3_contrib
-        except ImportError:
-            raise ConfigError(f"algo {algo!r} needs sb3-contrib: pip install sb3-contrib") from None
-        return {"tqc": sb3_contrib.TQC, "crossq": sb3_contrib.CrossQ}[algo]
-    from stable_baselines3 import PPO, SAC, TD3
-
-    return {"sac": SAC, "td3": TD3, "ppo": PPO}[algo]
+    """The SB3 class of ``algo`` (:func:`train.algos.algo_class`; an unknown one is a :class:`ConfigError`)."""
+    try:
+        return _algos.algo_class(algo)
+    except AlgorithmError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def _params(fn) -> set[str]:
@@ -333,7 +329,13 @@ def apply_override(cfg: dict[str, Any], path: list[str], value: Any) -> None:
 def read_entries(algo: str, path: str | Path | None = None) -> tuple[Path, dict[str, Any]]:
     """``(file, its top-level mapping)`` of ``algo``'s hyperparameter file (default ``train/hyperparams/<algo>.yml``)."""
     algo_class(algo)
-    path = Path(path) if path is not None else HYPERPARAMS_DIR / f"{algo}.yml"
+    if path is None:
+        stem = _algos.resolve(algo).file
+        if not stem:
+            raise ConfigError(f"--algo {algo} subclasses no built-in algorithm: give its hyperparameters with "
+                              "--hyperparams FILE (rl-baselines3-zoo's format)")
+        path = HYPERPARAMS_DIR / f"{stem}.yml"
+    path = Path(path)
     try:
         data = yaml.safe_load(path.read_text())
     except FileNotFoundError:
@@ -346,7 +348,8 @@ def read_entries(algo: str, path: str | Path | None = None) -> tuple[Path, dict[
 
 
 def load_hyperparams(algo: str, scenario: str | None = None, overrides: list[str] | tuple[str, ...] = (),
-                     path: str | Path | None = None, variant: str | None = None) -> dict[str, Any]:
+                     path: str | Path | None = None, variant: str | None = None,
+                     env: dict[str, Any] | None = None) -> dict[str, Any]:
     """Resolved hyperparameters of ``algo``: the env-id entry, the variant, the overrides (module docstring).
 
     Args:
@@ -355,6 +358,7 @@ def load_hyperparams(algo: str, scenario: str | None = None, overrides: list[str
         overrides: ``"key=value"`` strings on the resolved form, applied in order.
         path: the YAML file; default ``train/hyperparams/<algo>.yml``.
         variant: a top-level entry of the file merged over the env-id entry (e.g. ``"hybrid"``).
+        env: env settings set after the overrides, as values (the benchmark's time law, limits, protocol).
 
     Raises:
         ConfigError: missing file or entry, a zoo key this project does not support, a malformed
@@ -370,6 +374,8 @@ def load_hyperparams(algo: str, scenario: str | None = None, overrides: list[str
         cfg = _merge_variant(cfg, from_zoo(data[variant] or {}, f"{path}: {variant}"))
     for item in overrides:
         apply_override(cfg, *parse_override(item))
+    for key, value in (env or {}).items():
+        apply_override(cfg, ["env", str(key)], to_jsonable(value, nonfinite="keep"))
     if scenario is not None:
         cfg["scenario"] = scenario
     cfg.setdefault("scenario", "nominal")

@@ -46,17 +46,15 @@ import numpy as np
 import yaml
 
 import dolc_gym
-from baselines.rlc import RepetitiveLearningController
+from baselines.rlc import FILTERED_MEMORY_HZ, RepetitiveLearningController
 from baselines.runner import TrialLog, run_trials
 from baselines.simple import ZeroFeedforward
 
 from .agents import FrozenLearner, ResidualPolicyAgent
 from .runinfo import write_json
 
-__all__ = ["evaluate", "compare_baselines", "load_run_config", "make_eval_env", "main", "FILTER_HZ"]
+__all__ = ["evaluate", "compare_baselines", "load_run_config", "make_eval_env", "main"]
 
-#: Memory-filter cutoff (Hz) of the filtered learning controller in the comparison.
-FILTER_HZ = 20.0
 
 
 def load_run_config(run_dir: str | Path) -> dict[str, Any]:
@@ -146,7 +144,7 @@ def compare_baselines(run_dir: str | Path, n_trials: int, seed: int, freeze_base
     trials 1..M, learning) and ``<scenario>, held-out`` (the evaluation seed, frozen learners).
 
     Returns:
-        ``{"rlc_train": ..., "rlc_eval": ..., "zero_ff_eval": ...}`` logs (and ``rlc_filtered_*``).
+        ``{"rlc_train": ..., "rlc_eval": ..., "fb_dob_eval": ...}`` logs (and ``rlc_filtered_*``).
     """
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir)
@@ -155,7 +153,7 @@ def compare_baselines(run_dir: str | Path, n_trials: int, seed: int, freeze_base
     rlc_kwargs = dict((base.get("kwargs") or {}) if isinstance(base, dict) and is_rlc else {})
     variants = {"rlc": rlc_kwargs}
     if rlc_kwargs.get("memory_filter_hz") is None:
-        variants["rlc_filtered"] = {**rlc_kwargs, "memory_filter_hz": FILTER_HZ}
+        variants["rlc_filtered"] = {**rlc_kwargs, "memory_filter_hz": FILTERED_MEMORY_HZ}
     logs: dict[str, TrialLog] = {}
     # one plant per seeded sequence: the same trials for every learner, none re-seeded (docs/protocol.md)
     for name, kw in variants.items():
@@ -164,7 +162,7 @@ def compare_baselines(run_dir: str | Path, n_trials: int, seed: int, freeze_base
                                            progress=progress, desc=f"{name} train")
         logs[f"{name}_eval"] = run_trials(make_eval_env(cfg), FrozenLearner(rlc) if freeze_base else rlc, n_trials,
                                           seed=seed, progress=progress, desc=f"{name} eval")
-    logs["zero_ff_eval"] = run_trials(make_eval_env(cfg), ZeroFeedforward(), n_trials, seed=seed, progress=progress,
+    logs["fb_dob_eval"] = run_trials(make_eval_env(cfg), ZeroFeedforward(), n_trials, seed=seed, progress=progress,
                                       desc="zero eval")
     if write:
         write_comparison(run_dir, cfg, logs, policy_log, seed, freeze_base)
@@ -199,10 +197,10 @@ def write_comparison(run_dir: Path, cfg: dict[str, Any], logs: dict[str, TrialLo
         add(policy, held, eval_seed, policy_log.rows())
     for name, log in logs.items():
         key, phase = name.rsplit("_", 1)
-        label = {"rlc": "rlc", "rlc_filtered": "rlc_filtered", "zero_ff": "fb_dob"}[key] + rate
+        label = key + rate  # the controllers' keys (baselines.agent.Agent.key)
         add(label, train if phase == "train" else held, cfg["seed"] if phase == "train" else eval_seed, log.rows())
     config = {"command": "train.evaluate --compare", "run_dir": str(run_dir), "eval_seed": eval_seed,
-              "freeze_base": freeze_base, "run_config": cfg, "filter_hz": FILTER_HZ, "provenance": provenance()}
+              "freeze_base": freeze_base, "run_config": cfg, "filter_hz": FILTERED_MEMORY_HZ, "provenance": provenance()}
     write_report(per_trial_frame(rows), out, config, reference="rlc" + rate, marks=(1, 2, 5, 10, 20, 50, 100, 500),
                  plots=False, title=f"{cfg['algo']} residual over {label}, scenario {cfg['scenario']}, "
                                     f"seed {cfg['seed']}: same trials",

@@ -2,7 +2,7 @@
 
 SB3 does not take Gymnasium vector envs; :class:`NativeResidualVecEnv` adapts
 :class:`dolc_gym.envs.TwoLinkDOBVectorEnv` to SB3's ``VecEnv`` API for a *pure residual* over
-feedback + DOB (``base="feedback"``), with the same action and observation conventions as
+feedback + DOB (``base=None``: ``fb_dob``), with the same action and observation conventions as
 :class:`train.wrappers.ResidualWrapper`: the policy's action ``a`` in ``[-1, 1]^2`` (clipped and
 counted if outside) becomes the feed-forward ``residual_scale_nm * a`` (N m), observations are the
 env's 14 values (optionally without the reference) divided by :data:`train.wrappers.OBS_SCALE`,

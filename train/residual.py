@@ -58,20 +58,19 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import set_random_seed
 
 from .agents import AGENT_FILE, BASE_FILE, POLICY_FILE, ResidualPolicyAgent
-from .bases import normalize_spec, spec_label
+from .algos import ALGOS, resolve
+from .bases import BASE_AGENTS, normalize_spec, spec_label
 from .callbacks import TrialBudgetCallback
-from .config import ALGOS, ConfigError, algo_class, load_hyperparams, sb3_kwargs
+from .config import ConfigError, algo_class, load_hyperparams, sb3_kwargs
 from .runinfo import has_tensorboard, versions, write_json, write_yaml
 from .warmup import ResidualStart, start_residual
 from .wrappers import DEFAULT_FRAME_SKIP, make_residual_env
 
 __all__ = ["TrainArgs", "TrainResult", "train", "train_run", "resolve_config", "make_training_env", "make_model",
-           "make_callbacks", "EVAL_SEED_OFFSET", "eval_seed", "main", "LEARNING_BASES"]
+           "make_callbacks", "EVAL_SEED_OFFSET", "eval_seed", "main"]
 
 #: Evaluation trials are seeded with ``seed + EVAL_SEED_OFFSET`` (held out from training).
 EVAL_SEED_OFFSET = 10_000
-#: Bases with a learning memory (they learn from consecutive trials: one env only).
-LEARNING_BASES = ("RepetitiveLearningController", "PDTypeILC", "DTypeILC", "NormOptimalILC")
 
 
 def eval_seed(seed: int) -> int:
@@ -84,7 +83,7 @@ class TrainArgs:
     """Arguments of a training run (the CLI flags, one to one)."""
 
     algo: str = "sac"
-    """One of :data:`train.config.ALGOS`: ``sac``, ``td3``, ``ppo``, ``tqc``, ``crossq``."""
+    """A name of :data:`train.algos.ALGOS` (``sac``, ``td3``, ``ppo``, ``tqc``, ``crossq``) or an SB3 class path ``module:Class``."""
     scenario: str | None = None
     """Scenario spec of the env (``nominal``, ``payload+coulomb``, ...); default the file's (nominal)."""
     variant: str | None = None
@@ -95,6 +94,8 @@ class TrainArgs:
     """Seed of SB3 (python, numpy, torch, action space) and of the env's first reset."""
     override: list[str] = field(default_factory=list)
     """``key=value`` hyperparameter overrides (dotted keys for nested settings)."""
+    env: dict[str, Any] = field(default_factory=dict)
+    """Env settings applied after the overrides, as values (how ``dolc-bench`` passes its time law, limits, protocol)."""
     runs_dir: str = "runs"
     """Parent directory of the run directory."""
     hyperparams: str | None = None
@@ -125,7 +126,9 @@ class TrainArgs:
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first bad argument."""
         if self.algo not in ALGOS:
-            raise ValueError(f"unknown algo {self.algo!r}; valid: {list(ALGOS)}")
+            resolve(self.algo)  # a user's SB3 class path: AlgorithmError (a ValueError) names it
+        if not (isinstance(self.env, dict) and all(isinstance(k, str) for k in self.env)):
+            raise ValueError(f"env must be a mapping of env setting names to values, got {self.env!r}")
         if self.trials is not None and not (isinstance(self.trials, int) and self.trials >= 1):
             raise ValueError(f"trials must be a positive integer, got {self.trials!r}")
         if not (isinstance(self.torch_threads, int) and self.torch_threads >= 1):
@@ -163,7 +166,8 @@ class TrainResult:
 def resolve_config(args: TrainArgs) -> dict[str, Any]:
     """Validate ``args`` and return the resolved hyperparameters (raises ``ValueError``/:class:`ConfigError`)."""
     args.validate()
-    cfg = load_hyperparams(args.algo, args.scenario, args.override, args.hyperparams, variant=args.variant)
+    cfg = load_hyperparams(args.algo, args.scenario, args.override, args.hyperparams, variant=args.variant,
+                           env=args.env)
     cfg["env"] = {"protocol": args.protocol, "reward_source": args.reward_source, **cfg.get("env", {})}
     from dolc_gym.scenarios import make_scenario
 
@@ -179,7 +183,7 @@ def _run_dir(args: TrainArgs, cfg: dict[str, Any]) -> Path:
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     protocol = cfg.get("env", {}).get("protocol", args.protocol)
     tag = "" if protocol == "hardware" else f"__{protocol}"  # a sim run is labelled in its name
-    base = Path(args.runs_dir) / f"{scen}__{args.algo}__{spec_label(cfg.get('base'))}__{args.seed}{tag}__{stamp}"
+    base = Path(args.runs_dir) / f"{scen}__{args.algo.replace(':', '.')}__{spec_label(cfg.get('base'))}__{args.seed}{tag}__{stamp}"
     path, i = base, 1
     while path.exists():
         path, i = base.with_name(f"{base.name}-{i}"), i + 1
@@ -195,13 +199,13 @@ def make_training_env(args: TrainArgs, cfg: dict[str, Any]):
     """SB3 ``VecEnv`` of ``n_envs`` residual envs (``make_vec_env``) sharing one trial sequence.
 
     Raises:
-        ValueError: a learning base (:data:`LEARNING_BASES`) with ``n_envs > 1`` (it learns from
+        ValueError: a learning base (``learns``) with ``n_envs > 1`` (it learns from
             consecutive trials, which parallel envs would split), or bad env/wrapper settings.
     """
     spec = normalize_spec(cfg.get("base"))
     wrapper_kwargs = {**cfg.get("wrapper", {}), "base": spec}
     n_envs = int(cfg.get("n_envs", 1))
-    if spec["agent"] in LEARNING_BASES and n_envs > 1:
+    if BASE_AGENTS[spec["agent"]].learns and n_envs > 1:
         raise ValueError(f"base {spec['agent']} needs n_envs=1: it learns from consecutive trials, which parallel "
                          "envs would split")
     vec_env = make_vec_env(make_residual_env, n_envs=n_envs,
@@ -372,7 +376,9 @@ def build_parser() -> argparse.ArgumentParser:
     d = TrainArgs()
     p = argparse.ArgumentParser(prog="dolc-train", description=__doc__.split("\n\n")[0])
     p.add_argument("--version", action="version", version=f"dolc-train {__import__('dolc_gym').__version__}")
-    p.add_argument("--algo", choices=ALGOS, default=d.algo)
+    p.add_argument("--algo", default=d.algo, metavar="ALGO",
+                   help=f"one of {', '.join(ALGOS)} (train/algos.py), or an SB3 algorithm class path "
+                        "module:Class (the hyperparameters of the built-in algorithm it subclasses, or --hyperparams)")
     p.add_argument("--scenario", default=None, help="scenario spec (default: the file's env_kwargs.scenario, nominal)")
     p.add_argument("--variant", default=None, help="variant entry of the hyperparameter file, e.g. hybrid")
     p.add_argument("--trials", type=int, default=None, help="training budget in trials (default: n_timesteps / T)")

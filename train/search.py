@@ -200,10 +200,10 @@ def run_search(algo: str, n_trials: int, timeout: float | None, budget: int = 20
 
 def main(argv: list[str] | None = None) -> None:
     """CLI entry point."""
-    from .config import ALGOS
+    from .algos import ALGOS
 
     p = argparse.ArgumentParser(prog="python -m train.search", description=__doc__.split("\n\n")[0])
-    p.add_argument("--algo", choices=ALGOS, required=True)
+    p.add_argument("--algo", choices=list(ALGOS), required=True)
     p.add_argument("--variant", default=None)
     p.add_argument("--n-trials", type=int, default=14, help="Optuna trials")
     p.add_argument("--timeout", type=float, default=None, help="wall-time limit of the study (s)")

@@ -59,6 +59,8 @@ hybrid:
 # nominal the next trial itself: perfect foresight); under hardware each is a new execution. Either way every
 # replay is counted: 4-5 executions per reported trial. How it was chosen: docs/hybrid_history.md.
 hybrid_replay:
+  env_kwargs:
+    protocol: sim             # its replays are privileged copies of the plant, each counted (docs/protocol.md)
   gradient_steps: 1
   policy_kwargs:
     net_arch: [256, 256]
