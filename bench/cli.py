@@ -214,6 +214,17 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
         run_dir = Path(args.pretrained)
         if not (run_dir / "config.yaml").is_file():
             raise UsageError(f"--pretrained {args.pretrained}: not a run directory of train.residual (no config.yaml)")
+        try:  # up front: its files bound together and its agent.json readable, not a failure per unit later
+            from train.evaluate import load_run_config
+            from train.rundir import AGENT_FILE
+
+            load_run_config(run_dir)
+            if not isinstance(read_json(run_dir / AGENT_FILE), dict):
+                raise ValueError(f"{run_dir / AGENT_FILE}: must hold a JSON object")
+        except ImportError as exc:
+            raise UsageError(f"method 'pretrained' needs the rl extra (pip install 'dolc_gym[rl]'): {exc}") from None
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"--pretrained {args.pretrained}: {exc}") from None
         pretrained = str(run_dir.resolve())
     trials = args.trials if args.trials is not None else 20
     if trials < 1:
@@ -246,18 +257,11 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _run_dir_hash(run_dir: str | None) -> str | None:
-    """A hash of a pretrained run directory's policy files (retraining into it changes the units' identity)."""
-    if run_dir is None:
-        return None
-    import hashlib
+    """A hash of a pretrained run directory's agent files (:func:`train.rundir.identity_hash`): retraining
+    into it, or replacing any of its files, changes the units' identity."""
+    from train.rundir import identity_hash
 
-    h = hashlib.sha256()
-    for name in ("config.yaml", "agent.json", "policy.pt", "base.npz", "model.zip"):
-        path = Path(run_dir) / name
-        if path.is_file():
-            h.update(name.encode())
-            h.update(path.read_bytes())
-    return h.hexdigest()[:16]
+    return identity_hash(run_dir)
 
 
 def _unit_settings(cfg: dict[str, Any], label: str) -> str:

@@ -23,7 +23,8 @@ yaml = pytest.importorskip("yaml")
 import dolc_gym  # noqa: E402
 from baselines import CheckpointError, RepetitiveLearningController, run_trials  # noqa: E402
 from train import evaluate as evaluate_mod  # noqa: E402
-from train.agents import POLICY_FILE, ResidualPolicyAgent, UnsafeCheckpointError  # noqa: E402
+from train.agents import ResidualPolicyAgent, UnsafeCheckpointError  # noqa: E402
+from train.rundir import POLICY_FILE, write_manifest  # noqa: E402
 from train.residual import TrainArgs, train_run  # noqa: E402
 from train.wrappers import policy_observation, residual_torque  # noqa: E402
 
@@ -278,6 +279,9 @@ def test_tampered_run_dir_raises_naming_the_field(runs, tmp_path, case):
     d = _copy(runs["ppo"], tmp_path)
     tamper, match = TAMPER[case]
     tamper(d)
+    with pytest.raises(CheckpointError, match=r"(changed since the run wrote it|listed in manifest\.json but missing)"):
+        ResidualPolicyAgent.load(d)  # the manifest names the file first
+    write_manifest(d)  # re-bound, as a forger (or a directory without a manifest) would be: the field checks hold
     with pytest.raises(CheckpointError, match=match):
         ResidualPolicyAgent.load(d)
     assert not (tmp_path / "pwned_pt").exists()
@@ -290,6 +294,7 @@ def test_hybrid_base_memory_must_match_the_policy_timing(runs, tmp_path):
     rlc.save(d / "base_rlc.npz")
     _edit_json(d / "agent.json", lambda c: c.__setitem__("base", "rlc"))
     _edit_yaml(d / "config.yaml", lambda c: c.__setitem__("base", "rlc"))
+    write_manifest(d)
     with pytest.raises(CheckpointError, match=r"base_rlc\.npz holds a memory of 100 steps.*steps_per_trial is 200"):
         ResidualPolicyAgent.load(d)
 

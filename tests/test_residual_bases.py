@@ -17,6 +17,7 @@ import dolc_gym
 from baselines import CheckpointError, RepetitiveLearningController, ZeroFeedforward, run_trials
 from baselines.runner import flatten_metrics
 from train.agents import ResidualPolicyAgent
+from train.rundir import write_manifest
 from train.bases import BASE_AGENTS, BaseSpecError, load_base, make_base, normalize_spec, save_base
 from train.config import load_hyperparams
 from train.evaluate import evaluate
@@ -130,10 +131,14 @@ def test_base_spec_in_agent_json_must_match_the_checkpoint(tmp_path):
     doc = json.loads((d / "agent.json").read_text())
     doc["base"]["kwargs"]["memory_filter_hz"] = 5.0
     (d / "agent.json").write_text(json.dumps(doc))
+    with pytest.raises(CheckpointError, match=r"agent\.json: changed since the run wrote it"):
+        ResidualPolicyAgent.load(d)  # the manifest first
+    write_manifest(d)  # re-bound, as a forger would: the base checks still hold
     with pytest.raises(CheckpointError, match="memory_filter_hz"):
         ResidualPolicyAgent.load(d)
     doc["base"]["agent"] = "PDTypeILC"
     (d / "agent.json").write_text(json.dumps(doc))
+    write_manifest(d)
     with pytest.raises(CheckpointError, match="PDTypeILC"):
         ResidualPolicyAgent.load(d)
 

@@ -198,7 +198,7 @@ def test_compare_writes_the_learning_controller_on_the_same_trials(sac_run):
     for name in ("per_trial.csv", "table.md", "summary.json", "config.json"):  # the benchmark's layout
         assert (d / "compare" / name).is_file()
     table = (d / "compare" / "table.md").read_text()
-    assert "rlc@100Hz" in table and "fb_dob@100Hz" in table and "sac_residual(feedback)@100Hz" in table
+    assert "rlc@100Hz" in table and "fb_dob@100Hz" in table and "sac_residual(fb_dob)@100Hz" in table
     assert "nominal, training trials" in table and "nominal, held-out" in table
     frozen = logs["rlc_eval"].column("cartesian_rms_m")
     assert frozen[0] == frozen[1]  # frozen after 2 trials, nominal trials identical

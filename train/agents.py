@@ -54,29 +54,32 @@ from dolc_gym.io import write_atomic
 from .algos import ALGOS, is_class_path, policy_class, policy_classes
 from .bases import BaseSpecError, base_label, base_spec, load_base, normalize_spec, save_base
 from .config import algo_class
+from .rundir import (
+    AGENT_FILE,
+    BASE_FILE,
+    CONFIG_FILE,
+    LEGACY_BASE_FILE,
+    MANIFEST_FILE,
+    MODEL_FILE,
+    POLICY_FILE,
+    ManifestError,
+    verify_manifest,
+    write_manifest,
+)
 from .warmup import last_policy_layer, zero_init_last_layer
 from .wrappers import DEFAULT_RESIDUAL_SCALE_NM, observation_layout, policy_observation, residual_torque, scale_pair
 
 __all__ = ["FrozenLearner", "ResidualPolicyAgent", "UnsafeCheckpointError", "zero_init_last_layer",
            "last_policy_layer"]
 
-#: SB3 archive of earlier run directories (pickle inside): read only with ``trust_pickle=True``.
-MODEL_FILE = "model.zip"
-#: The policy's ``state_dict``, tensors only (``torch.load(..., weights_only=True)``).
-POLICY_FILE = "policy.pt"
-#: The base controller's checkpoint (:meth:`baselines.agent.Agent.save` of its class).
-BASE_FILE = "base.npz"
-#: The hybrid's base checkpoint in run directories of earlier versions (``base: "rlc"``).
-LEGACY_BASE_FILE = "base_rlc.npz"
 #: ``base`` strings of earlier versions' ``agent.json`` and the spec each stands for.
 LEGACY_BASES = {"feedback": {"agent": "ZeroFeedforward", "kwargs": {}},
                 "rlc": {"agent": "RepetitiveLearningController", "kwargs": None}}
-AGENT_FILE = "agent.json"
-CONFIG_FILE = "config.yaml"
 #: ``format_version`` of ``agent.json`` with a ``policy`` description (earlier files have none);
-#: version 3 describes the base as ``{"agent", "kwargs", "file"}`` (version 2: ``"feedback"``/``"rlc"``).
-AGENT_FORMAT_VERSION = 3
-READABLE_FORMAT_VERSIONS = (2, 3)
+#: version 3 describes the base as ``{"agent", "kwargs", "file"}`` (version 2: ``"feedback"``/``"rlc"``);
+#: version 4 comes with a ``manifest.json`` binding the directory's files (:mod:`train.rundir`).
+AGENT_FORMAT_VERSION = 4
+READABLE_FORMAT_VERSIONS = (2, 3, 4)
 #: Policy keywords whose value is a class, written by name; the names that may be read back.
 CLASS_KWARGS = {
     "activation_fn": ("ReLU", "Tanh", "ELU", "LeakyReLU", "GELU", "SiLU"),
@@ -353,6 +356,7 @@ class ResidualPolicyAgent(Agent):
                "obs_scale": observation_layout(self.include_reference, self.normalize_obs)[1].tolist(),
                "env_timing": self.env_timing, "policy": description}
         write_atomic(path / AGENT_FILE, json.dumps(doc, indent=2) + "\n")
+        write_manifest(path)
         return path
 
     @classmethod
@@ -382,7 +386,14 @@ class ResidualPolicyAgent(Agent):
             CheckpointError: missing, corrupt or inconsistent files (the message names the file and field).
         """
         path = Path(path)
+        try:  # every file bound to the others before any is read (format 4 on: required)
+            bound = verify_manifest(path, required=False)
+        except ManifestError as exc:
+            raise CheckpointError(str(exc)) from None
         cfg = _read_agent_json(path)
+        if bound is None and isinstance(cfg.get("format_version"), int) and cfg["format_version"] >= 4:
+            raise CheckpointError(f"{path}: no {MANIFEST_FILE}, which {AGENT_FILE} format 4 comes with; the files "
+                                  "are not bound together")
         run_cfg = _read_run_config(path)
         if "policy" not in cfg:
             if not trust_pickle:

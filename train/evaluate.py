@@ -58,20 +58,27 @@ __all__ = ["evaluate", "compare_baselines", "load_run_config", "make_eval_env", 
 
 
 def load_run_config(run_dir: str | Path) -> dict[str, Any]:
-    """The resolved ``config.yaml`` of a run directory.
+    """The resolved ``config.yaml`` of a run directory, its files checked against the manifest (:mod:`train.rundir`).
 
     Raises:
         FileNotFoundError: the directory has no ``config.yaml``.
-        baselines.agent.CheckpointError: (a ``ValueError``) the file is not valid YAML, or not a
-            mapping with an ``env_kwargs`` mapping; the message names the file.
+        baselines.agent.CheckpointError: (a ``ValueError``) a file that does not match the manifest,
+            a file that is not valid YAML, or not a mapping with an ``env_kwargs`` mapping; the
+            message names the file.
     """
     from baselines.agent import CheckpointError
 
-    path = Path(run_dir) / "config.yaml"
+    from .rundir import CONFIG_FILE, ManifestError, verify_manifest
+
+    path = Path(run_dir) / CONFIG_FILE
     if not Path(run_dir).is_dir():
         raise FileNotFoundError(f"{run_dir}: no such run directory")
     if not path.exists():
         raise FileNotFoundError(f"{run_dir}: no config.yaml; not a run directory of train.residual")
+    try:
+        verify_manifest(run_dir, required=False)
+    except ManifestError as exc:
+        raise CheckpointError(str(exc)) from None
     try:
         cfg = yaml.safe_load(path.read_text())
     except (yaml.YAMLError, UnicodeDecodeError) as exc:

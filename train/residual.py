@@ -57,11 +57,12 @@ import torch
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import set_random_seed
 
-from .agents import AGENT_FILE, BASE_FILE, POLICY_FILE, ResidualPolicyAgent
+from .agents import ResidualPolicyAgent
 from .algos import ALGOS, resolve
 from .bases import BASE_AGENTS, normalize_spec, spec_label
 from .callbacks import TrialBudgetCallback
 from .config import ConfigError, algo_class, load_hyperparams, sb3_kwargs
+from .rundir import AGENT_FILE, BASE_FILE, CONFIG_FILE, METRICS_FILE, POLICY_FILE, SUMMARY_FILE, VERSIONS_FILE
 from .runinfo import has_tensorboard, versions, write_json, write_yaml
 from .warmup import ResidualStart, start_residual
 from .wrappers import DEFAULT_FRAME_SKIP, make_residual_env
@@ -296,8 +297,8 @@ def train_run(args: TrainArgs) -> TrainResult:
         "steps_per_trial": steps_per_trial, "control_dt_s": control_dt_s,
         "env_kwargs": env_kwargs_of(cfg), "hyperparams": cfg, "argv": sys.argv,
     }
-    write_yaml(run_dir / "config.yaml", resolved)
-    write_json(run_dir / "versions.json", versions())
+    write_yaml(run_dir / CONFIG_FILE, resolved)
+    write_json(run_dir / VERSIONS_FILE, versions())
 
     # -- 6. learning, budget counted in trials ----------------------------------------------------
     start, callback = make_callbacks(args, cfg, n_trials, greedy)
@@ -340,9 +341,9 @@ def train_run(args: TrainArgs) -> TrainResult:
     agent.save(run_dir)
     assert (run_dir / POLICY_FILE).exists() and (run_dir / AGENT_FILE).exists() and (run_dir / BASE_FILE).exists()
     rows = callback.rows()
-    _write_csv(run_dir / "train_metrics.csv", rows)
+    _write_csv(run_dir / METRICS_FILE, rows)
     log = callback.trial_log(args.seed)
-    write_json(run_dir / "summary.json", {
+    write_json(run_dir / SUMMARY_FILE, {
         "wall_s": round(wall, 3), "env_steps": int(model.num_timesteps), "trials": len(rows),
         "extra_trials_discarded": len(callback.extra), "steps_per_s": round(model.num_timesteps / wall, 1),
         "cartesian_rms_mm": [round(1e3 * r["cartesian_rms_m"], 4) for r in rows],
