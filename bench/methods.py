@@ -167,8 +167,8 @@ def _plugin_methods(taken: set[str]) -> list[Method]:
 def user_method(path: str, name: str | None = None) -> Method:
     """The :class:`Method` of ``module:attr``: an :class:`~baselines.Agent` subclass or a callable returning one.
 
-    The method's name is ``name`` (an entry point's), else the class's ``key``, else the attribute's
-    name. A class that is ``needs_env`` is built with ``cls.from_env(env)``; a callable with one
+    ``module`` is imported from the installed packages or the current directory. The method's name is
+    ``name`` (an entry point's), else the class's ``key``, else the attribute's name. A class that is ``needs_env`` is built with ``cls.from_env(env)``; a callable with one
     parameter gets the env. It runs one env per seed, under the run's protocol (``sim`` if the class
     is ``privileged``).
 
@@ -179,6 +179,8 @@ def user_method(path: str, name: str | None = None) -> Method:
     if not is_class_path(path):
         raise ValueError(f"method {path!r}: a method of your own is given as module:attr (my_pkg.my_module:factory)")
     module, _, attr = path.partition(":")
+    if "" not in sys.path and str(Path.cwd()) not in sys.path:
+        sys.path.insert(0, str(Path.cwd()))  # as ``python -m`` would: modules beside you import (workers inherit it)
     try:
         obj = getattr(importlib.import_module(module), attr)
     except ImportError as exc:

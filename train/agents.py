@@ -245,6 +245,8 @@ class ResidualPolicyAgent(Agent):
         elif isinstance(model, BasePolicy):
             self.model, self.policy = None, model
             own = next((a for a, spec in ALGOS.items() if type(model).__name__ == spec.policy_name), algo)
+            if algo is not None and algo not in ALGOS and type(model).__name__ in policy_classes():
+                own = algo  # a user's algorithm (class path) with a built-in policy class
         else:
             raise TypeError(f"model must be an SB3 model or policy, got {type(model).__name__}")
         if own is None:
