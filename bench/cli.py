@@ -46,14 +46,13 @@ from typing import Any
 
 from dolc_gym.io import read_json, write_json_atomic
 from dolc_gym.protocol import DEFAULT_PROTOCOL, PROTOCOLS, REWARD_SOURCES
-from dolc_gym.results.provenance import provenance, usable_cpus
+from dolc_gym.results.provenance import provenance
 from dolc_gym.scenarios import make_scenario
 from dolc_gym.sim import BENCHMARK_LIMITS, PAPER_LITERAL_LIMITS
 
-from ._cli import Parser as _Parser
+from ._cli import Interrupted, UsageError, execution_workers, interruptible, make_parser
 from ._cli import UnitProgress as Progress
-from ._cli import UsageError
-from .executor import Item, Outcome, backend_problem, install_signal_handlers, run_items
+from .executor import Item, Outcome, run_items
 from .methods import DEFAULT_METHODS, METHODS, PLUGIN_ERRORS, method, resolve_method, source_hash
 from .units import (
     FolderError,
@@ -78,7 +77,10 @@ IDENTITY = ("methods", "scenarios", "seeds", "trials", "time_law", "reset_mode",
 
 
 def _csv_list(text: str) -> list[str]:
-    return [s.strip() for s in text.split(",") if s.strip()]
+    items = [s.strip() for s in text.split(",")]
+    if not any(items) or not all(items):  # "--methods ," or "a,,b": never the defaults in silence
+        raise argparse.ArgumentTypeError(f"a comma list of names, got {text!r}")
+    return items
 
 
 def _seeds(text: str) -> list[int]:
@@ -99,20 +101,12 @@ def _seeds(text: str) -> list[int]:
     return seeds
 
 
-def _version() -> str:
-    import dolc_gym
-
-    return f"dolc-bench {dolc_gym.__version__}"
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
     from dolc_gym.results.report import rate_label  # noqa: F401  (documented in the epilog)
 
-    ap = _Parser(prog="dolc-bench", description=__doc__.split("\n\n")[0],
-                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                 epilog="Methods (add @RATE for another control rate, e.g. rlc@100Hz):\n" + method_legend(list(METHODS)))
-    ap.add_argument("--version", action="version", version=_version())
+    ap = make_parser("dolc-bench", __doc__ or "",
+                     epilog="Methods (add @RATE for another control rate, e.g. rlc@100Hz):\n" + method_legend(list(METHODS)))
     ap.add_argument("--methods", type=_csv_list, default=None,
                     help="comma list of NAME or NAME@RATE (default: the comparison above)")
     ap.add_argument("--scenarios", type=_csv_list, default=None, help="comma list; combine components with '+'")
@@ -208,6 +202,8 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
         if name not in canon:
             canon.append(name)
     pretrained = None
+    if args.pretrained and not any(spec.split("@")[0] == "pretrained" for spec in specs):
+        raise UsageError("--pretrained RUN_DIR is used only by the method 'pretrained'; add it to --methods")
     if any(spec.split("@")[0] == "pretrained" for spec in specs):
         if not args.pretrained:
             raise UsageError("method 'pretrained' needs --pretrained RUN_DIR")
@@ -229,14 +225,9 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
     trials = args.trials if args.trials is not None else 20
     if trials < 1:
         raise UsageError("--trials must be >= 1")
-    problem = backend_problem(args.backend, args.address)
-    if problem:
-        raise UsageError(problem)
+    workers = execution_workers(args)
     if args.frame_skip < 1 or 2000 % args.frame_skip:
         raise UsageError("--frame-skip must be a positive divisor of the 2000 steps of a trial")
-    workers = args.workers if args.workers is not None else usable_cpus()
-    if workers < 1:
-        raise UsageError("--workers must be >= 1")
     name = args.name if args.name is not None else "default"
     if args.protocol != DEFAULT_PROTOCOL and not name.endswith(f"-{args.protocol}"):
         name += f"-{args.protocol}"  # a sim run is labelled in its folder name too
@@ -458,27 +449,21 @@ def main(argv: list[str] | None = None) -> int:
         print(f"dolc-bench: error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.results_dir) / cfg["name"]
-    restore = install_signal_handlers()
     lock = None
     try:
-        lock = FolderLock(out).acquire()
-        prepare_folder(out, args.resume, args.overwrite)
-        status, summary = execute(cfg, out, resume=args.resume, allow_version_change=args.allow_version_change,
-                                  plots=not args.no_plots, quiet=args.quiet,
-                                  legend="Methods:\n" + method_legend(cfg["methods"], cfg["method_specs"]))
+        with interruptible():
+            lock = FolderLock(out).acquire()
+            prepare_folder(out, args.resume, args.overwrite)
+            status, summary = execute(cfg, out, resume=args.resume, allow_version_change=args.allow_version_change,
+                                      plots=not args.no_plots, quiet=args.quiet,
+                                      legend="Methods:\n" + method_legend(cfg["methods"], cfg["method_specs"]))
     except FolderError as exc:
         print(f"dolc-bench: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"\ninterrupted: finished units are kept in {out / 'units'}; rerun with --resume", file=sys.stderr)
-        return 130
-    except SystemExit as exc:
-        if exc.code == 143:
-            print(f"\nterminated: finished units are kept in {out / 'units'}; rerun with --resume", file=sys.stderr)
-            return 143
-        raise
+    except Interrupted as exc:
+        print(f"\n{exc}: finished units are kept in {out / 'units'}; rerun with --resume", file=sys.stderr)
+        return exc.status
     finally:
-        restore()
         if lock is not None:
             lock.release()
     if summary["table"]:

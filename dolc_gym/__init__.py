@@ -16,13 +16,11 @@ import gymnasium as gym
 from .control import DisturbanceObserver, DOBConfig, FeedbackGains
 from .metrics import trial_metrics
 from .physics import ArmParams
-from .registration import DEFAULT_MAX_EPISODE_STEPS, make_env
+from .registration import DEFAULT_MAX_EPISODE_STEPS, ENV_ID, make_env
 from .scenarios import SCENARIOS, make_scenario
 from .task import CircleTask
 
 __version__ = "0.1.0"
-
-ENV_ID = "dolc_gym/TwoLinkDOB-v0"
 
 # max_episode_steps: the default trial (2000 agent steps); for other trial lengths see
 # dolc_gym.registration (make_env fits the TimeLimit to the trial). The vector entry point accepts

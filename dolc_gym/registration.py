@@ -29,6 +29,9 @@ __all__ = ["DEFAULT_MAX_EPISODE_STEPS", "trial_steps", "make_env", "make_vector_
 DEFAULT_MAX_EPISODE_STEPS = 2000
 
 
+#: The env's Gymnasium id (registered by ``import dolc_gym``).
+ENV_ID = "dolc_gym/TwoLinkDOB-v0"
+
 def trial_steps(**env_kwargs: Any) -> int:
     """Agent steps per trial (one episode) of an env built with ``env_kwargs``; validates them."""
     from .sim import SimSettings
@@ -44,8 +47,6 @@ def make_env(max_episode_steps: int | None = None, **env_kwargs: Any) -> gym.Env
     ``max_episode_steps`` defaults to :func:`trial_steps` of ``env_kwargs``, so the ``TimeLimit``
     coincides with the environment's own end of trial and ``env.spec.max_episode_steps`` is right.
     """
-    from . import ENV_ID
-
     if max_episode_steps is None:
         max_episode_steps = trial_steps(**env_kwargs)
     return gym.make(ENV_ID, max_episode_steps=max_episode_steps, **env_kwargs)

@@ -568,3 +568,20 @@ def test_per_joint_pairs_share_one_validator(build, field, value):
     raise ValueError naming the field (limits, ILC gains, the RLC gain and its per-arm rows)."""
     with pytest.raises(ValueError, match=field):
         build(value)
+
+
+# -- dolc-bench: values that used to be accepted in silence (issue 25 item 10) -----------------------
+@pytest.mark.parametrize("argv, match", [
+    (["--methods", ","], "a comma list of names, got ','"),
+    (["--scenarios", ""], "a comma list of names, got ''"),
+    (["--methods", "rlc,,ilc_d"], "a comma list of names"),
+    (["--methods", "rlc@"], "nothing after '@'"),
+    (["--methods", "rlc", "--pretrained", "/tmp"], "used only by the method 'pretrained'"),
+])
+def test_bench_refuses_what_it_used_to_accept_in_silence(argv, match, tmp_path, capsys):
+    from bench.cli import main
+
+    assert main([*argv, "--results-dir", str(tmp_path), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert match in err and len(err.strip().splitlines()) == 1
+    assert not list(tmp_path.iterdir())

@@ -55,6 +55,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+import dolc_gym
 from dolc_gym.io import to_jsonable
 
 from . import algos as _algos
@@ -80,7 +81,7 @@ __all__ = [
 ]
 
 #: The env id the files are keyed by (``python -m rl_zoo3.train --env dolc_gym/TwoLinkDOB-v0``).
-ENV_ID = "dolc_gym/TwoLinkDOB-v0"
+ENV_ID = dolc_gym.ENV_ID
 #: The zoo's ``env_wrapper`` entry (and the only wrapper the files may name).
 WRAPPER_CALLABLE = "train.wrappers.zoo_residual_wrapper"
 #: The zoo's ``callback`` entry (and the only callback the files may name).

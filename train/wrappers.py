@@ -41,6 +41,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+import dolc_gym
 from baselines.agent import Agent
 from dolc_gym._checks import POSITIVE, real_pair
 from dolc_gym.envs import OBS_SLICES, TwoLinkDOBEnv
@@ -669,7 +670,7 @@ def make_residual_env(
     fs = env_kwargs["frame_skip"]
     if not (isinstance(fs, (int, np.integer)) and not isinstance(fs, bool) and fs >= 1):
         raise ValueError(f"frame_skip must be a positive integer (simulation steps per RL step), got {fs!r}")
-    env = gym.make("dolc_gym/TwoLinkDOB-v0", disable_env_checker=True, **env_kwargs)
+    env = gym.make(dolc_gym.ENV_ID, disable_env_checker=True, **env_kwargs)
     return ResidualWrapper(TrialSequenceWrapper(env, rank, n_envs), **wrapper_kwargs)
 
 

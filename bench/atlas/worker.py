@@ -51,10 +51,10 @@ def build_slice(slc: dict[str, Any], configs: list[dict[str, Any]]):
     """``(vector env, ArmGroups)`` of a slice."""
     import gymnasium as gym
 
-    import dolc_gym  # noqa: F401  (registers the env)
+    import dolc_gym
 
     params = [arm_params(configs[c]["payload_kg"]) for c in slc["arms"]]
-    venv = gym.make_vec("dolc_gym/TwoLinkDOB-v0", num_envs=len(params), vectorization_mode="vector_entry_point",
+    venv = gym.make_vec(dolc_gym.ENV_ID, num_envs=len(params), vectorization_mode="vector_entry_point",
                         autoreset_mode="disabled", params=params, **env_kwargs(slc["env"]))
     return venv, ArmGroups(make_agents(slc, configs), len(params))
 
