@@ -427,10 +427,15 @@ class NormOptimalILC(_TrialILC):
         new = np.empty_like(u)
         n = u.shape[-2]
         for j in range(2):
-            ej, uj = e[..., j].reshape(-1, n).T, u[..., j].reshape(-1, n).T  # (n, B) columns
-            rhs = self._g[j].T @ ej - self.w_u * uj
-            dj = scipy.linalg.cho_solve(self._chol[j], rhs, check_finite=False)
-            new[..., j] = (uj + dj).T.reshape(u.shape[:-1])
+            ej, uj = e[..., j].reshape(-1, n), u[..., j].reshape(-1, n)  # (B, n) rows, one per arm
+            gt = self._g[j].T
+            # one arm at a time (matrix-vector products, single right-hand sides): a batched product
+            # would sum in another order, and an arm's numbers must not depend on its batch
+            out = np.empty_like(uj)
+            for b in range(uj.shape[0]):
+                rhs = gt @ ej[b] - self.w_u * uj[b]
+                out[b] = uj[b] + scipy.linalg.cho_solve(self._chol[j], rhs, check_finite=False)
+            new[..., j] = out.reshape(u.shape[:-1])
         return new
 
     def config(self) -> dict[str, Any]:

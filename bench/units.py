@@ -116,7 +116,7 @@ class FolderLock:
     """
 
     def __init__(self, folder: Path) -> None:
-        folder = Path(folder)
+        folder = Path(folder).resolve()  # one lock per folder, however it is spelt (symlinks, "..")
         self.folder = folder
         self.path = folder.parent / f".{folder.name}{LOCK}"
         self._fh = None
@@ -165,7 +165,7 @@ def prepare_folder(out: Path, resume: bool, overwrite: bool) -> str:
     if it carries dolc-bench's marker (a folder dolc-bench did not make is never deleted). The
     caller holds the folder's :class:`FolderLock`.
     """
-    out = Path(out)
+    out = Path(out).resolve()  # through a symlink: the folder it names (which --overwrite may replace)
     mode = "new"
     if out.exists() and not out.is_dir():
         raise FolderError(f"{out} exists and is not a folder")

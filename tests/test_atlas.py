@@ -68,6 +68,32 @@ def test_tiny_preset_writes_the_atlas(tmp_path):
     assert atlas.main(["--preset", "tiny", "--out", str(tmp_path / "other"), "--quiet"]) == 2
 
 
+def test_an_interrupted_atlas_leaves_the_earlier_one_whole(tmp_path, monkeypatch, capsys):
+    """Issue 25 item 4: the new atlas is written into a temporary sibling and swapped in at the end; an
+    interrupt while it computes leaves the earlier atlas as it was (and no temporary folder)."""
+    import bench.atlas.cli as atlas_cli
+
+    out = tmp_path / "a"
+    assert atlas.main(["--preset", "tiny", "--out", str(out), "--quiet", "--no-plots"]) == 0
+    (out / "notes.txt").write_text("mine")
+    before = {f.name: f.read_bytes() for f in out.iterdir()}
+
+    def interrupted(run, args):
+        (run["out"] / "failed_slice_0.txt").write_text("half-written")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(atlas_cli, "simulate", interrupted)
+    assert atlas.main(["--preset", "tiny", "--out", str(out), "--quiet", "--no-plots"]) == 130
+    assert "keeps what it held before" in capsys.readouterr().err
+    assert {f.name: f.read_bytes() for f in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a"]
+    monkeypatch.undo()
+    assert atlas.main(["--preset", "tiny", "--out", str(out), "--quiet", "--no-plots", "--trials", "3"]) == 0
+    assert (out / "notes.txt").read_text() == "mine"  # not an output: kept
+    assert json.loads((out / "config.json").read_text())["trials"] == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a"]
+
+
 def test_prediction_agrees_with_simulation(tmp_path):
     """The paper's law with a 20 Hz memory filter converges; Kl = 100 and 200 diverge (paper-literal)."""
     grid = tmp_path / "g.yml"

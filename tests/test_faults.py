@@ -418,9 +418,10 @@ def test_a_second_run_into_a_folder_in_use_is_refused(tmp_path, hook, capsys):
     lock = FolderLock(tmp_path / "busy").path  # the sibling .busy.dolc-bench.lock
     wait_for(lambda: lock.exists() and lock.read_text().strip() == str(proc.pid), what="the lock", proc=proc, err=err)
     wait_for(lambda: started(hook.path, "fb_dob@100Hz"), what="the first unit", proc=proc, err=err)
-    for flag in ("--resume", "--overwrite"):
+    (tmp_path / "link").symlink_to(tmp_path / "busy")  # the same folder under another name (issue 25 item 5)
+    for name, flag in [(n, f) for n in ("busy", "link") for f in ("--resume", "--overwrite")]:
         capsys.readouterr()
-        assert run(tmp_path, "busy", flag) == 2
+        assert run(tmp_path, name, flag) == 2
         msg = capsys.readouterr().err
         assert "in use" in msg and len(msg.strip().splitlines()) == 1
         assert (tmp_path / "busy" / MARKER).exists() and proc.poll() is None
@@ -429,6 +430,17 @@ def test_a_second_run_into_a_folder_in_use_is_refused(tmp_path, hook, capsys):
     assert sorted(p.name for p in (out / "units").iterdir()) == list(UNITS)
     assert "| rlc@100Hz " in (out / "table.md").read_text()
     assert "error" not in err.read_text()
+
+
+def test_overwrite_through_a_symlink_replaces_the_folder_it_names(tmp_path, capsys):
+    """--overwrite of results/link -> results/real: the run replaces real (it carries the marker), the link
+    stays and names the new results; no raw OSError (issue 25 item 5)."""
+    assert run(tmp_path, "real") == 0
+    (tmp_path / "link").symlink_to(tmp_path / "real")
+    capsys.readouterr()
+    assert run(tmp_path, "link", "--overwrite") == 0, capsys.readouterr().err
+    assert (tmp_path / "link").is_symlink() and (tmp_path / "link" / "per_trial.csv").is_file()
+    assert (tmp_path / "real" / MARKER).is_file()
 
 
 # -- (g) folders dolc-bench did not make; names that are paths ----------------------------------------

@@ -255,3 +255,28 @@ def test_metrics_are_never_nan(action_limit, max_err, max_vel, a, noise, frame_s
             assert terminated
         event("diverged before the first sample" if m["n_samples"] == 0 else
               "diverged" if terminated else "complete trial")
+
+
+# -- a learner's numbers do not depend on its batch ----------------------------------------------------------
+_BATCHABLE = sorted(k for k, c in __import__("baselines").CONTROLLERS.items() if not c.needs_env)
+
+
+@settings(max_examples=8, deadline=None)
+@given(key=st.sampled_from(_BATCHABLE), scenario=st.sampled_from(["nominal", "payload+coulomb", "nonrepeating"]),
+       seed=st.integers(0, 10_000), batch=st.integers(2, 4))
+@example(key="ilc_norm_opt", scenario="nominal", seed=0, batch=3)
+def test_a_batched_learner_equals_the_same_learner_on_one_arm(key, scenario, seed, batch):
+    """Seeds s..s+B-1 in one batch of the vector env give, bit for bit, the trials of each seed alone (issue 25
+    item 7: norm-optimal ILC differed by ~1e-15 through a batched matrix product)."""
+    from baselines import CONTROLLERS, run_trials_vector
+
+    cls = CONTROLLERS[key]
+
+    def logs(first, n):
+        venv = gym.make_vec(dolc_gym.ENV_ID, num_envs=n, vectorization_mode="vector_entry_point",
+                            autoreset_mode="disabled", scenario=scenario, frame_skip=10)
+        return [log.metrics for log in run_trials_vector(venv, cls(), 3, seed=first)]
+
+    together = logs(seed, batch)
+    for i in range(batch):
+        np.testing.assert_equal(together[i], logs(seed + i, 1)[0])  # exact, arrays included

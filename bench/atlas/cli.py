@@ -44,7 +44,7 @@ from .worker import estimate, run_slice
 
 __all__ = ["main", "build_parser", "resolve", "OUTPUT_FILES"]
 
-#: The files an atlas writes (an earlier atlas's are removed before a new one is written).
+#: The files an atlas writes (an earlier atlas's are replaced only once a new one is complete).
 OUTPUT_FILES = ("atlas.csv", "per_trial.csv", "heatmap_*.png", "growth.png", "summary.md", "config.json",
                 "failed_slice_*.txt")
 
@@ -132,10 +132,35 @@ def _prepare_out(out: Path) -> None:
         if not ok:
             raise UsageError(f"{out} is not empty and holds no earlier atlas (config.json of dolc-atlas); "
                              "choose another --out")
-        for pattern in OUTPUT_FILES:  # an earlier atlas: its outputs go, nothing else
-            for f in out.glob(pattern):
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot make the folder ({exc.strerror or exc})") from None
+
+
+def _stage(out: Path) -> Path:
+    """A new temporary sibling of ``out`` the atlas is written into (:func:`_swap` moves it in)."""
+    import tempfile
+
+    try:
+        return Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot write beside it ({exc.strerror or exc})") from None
+
+
+def _swap(stage: Path, out: Path) -> None:
+    """Replace an earlier atlas's outputs in ``out`` by the complete new ones of ``stage`` (each file
+    atomically; files that are not outputs stay), then remove ``stage``."""
+    import os
+
+    new = {f.name for f in stage.iterdir()}
+    for pattern in OUTPUT_FILES:
+        for f in out.glob(pattern):
+            if f.name not in new:
                 f.unlink()
-    out.mkdir(parents=True, exist_ok=True)
+    for name in sorted(new):
+        os.replace(stage / name, out / name)
+    stage.rmdir()
 
 
 def _announce(run: dict[str, Any], est: float) -> None:
@@ -213,8 +238,6 @@ def _metadata(run: dict[str, Any], argv: list[str], sim: dict[str, Any], wall_s:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the atlas; returns the exit status (0 ok, 1 a slice failed, 2 bad arguments or grid, 130/143 interrupted)."""
-    from dolc_gym.io import write_json_atomic
-
     t_start = time.perf_counter()
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
@@ -224,12 +247,33 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, GridError) as exc:
         print(f"dolc-atlas: error: {exc}", file=sys.stderr)
         return 2
+    final = run["final"] = run["out"]
+    try:
+        stage = run["out"] = _stage(final)  # everything is written here, then swapped in
+    except UsageError as exc:
+        print(f"dolc-atlas: error: {exc}", file=sys.stderr)
+        return 2
     try:
         with interruptible():
             sim = simulate(run, args)
+            status = _write(run, args, argv, sim, t_start)
+            _swap(stage, final)
     except Interrupted as exc:
-        print(f"\ndolc-atlas: {exc}", file=sys.stderr)
+        print(f"\ndolc-atlas: {exc}; {final} keeps what it held before", file=sys.stderr)
         return exc.status
+    finally:
+        if stage.exists():  # interrupted or failed: the stage goes (only what this run wrote)
+            import shutil
+
+            shutil.rmtree(stage, ignore_errors=True)
+    return status
+
+
+def _write(run: dict[str, Any], args: argparse.Namespace, argv: list[str], sim: dict[str, Any],
+           t_start: float) -> int:
+    """Analyse, plot and write every output into ``run["out"]``; returns the exit status."""
+    from dolc_gym.io import write_json_atomic
+
     out, configs, slices = run["out"], run["configs"], run["slices"]
     slice_of = {cid: s["index"] for s in slices for cid in s["arms"]}
     df, trials_df = analyse(configs, sim["results"], sim["freqs"], slice_of)
@@ -255,11 +299,12 @@ def main(argv: list[str] | None = None) -> int:
         print(text)
     est = sim["estimate_s"]
     est_text = f"estimated {est:.0f} s" if math.isfinite(est) else "no estimate"
+    final = Path(run.get("final", out))
     print(f"dolc-atlas: {len(df)} of {len(configs)} configurations in {meta['wall_s']:.1f} s "
-          f"({est_text}); wrote {', '.join(meta['files'])} to {out}/", file=sys.stderr)
+          f"({est_text}); wrote {', '.join(meta['files'])} to {final}/", file=sys.stderr)
     failed = sim["failed"]
     if failed:
-        print(f"dolc-atlas: {len(failed)} slice(s) FAILED: {', '.join(failed)} (tracebacks in {out}/failed_slice_*.txt)",
-              file=sys.stderr)
+        print(f"dolc-atlas: {len(failed)} slice(s) FAILED: {', '.join(failed)} (tracebacks in "
+              f"{final}/failed_slice_*.txt)", file=sys.stderr)
         return 1
     return 0
