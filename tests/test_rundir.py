@@ -112,3 +112,40 @@ def test_resume_after_replacing_the_base_never_mixes_two_bases(two_runs, tmp_pat
     assert bench_main([*argv[:-4], "--results-dir", str(clean), "--name", "p"]) == 0
     ref = pd.read_csv(clean / "p" / "per_trial.csv")
     np.testing.assert_array_equal(df["cartesian_rms_m"].to_numpy(), ref["cartesian_rms_m"].to_numpy())
+
+
+# -- resource bombs, refused before anything is allocated (issue 25 item 3) ----------------------------------
+def _rebind(d):
+    """Make agent.json's policy hash and the manifest agree with the files again (a forger's edit)."""
+    import hashlib
+
+    from train.rundir import write_manifest
+
+    doc = json.loads((d / "agent.json").read_text())
+    doc["policy"]["sha256"] = hashlib.sha256((d / "policy.pt").read_bytes()).hexdigest()
+    (d / "agent.json").write_text(json.dumps(doc))
+    write_manifest(d)
+
+
+def test_a_huge_described_network_is_refused_before_it_is_built(two_runs, tmp_path):
+    import time
+
+    d = _copy(two_runs[0], tmp_path)
+    _edit_json(d / "agent.json", lambda c: c["policy"]["kwargs"].update(net_arch=[12000, 12000]))
+    _rebind(d)
+    t0 = time.perf_counter()
+    with pytest.raises(CheckpointError, match=r"net_arch: describes at least 144\d+ weights"):
+        ResidualPolicyAgent.load(d)
+    assert time.perf_counter() - t0 < 5.0
+
+
+def test_a_compressed_policy_archive_is_refused_unread(two_runs, tmp_path):
+    import zipfile
+
+    d = _copy(two_runs[0], tmp_path)
+    with zipfile.ZipFile(d / "policy.pt", "w", compression=zipfile.ZIP_DEFLATED) as z:
+        z.writestr("archive/data/0", bytes(64 * 2**20))  # 64 MiB of zeros in ~64 kB
+    _rebind(d)
+    assert (d / "policy.pt").stat().st_size < 2**20
+    with pytest.raises(CheckpointError, match="compressed records"):
+        ResidualPolicyAgent.load(d)

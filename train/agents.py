@@ -646,6 +646,43 @@ def _box(spec: Any, where: str):
     return spaces.Box(bounds[0].astype(dtype), bounds[1].astype(dtype), dtype=np.dtype(dtype))
 
 
+#: Largest ``policy.pt`` read (bytes of tensor data): far above any residual policy here (~1 MB).
+MAX_POLICY_BYTES = 256 * 2**20
+
+
+def _check_archive(file: Path) -> None:
+    """``policy.pt`` as ``torch.save`` writes it: a zip of stored (uncompressed) records within
+    :data:`MAX_POLICY_BYTES`; read from the zip's directory, before anything is decompressed."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(file) as z:
+            infos = z.infolist()
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise CheckpointError(f"{file}: not a torch weights archive ({exc})") from None
+    packed = [i.filename for i in infos if i.compress_type != zipfile.ZIP_STORED]
+    total = sum(i.file_size for i in infos)
+    if packed:
+        raise CheckpointError(f"{file}: compressed records {packed[:3]}: torch.save never compresses (refused "
+                              "unread: a small file could declare gigabytes)")
+    if total > MAX_POLICY_BYTES:
+        raise CheckpointError(f"{file}: declares {total} bytes, more than the {MAX_POLICY_BYTES} bytes allowed")
+
+
+def _hidden_weights(arch: Any, where: str) -> int:
+    """A lower bound of the weights an SB3 ``net_arch`` implies (the products of consecutive hidden widths)."""
+    lists = [arch] if isinstance(arch, list) else list(arch.values()) if isinstance(arch, dict) else []
+    if arch is not None and not lists:
+        raise CheckpointError(f"{where}: must be a list of widths or a mapping of lists, got {arch!r}")
+    total = 0
+    for widths in lists:
+        if not (isinstance(widths, list) and all(isinstance(w, int) and not isinstance(w, bool) and w >= 1
+                                                 for w in widths)):
+            raise CheckpointError(f"{where}: widths must be positive integers, got {widths!r}")
+        total += sum(a * b for a, b in zip(widths, widths[1:])) + sum(widths)
+    return total
+
+
 def _rebuild_policy(path: Path, cfg: dict[str, Any]):
     """The SB3 policy described by ``agent.json``'s ``policy`` entry, with the weights of ``policy.pt``."""
     where = f"{path / AGENT_FILE} policy"
@@ -683,6 +720,7 @@ def _rebuild_policy(path: Path, cfg: dict[str, Any]):
     if sha != _sha256(file):
         raise CheckpointError(f"{file}: SHA-256 does not match {AGENT_FILE} policy.sha256 {sha!r} "
                               "(the file was replaced, truncated, or is from another run)")
+    _check_archive(file)
     try:
         state = torch.load(file, map_location="cpu", weights_only=True)
     except Exception as exc:  # weights_only refuses anything but tensors and plain containers
@@ -691,6 +729,11 @@ def _rebuild_policy(path: Path, cfg: dict[str, Any]):
     if not (isinstance(state, dict) and all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items())):
         raise CheckpointError(f"{file}: not a state dict (a mapping of parameter names to tensors), "
                               f"got {type(state).__name__}")
+    held = sum(int(v.numel()) for v in state.values())
+    need = _hidden_weights(kwargs.get("net_arch"), f"{where}.kwargs.net_arch")
+    if need > held:  # checked before the network is built: a described size is not an allocation
+        raise CheckpointError(f"{where}.kwargs.net_arch: describes at least {need} weights, {POLICY_FILE} holds "
+                              f"{held} numbers")
     try:
         with torch.random.fork_rng(devices=[]):  # building initialises weights: leave the caller's RNG alone
             policy = pcls(obs_space, act_space, _zero_lr, **kwargs)
