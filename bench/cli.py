@@ -272,10 +272,12 @@ def _expected(cfg: dict[str, Any], label: str, scenario: str, seed: int) -> dict
             "settings": _unit_settings(cfg, label)}
 
 
-def verify_units(cfg: dict[str, Any], units: Path, code: str | None) -> tuple[dict, dict[tuple, str]]:
+def verify_units(cfg: dict[str, Any], units: Path, code: str | None,
+                 versions: dict[str, str] | None = None) -> tuple[dict, dict[tuple, str]]:
     """Stored valid units ``{(label, scenario, seed): record}`` and the invalid ones with the reason.
 
-    ``code``: the source hash a unit must carry (``None``: any).
+    ``code``, ``versions``: the source hash and library versions a unit must carry (``None``: any),
+    compared per unit, not only in the folder's ``config.json``.
     """
     valid, invalid = {}, {}
     for scenario in cfg["scenarios"]:
@@ -284,6 +286,8 @@ def verify_units(cfg: dict[str, Any], units: Path, code: str | None) -> tuple[di
                 exp = _expected(cfg, label, scenario, s)
                 if code is not None:
                     exp["code"] = code
+                if versions is not None:
+                    exp["versions"] = versions
                 rec, why = load_unit(unit_path(units, label, scenario, s), exp)
                 if rec is not None:
                     valid[label, scenario, s] = rec
@@ -366,7 +370,8 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
                 invocations=history + [{"code_hash": code, "provenance": prov, "resume": resume}])
     write_json_atomic(cfg_path, meta)
 
-    valid, invalid = verify_units(cfg, units, None if allow_version_change else code)
+    valid, invalid = verify_units(cfg, units, None if allow_version_change else code,
+                                  None if allow_version_change else prov["versions"])
     if invalid:  # a warning about discarded results, printed even with --quiet
         print(f"re-running {len(invalid)} invalid unit(s):", file=sys.stderr)
         for (label, scenario, seed), why in invalid.items():
@@ -411,7 +416,8 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
         progress.close()
     wall = time.perf_counter() - t0
 
-    valid, _ = verify_units(cfg, units, None if allow_version_change else code)
+    valid, _ = verify_units(cfg, units, None if allow_version_change else code,
+                            None if allow_version_change else prov["versions"])
     summary: dict[str, Any] = {"wall_s": wall, "units_run": n_units, "failed": failed, "records": [], "table": ""}
     if failed:
         legend += ("\n\n**Failed units** (tracebacks in `failures/`; their rows have fewer seeds):\n"

@@ -10,8 +10,10 @@ A **unit** is the result of one method (at one control rate) on one scenario and
      "wall_s": 0.41, "trials": [...], "checksum": <sha256 of the three entries above>}
 
 :func:`load_unit` accepts a file only if it parses, carries the expected identity (method,
-scenario, seed, trial count, settings) and its checksum matches; anything else is *invalid* and
-named, never mixed into a table. A results folder holds a marker (:data:`MARKER`) that says
+scenario, seed, trial count, settings, code and library versions) and its checksum matches;
+anything else is *invalid* and named, never mixed into a table. The checksum is an unkeyed
+SHA-256: it catches corruption and edits, not a forger who recomputes it after an edit (a results
+folder is as trustworthy as whoever could write to it). A results folder holds a marker (:data:`MARKER`) that says
 dolc-bench made it (``--overwrite`` deletes nothing else) and, while a run writes to it, a lock
 (:class:`FolderLock`, an OS file lock released when the process ends, even by SIGKILL).
 """

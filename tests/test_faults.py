@@ -409,6 +409,19 @@ def test_units_of_other_code_in_a_current_folder_are_rerun(tmp_path, reference, 
     assert (tmp_path / "r" / "per_trial.csv").read_bytes() == (reference / "per_trial.csv").read_bytes()
 
 
+def test_units_of_other_library_versions_in_a_current_folder_are_rerun(tmp_path, reference, capsys):
+    """Issue 25 item 8: a unit whose own identity names other library versions (its checksum recomputed;
+    config.json current) is invalid and re-run: versions are compared per unit."""
+    shutil.copytree(reference, tmp_path / "r")
+    f = tmp_path / "r" / "units" / UNITS[1]
+    _rewrite(f, lambda rec: rec["identity"]["versions"].__setitem__("numpy", "0.0.1"))
+    capsys.readouterr()
+    assert run(tmp_path, "r", "--resume", base=[a for a in TINY if a != "--quiet"]) == 0
+    assert f"{UNITS[1]}: versions is" in capsys.readouterr().err
+    assert json.loads(f.read_text())["identity"]["versions"]["numpy"] != "0.0.1"
+    assert (tmp_path / "r" / "per_trial.csv").read_bytes() == (reference / "per_trial.csv").read_bytes()
+
+
 # -- (f) two runs into one folder -----------------------------------------------------------------
 def test_a_second_run_into_a_folder_in_use_is_refused(tmp_path, hook, capsys):
     """While a run works in a folder (it holds the lock), a second run into it, with --resume or with
