@@ -585,3 +585,28 @@ def test_bench_refuses_what_it_used_to_accept_in_silence(argv, match, tmp_path, 
     err = capsys.readouterr().err
     assert match in err and len(err.strip().splitlines()) == 1
     assert not list(tmp_path.iterdir())
+
+
+# -- seeds and vector-env flags that used to pass or fail obscurely (issue 25 items 9-10) ----------------
+@pytest.mark.parametrize("seed", [True, 1.5, -1, "0"])
+def test_single_env_reset_refuses_a_seed_that_is_not_a_non_negative_integer(seed):
+    env = gym.make(dolc_gym.ENV_ID)
+    with pytest.raises(ValueError, match=r"seed must be None or a non-negative integer"):
+        env.reset(seed=seed)
+
+
+@pytest.mark.parametrize("seed, match", [(1.5, r"^seed must"), (np.array(5), r"^seed must"), ("0", r"^seed must"),
+                                         ([0, True], r"^seed\[1\] must")])
+def test_vector_env_reset_refuses_bad_seeds_naming_them(seed, match):
+    venv = gym.make_vec(dolc_gym.ENV_ID, num_envs=2, vectorization_mode="vector_entry_point")
+    with pytest.raises(ValueError, match=match):
+        venv.reset(seed=seed)
+    obs, _ = venv.reset(seed=np.array([3, 4]))  # a 1-D integer array is a list of seeds
+    assert obs.shape[0] == 2
+
+
+@pytest.mark.parametrize("kw, match", [({"num_envs": True}, "num_envs must be a positive integer"),
+                                       ({"num_envs": 2, "full_info": "no"}, "full_info must be True or False")])
+def test_vector_env_flags_are_checked_at_construction(kw, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make_vec(dolc_gym.ENV_ID, vectorization_mode="vector_entry_point", **kw)

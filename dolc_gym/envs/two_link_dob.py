@@ -124,7 +124,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 
-from .._checks import real_array
+from .._checks import integer, real_array
 from ..protocol import ExecutionLedger, copy_plant, in_evaluation, refuse
 from ..sim import INFO_NAMES, OBS_DIM, OBS_SLICES, RESET_MODES, BatchSim, SimSettings
 
@@ -267,6 +267,8 @@ class TwoLinkDOBEnv(gym.Env):
         """Start a trial. See the module docstring for ``reset_mode``; ``options`` is unused."""
         if options:
             raise ValueError(f"reset options are not supported, got {sorted(options)}")
+        if seed is not None:
+            seed = integer(seed, "seed", "None or a non-negative integer", lambda n: n >= 0)
         if seed is not None and self._seeded_once and self.hardware:
             refuse("re-seeding the plant (a second seeded reset replays its noise)")
         if seed is not None:

@@ -35,7 +35,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .._checks import real_array
+from .._checks import boolean, integer, real_array
 from ..physics import ArmParams
 from ..protocol import copy_plant, refuse
 from ..sim import OBS_DIM, BatchSim, SimSettings
@@ -72,8 +72,8 @@ class TwoLinkDOBVectorEnv(VectorEnv):
                  full_info: bool = False, record: bool = False, render_mode: str | None = None,
                  render_arm: int = 0, render_every: int | None = None, render_size: tuple[int, int] = (768, 432),
                  threads: int | None = None, **kwargs: Any) -> None:
-        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        num_envs = integer(num_envs, "num_envs", "a positive integer", lambda n: n >= 1)
+        full_info = boolean(full_info, "full_info")
         if autoreset_mode not in _AUTORESET:
             raise ValueError(f"unknown autoreset_mode {autoreset_mode!r}; valid: {list(_AUTORESET)}")
         if render_mode not in (None, "rgb_array"):
@@ -125,9 +125,12 @@ class TwoLinkDOBVectorEnv(VectorEnv):
     def _seeds(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
         if seed is None:
             return [None] * self.num_envs
-        if isinstance(seed, (int, np.integer)):
-            return [int(seed) + i for i in range(self.num_envs)]
-        seeds = list(seed)
+        if not isinstance(seed, (list, tuple)) and not (isinstance(seed, np.ndarray) and seed.ndim == 1):
+            first = integer(seed, "seed", f"None, a non-negative integer or a list of {self.num_envs} of them",
+                            lambda n: n >= 0)
+            return [first + i for i in range(self.num_envs)]
+        seeds = [None if s is None else integer(s, f"seed[{i}]", "None or a non-negative integer", lambda n: n >= 0)
+                 for i, s in enumerate(seed)]
         if len(seeds) != self.num_envs:
             raise ValueError(f"seed list has {len(seeds)} entries for {self.num_envs} envs")
         return seeds
