@@ -83,6 +83,10 @@ def _csv_list(text: str) -> list[str]:
     return items
 
 
+#: The most seeds one run takes (a typo such as 300000000 is refused, not allocated).
+MAX_SEEDS = 100_000
+
+
 def _seeds(text: str) -> list[int]:
     """``"3"`` -> [0, 1, 2] (a count); ``"4,7,9"`` -> [4, 7, 9]; ``"10-12"`` -> [10, 11, 12]."""
     try:
@@ -90,8 +94,12 @@ def _seeds(text: str) -> list[int]:
             seeds = [int(s) for s in _csv_list(text)]
         elif "-" in text.strip("-"):
             a, b = text.split("-")
+            if int(b) - int(a) >= MAX_SEEDS:
+                raise argparse.ArgumentTypeError(f"--seeds {text}: more than {MAX_SEEDS} seeds")
             seeds = list(range(int(a), int(b) + 1))
         else:
+            if int(text) > MAX_SEEDS:  # refused before the list is built
+                raise argparse.ArgumentTypeError(f"--seeds {text}: more than {MAX_SEEDS} seeds")
             seeds = list(range(int(text)))
     except ValueError:
         raise argparse.ArgumentTypeError(f"--seeds takes a count (3 = seeds 0,1,2), a list (0,4,7) or a range "

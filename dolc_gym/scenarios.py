@@ -142,9 +142,15 @@ class ParamShift(Disturbance):
 
     def __post_init__(self) -> None:
         _check_spread(self.spread)
-        bad = [f for f in self.fields if f not in ("m1", "m2", "I1", "I2", "b1", "b2", "lg1", "lg2")]
+        valid = ("m1", "m2", "I1", "I2", "b1", "b2", "lg1", "lg2")
+        if not isinstance(self.fields, (list, tuple)) or not self.fields \
+                or not all(isinstance(f, str) for f in self.fields) or len(set(self.fields)) != len(self.fields):
+            raise SettingTypeError(f"param_shift fields must be a non-empty list of distinct names from {list(valid)}, "
+                                   f"got {self.fields!r}")
+        bad = [f for f in self.fields if f not in valid]
         if bad:
-            raise ValueError(f"param_shift cannot shift {bad}")
+            raise ValueError(f"param_shift cannot shift {bad}; valid fields: {list(valid)}")
+        object.__setattr__(self, "fields", tuple(self.fields))
 
     def apply(self, real, constants, rng, ctx):
         scale = rng.uniform(1.0 - self.spread, 1.0 + self.spread, size=len(self.fields))

@@ -149,3 +149,26 @@ def test_a_compressed_policy_archive_is_refused_unread(two_runs, tmp_path):
     assert (d / "policy.pt").stat().st_size < 2**20
     with pytest.raises(CheckpointError, match="compressed records"):
         ResidualPolicyAgent.load(d)
+
+
+def test_non_finite_weights_are_refused_at_load(two_runs, tmp_path):
+    import torch
+
+    d = _copy(two_runs[0], tmp_path)
+    state = torch.load(d / "policy.pt", weights_only=True)
+    name = next(k for k, v in state.items() if v.is_floating_point())
+    state[name] = state[name].clone().fill_(float("nan"))
+    torch.save(state, d / "policy.pt")
+    _rebind(d)
+    with pytest.raises(CheckpointError, match=r"non-finite weights in \['" + name.replace(".", r"\.")):
+        ResidualPolicyAgent.load(d)
+
+
+def test_a_deeply_nested_agent_json_is_one_clear_error(two_runs, tmp_path):
+    d = _copy(two_runs[0], tmp_path)
+    (d / "agent.json").write_text("[" * 100_000 + "]" * 100_000)
+    from train.rundir import write_manifest
+
+    write_manifest(d)
+    with pytest.raises(CheckpointError, match="nested too deeply"):
+        ResidualPolicyAgent.load(d)

@@ -610,3 +610,15 @@ def test_vector_env_reset_refuses_bad_seeds_naming_them(seed, match):
 def test_vector_env_flags_are_checked_at_construction(kw, match):
     with pytest.raises(ValueError, match=match):
         gym.make_vec(dolc_gym.ENV_ID, vectorization_mode="vector_entry_point", **kw)
+
+
+def test_param_shift_fields_must_be_a_list_of_names():
+    with pytest.raises(ValueError, match=r"fields must be a non-empty list of distinct names .* got 'm1'"):
+        make_scenario("param_shift", params={"param_shift": {"fields": "m1"}})
+
+
+def test_a_huge_seed_count_is_refused_before_the_list_is_built(tmp_path, capsys):
+    from bench.cli import main
+
+    assert main(["--seeds", "300000000", "--results-dir", str(tmp_path), "--quiet"]) == 2
+    assert "more than 100000 seeds" in capsys.readouterr().err

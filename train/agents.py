@@ -531,6 +531,8 @@ def _read_agent_json(path: Path) -> dict[str, Any]:
         raise CheckpointError(f"{path}: no {AGENT_FILE}; not a residual-policy run directory") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise CheckpointError(f"{path / AGENT_FILE}: corrupt ({exc})") from exc
+    except RecursionError:
+        raise CheckpointError(f"{path / AGENT_FILE}: nested too deeply to be an agent description") from None
     if not isinstance(cfg, dict):
         raise CheckpointError(f"{path / AGENT_FILE}: must hold a JSON object")
     return cfg
@@ -729,6 +731,9 @@ def _rebuild_policy(path: Path, cfg: dict[str, Any]):
     if not (isinstance(state, dict) and all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items())):
         raise CheckpointError(f"{file}: not a state dict (a mapping of parameter names to tensors), "
                               f"got {type(state).__name__}")
+    bad = [k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise CheckpointError(f"{file}: non-finite weights in {bad[:3]} (a diverged or corrupt policy)")
     held = sum(int(v.numel()) for v in state.values())
     need = _hidden_weights(kwargs.get("net_arch"), f"{where}.kwargs.net_arch")
     if need > held:  # checked before the network is built: a described size is not an allocation
