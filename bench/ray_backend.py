@@ -22,6 +22,8 @@ What is shipped and how results come back:
 
 from __future__ import annotations
 
+import signal
+import threading
 from pathlib import Path
 from typing import Any, Callable
 
@@ -58,6 +60,7 @@ def run_items_ray(items: list[Any], cfg: dict[str, Any], workers: int, on_done: 
     import ray
 
     started = False
+    ours = signal.getsignal(signal.SIGTERM)  # SIGTERM -> exit 143 (bench.executor): Ray's init replaces it
     if not ray.is_initialized():
         runtime_env: dict[str, Any] = {"env_vars": dict(THREAD_ENV)}
         if address is None:
@@ -67,6 +70,8 @@ def run_items_ray(items: list[Any], cfg: dict[str, Any], workers: int, on_done: 
             runtime_env["py_modules"] = [str(_ROOT / p) for p in ("dolc_gym", "baselines", "train", "bench")]
             ray.init(address=address, log_to_driver=False, runtime_env=runtime_env, logging_level="ERROR")
         started = True
+        if signal.getsignal(signal.SIGTERM) is not ours and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, ours)  # Ray's handler dumps a stack and exits 134
     task = ray.remote(num_cpus=1, max_retries=1)(_task)
     refs: dict[Any, Any] = {}
     try:

@@ -597,3 +597,17 @@ class _Touch:
 
     def __reduce__(self):
         return Path.touch, (self.marker,)
+
+
+# -- the Ray backend under SIGTERM (issue 25 item 6) -------------------------------------------------------
+def test_sigterm_with_the_ray_backend_exits_143_saying_how_to_resume(tmp_path):
+    """``kill PID`` of a run on a local Ray: exit 143 with the resume line, not Ray's handler (exit 134 and a
+    stack dump)."""
+    pytest.importorskip("ray")
+    proc, err = spawn_bench([*LONG, "--workers", "2", "--backend", "ray"], tmp_path, "ray")
+    wait_for(lambda: (tmp_path / "ray" / "units").is_dir(), timeout=120, what="the run to start", proc=proc, err=err)
+    time.sleep(12)  # a local Ray up (~4 s) and its tasks running
+    os.kill(proc.pid, signal.SIGTERM)
+    assert proc.wait(timeout=60) == 143, err.read_text()
+    text = err.read_text()
+    assert "terminated" in text and "--resume" in text and "Traceback" not in text
