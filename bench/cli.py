@@ -395,22 +395,32 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
     failed: dict[tuple[str, str, int], str] = {}
     progress = Progress(n_units, quiet)
 
+    def record_failure(label: str, scenario: str, s: int, error: str) -> None:
+        failed[label, scenario, s] = error.strip().splitlines()[-1] if error.strip() else "failed"
+        try:
+            failures.mkdir(exist_ok=True)
+            (failures / unit_path(units, label, scenario, s).with_suffix(".txt").name).write_text(error)
+        except OSError as exc:  # the failure is still in the table and the exit status
+            print(f"dolc-bench: cannot record the failure of {label}/{scenario}/seed {s}: {exc}", file=sys.stderr)
+
     def on_done(item: Item, outcome: Outcome) -> None:
         label, scenario, seeds = item
         if outcome.status == "ok":
             ident = {**_expected(cfg, label, scenario, 0), "code": code, "versions": prov["versions"]}
             for s in seeds:
                 ident["seed"] = s
-                write_json_atomic(unit_path(units, label, scenario, s),
-                                  unit_record(ident, outcome.results[s], outcome.wall_s / len(seeds)))
-                fpath = failures / unit_path(units, label, scenario, s).with_suffix(".txt").name
+                path = unit_path(units, label, scenario, s)
+                try:
+                    write_json_atomic(path, unit_record(ident, outcome.results[s], outcome.wall_s / len(seeds)))
+                except OSError as exc:  # disk full, read-only units/, a folder in the unit's place: this unit only
+                    record_failure(label, scenario, s, f"cannot store the unit {path}: {exc}\n")
+                    continue
+                fpath = failures / path.with_suffix(".txt").name
                 if fpath.exists():
                     fpath.unlink()  # an earlier failure of this unit, now superseded
         else:
-            failures.mkdir(exist_ok=True)
             for s in seeds:
-                failed[label, scenario, s] = outcome.error.strip().splitlines()[-1] if outcome.error else "failed"
-                (failures / unit_path(units, label, scenario, s).with_suffix(".txt").name).write_text(outcome.error)
+                record_failure(label, scenario, s, outcome.error)
         progress.update(item, outcome)
 
     t0 = time.perf_counter()

@@ -611,3 +611,19 @@ def test_sigterm_with_the_ray_backend_exits_143_saying_how_to_resume(tmp_path):
     assert proc.wait(timeout=60) == 143, err.read_text()
     text = err.read_text()
     assert "terminated" in text and "--resume" in text and "Traceback" not in text
+
+
+def test_a_unit_that_cannot_be_stored_is_recorded_and_the_others_finish(tmp_path, capsys):
+    """Issue 25 item 9: a folder where one unit's file goes (as a full disk or a read-only file would) fails
+    that unit alone: recorded under failures/, named in the table's run, exit 1; the other units are stored."""
+    out = tmp_path / "r"
+    (out / "units" / UNITS[0]).mkdir(parents=True)
+    (out / MARKER).write_text("{}")
+    capsys.readouterr()
+    assert run(tmp_path, "r", "--resume") == 1
+    err = capsys.readouterr().err
+    assert "1 unit(s) FAILED" in err and "Traceback" not in err
+    stored = sorted(p.name for p in (out / "units").iterdir() if p.is_file())
+    assert stored == sorted(UNITS[1:])
+    (fail,) = (out / "failures").iterdir()
+    assert "cannot store the unit" in fail.read_text()
