@@ -149,6 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="with --resume: accept units computed by other code or library versions")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing results folder made by dolc-bench")
     ap.add_argument("--pretrained", default=None, help="SB3 run directory for the 'pretrained' method")
+    ap.add_argument("--trust-pickle", action="store_true",
+                    help="with --pretrained: allow a run directory of an earlier version that holds its policy only "
+                         "in SB3's model.zip, which is loaded by un-pickling (runs code from the file)")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--quiet", action="store_true", help="no progress output")
     ap.add_argument("--list", action="store_true", help="print method and scenario names and exit")
@@ -210,6 +213,8 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
         if name not in canon:
             canon.append(name)
     pretrained = None
+    if args.trust_pickle and not args.pretrained:
+        raise UsageError("--trust-pickle applies only to --pretrained RUN_DIR")
     if args.pretrained and not any(spec.split("@")[0] == "pretrained" for spec in specs):
         raise UsageError("--pretrained RUN_DIR is used only by the method 'pretrained'; add it to --methods")
     if any(spec.split("@")[0] == "pretrained" for spec in specs):
@@ -251,7 +256,7 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
         "seeds": args.seeds or list(range(DEFAULT_SEEDS)), "trials": trials, "time_law": args.time_law,
         "reset_mode": args.reset_mode, "frame_skip": args.frame_skip, "limits": args.limits,
         "env_kwargs": env_kwargs, "pretrained": pretrained, "workers": workers, "name": name,
-        "backend": args.backend, "address": args.address,
+        "backend": args.backend, "address": args.address, "trust_pickle": bool(args.trust_pickle),
     }
 
 

@@ -154,6 +154,13 @@ def test_trust_pickle_loads_a_genuine_old_run_dir_and_converts_it(runs, tmp_path
 
     evaluate_mod.main([str(d), "--trials", "1", "--no-progress", "--trust-pickle"])
     assert "evaluation Cartesian RMS" in capsys.readouterr().out
+    from bench.cli import main as bench_main  # dolc-bench --trust-pickle too (issue 25 item 10)
+
+    argv = ["--methods", "pretrained", "--pretrained", str(d), "--scenarios", "nominal", "--seeds", "1", "--trials",
+            "1", "--workers", "1", "--quiet", "--no-plots", "--results-dir", str(tmp_path / "res")]
+    assert bench_main([*argv, "--name", "refused"]) == 1
+    assert bench_main([*argv, "--name", "trusted", "--trust-pickle"]) == 0
+    assert (tmp_path / "res" / "trusted" / "per_trial.csv").read_text().count("pretrained@100Hz") == 1
 
     old.save(d)  # conversion: policy.pt + a full agent.json; model.zip is left but never read again
     (d / "model.zip").write_bytes(b"not a zip any more")

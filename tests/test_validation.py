@@ -622,3 +622,12 @@ def test_a_huge_seed_count_is_refused_before_the_list_is_built(tmp_path, capsys)
 
     assert main(["--seeds", "300000000", "--results-dir", str(tmp_path), "--quiet"]) == 2
     assert "more than 100000 seeds" in capsys.readouterr().err
+
+
+def test_a_first_masked_reset_must_reset_every_sub_env():
+    """Issue 25 item 10: arms a first masked reset leaves out would be stepped from a state no reset made."""
+    venv = gym.make_vec(dolc_gym.ENV_ID, num_envs=3, vectorization_mode="vector_entry_point")
+    with pytest.raises(ValueError, match=r"leaves sub-envs \[1\] without any reset"):
+        venv.reset(seed=0, options={"reset_mask": np.array([True, False, True])})
+    venv.reset(seed=0)
+    venv.reset(options={"reset_mask": np.array([False, True, False])})  # later: any mask

@@ -176,6 +176,10 @@ class TwoLinkDOBVectorEnv(VectorEnv):
                 raise ValueError(f"reset_mask must be a boolean array of shape ({self.num_envs},) (True: reset that "
                                  f"sub-env), got dtype {m.dtype} and shape {m.shape}")
             idx = np.flatnonzero(m)
+            never = np.flatnonzero(~(self._started | m))
+            if never.size:  # they would be stepped from a state no reset made
+                raise ValueError(f"reset_mask leaves sub-envs {never[:10].tolist()} without any reset yet; the "
+                                 "first reset of a sub-env must include it")
         self._reset_envs(idx, seeds)
         self._reset_called = True
         self.sim.refresh()
