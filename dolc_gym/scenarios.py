@@ -28,6 +28,7 @@ import dataclasses
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
@@ -266,15 +267,25 @@ class NonRepeatingTorque(Disturbance):
         fs = 1.0 / ctx.sim_dt_s
         if self.bandwidth_hz >= 0.5 * fs:
             raise ValueError(f"nonrepeating bandwidth_hz {self.bandwidth_hz} must be below Nyquist {0.5 * fs} Hz")
-        sos = signal.butter(4, self.bandwidth_hz, fs=fs, output="sos")
+        sos, gain = _lowpass(float(self.bandwidth_hz), fs)
+        sos = sos.copy()  # sosfilt wants a writable buffer
         warm = int(round(fs))
-        impulse = np.zeros(20 * warm)
-        impulse[0] = 1.0
-        gain = math.sqrt(float(np.sum(signal.sosfilt(sos, impulse) ** 2)))
         w = rng.standard_normal((warm + ctx.n_steps, 2))
         y = signal.sosfilt(sos, w, axis=0)[warm:] / gain
         real.tau_ext += y * np.asarray(self.std_nm)[None, :]
         real.drawn[self.name] = {"rms_nm": np.sqrt(np.mean((y * np.asarray(self.std_nm)) ** 2, axis=0)).tolist()}
+
+
+@lru_cache(maxsize=32)
+def _lowpass(bandwidth_hz: float, fs: float) -> tuple[np.ndarray, float]:
+    """The 4th-order Butterworth sections and their noise gain (RMS of a 20 s impulse response), designed once
+    per rate: every trial of every arm uses the same (a 1024-arm reset spent 1.3 s redesigning them)."""
+    sos = signal.butter(4, bandwidth_hz, fs=fs, output="sos")
+    impulse = np.zeros(20 * int(round(fs)))
+    impulse[0] = 1.0
+    gain = math.sqrt(float(np.sum(signal.sosfilt(sos, impulse) ** 2)))
+    sos.setflags(write=False)  # shared by every caller
+    return sos, gain
 
 
 @dataclass(frozen=True)
