@@ -54,6 +54,7 @@ from ._cli import Interrupted, UsageError, execution_workers, interruptible, mak
 from ._cli import UnitProgress as Progress
 from .executor import Item, Outcome, run_items
 from .methods import DEFAULT_METHODS, METHODS, PLUGIN_ERRORS, method, resolve_method, source_hash
+from .ray_backend import BackendError
 from .units import (
     FolderError,
     FolderLock,
@@ -487,6 +488,9 @@ def main(argv: list[str] | None = None) -> int:
                                       plots=not args.no_plots, quiet=args.quiet,
                                       legend="Methods:\n" + method_legend(cfg["methods"], cfg["method_specs"]))
     except FolderError as exc:
+        print(f"dolc-bench: error: {exc}", file=sys.stderr)
+        return 2
+    except BackendError as exc:
         print(f"dolc-bench: error: {exc}", file=sys.stderr)
         return 2
     except Interrupted as exc:

@@ -29,7 +29,11 @@ from typing import Any, Callable
 
 from .work import Outcome, execute_item
 
-__all__ = ["run_items_ray", "THREAD_ENV"]
+__all__ = ["run_items_ray", "THREAD_ENV", "BackendError"]
+
+
+class BackendError(RuntimeError):
+    """The Ray cluster cannot be used as asked (printed as one line, exit status 2)."""
 
 #: Thread pins of every Ray worker.
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
@@ -68,7 +72,11 @@ def run_items_ray(items: list[Any], cfg: dict[str, Any], workers: int, on_done: 
                      logging_level="ERROR")
         else:
             runtime_env["py_modules"] = [str(_ROOT / p) for p in ("dolc_gym", "baselines", "train", "bench")]
-            ray.init(address=address, log_to_driver=False, runtime_env=runtime_env, logging_level="ERROR")
+            try:
+                ray.init(address=address, log_to_driver=False, runtime_env=runtime_env, logging_level="ERROR")
+            except (ConnectionError, RuntimeError, ValueError) as exc:  # no cluster there, a bad address
+                raise BackendError(f"--address {address}: cannot connect to a Ray cluster "
+                                   f"({str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__})") from None
         started = True
         if signal.getsignal(signal.SIGTERM) is not ours and threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, ours)  # Ray's handler dumps a stack and exits 134

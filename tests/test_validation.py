@@ -631,3 +631,37 @@ def test_a_first_masked_reset_must_reset_every_sub_env():
         venv.reset(seed=0, options={"reset_mask": np.array([True, False, True])})
     venv.reset(seed=0)
     venv.reset(options={"reset_mask": np.array([False, True, False])})  # later: any mask
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda c: c.pop("eval_seed"), r"eval_seed must be a non-negative integer, got None \(missing\)"),
+    (lambda c: c.update(eval_seed="x"), r"eval_seed must be a non-negative integer, got 'x'"),
+    (lambda c: c.update(eval_seed=-3), r"eval_seed must be a non-negative integer, got -3")])
+def test_a_bad_or_missing_eval_seed_is_one_line_naming_it(tmp_path, capsys, edit, match):
+    """Issue 25 item 9: python -m train.evaluate on a config.yaml without (or with a bad) eval_seed: exit 2, one line."""
+    pytest.importorskip("stable_baselines3")
+    import yaml
+
+    from train import evaluate as evaluate_mod
+
+    d = tmp_path / "run"
+    d.mkdir()
+    cfg = {"seed": 1, "eval_seed": 10_001, "env_kwargs": {"frame_skip": 10}, "trials": 1}
+    edit(cfg)
+    (d / "config.yaml").write_text(yaml.safe_dump(cfg))
+    with pytest.raises(SystemExit) as exc:
+        evaluate_mod.main([str(d), "--trials", "1", "--no-progress"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert re.search(match, err) and len(err.strip().splitlines()) == 1
+
+
+def test_address_of_no_cluster_is_one_line(tmp_path, capsys):
+    """Issue 25 item 9: --backend ray --address auto with no cluster running: exit 2, one line."""
+    pytest.importorskip("ray")
+    from bench.cli import main
+
+    status = main(["--methods", "fb_dob", "--seeds", "1", "--trials", "1", "--backend", "ray", "--address",
+                   "auto", "--quiet", "--results-dir", str(tmp_path), "--name", "r"])
+    err = capsys.readouterr().err
+    assert status == 2 and "cannot connect to a Ray cluster" in err and len(err.strip().splitlines()) == 1

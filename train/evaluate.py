@@ -89,6 +89,17 @@ def load_run_config(run_dir: str | Path) -> dict[str, Any]:
     return cfg
 
 
+def run_seed(cfg: dict[str, Any], key: str, run_dir: Any) -> int:
+    """``config.yaml``'s ``seed`` or ``eval_seed``, a non-negative integer, else ``CheckpointError`` naming it."""
+    from baselines.agent import CheckpointError
+
+    v = cfg.get(key)
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise CheckpointError(f"{Path(run_dir) / 'config.yaml'}: {key} must be a non-negative integer, got {v!r}"
+                              + (" (missing)" if key not in cfg else ""))
+    return v
+
+
 def make_eval_env(run_cfg: dict[str, Any]) -> gym.Env:
     """The bare ``TwoLinkDOB-v0`` env with the run's settings (scenario, frame_skip, ...)."""
     return gym.make(dolc_gym.ENV_ID, **run_cfg["env_kwargs"])
@@ -124,7 +135,7 @@ def evaluate(run_dir: str | Path, n_trials: int = 10, seed: int | None = None, f
     """
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir)
-    seed = cfg["eval_seed"] if seed is None else int(seed)
+    seed = run_seed(cfg, "eval_seed", run_dir) if seed is None else int(seed)
     env = make_eval_env(cfg)
     agent = ResidualPolicyAgent.load(run_dir, freeze_base=freeze_base, trust_pickle=trust_pickle, env=env)
     log = run_trials(env, agent, n_trials, seed=seed, record_series=record_series, progress=progress,
@@ -155,6 +166,7 @@ def compare_baselines(run_dir: str | Path, n_trials: int, seed: int, freeze_base
     """
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir)
+    run_seed(cfg, "seed", run_dir)
     base = cfg.get("base")
     is_rlc = base == "rlc" or (isinstance(base, dict) and base.get("agent") == "RepetitiveLearningController")
     rlc_kwargs = dict((base.get("kwargs") or {}) if isinstance(base, dict) and is_rlc else {})
