@@ -290,3 +290,12 @@ def test_summary_reports_precision_recall_and_estimate_over_all_configurations()
     assert "agreement of the prediction with the simulation: 7/10 = 70.0 %" in text
     assert "estimate" in text and " bound" not in text.replace("not a bound", "")
     assert "| <= 1 | 5 | 1 | 5 |" in text and "| 1.03-1.1 | 5 | 3 | 5 |" in text
+
+
+def test_an_unwritable_out_is_one_line(tmp_path, capsys):
+    """Issue 25 item 9: dolc-atlas --out on a path that cannot be made: exit 2, one line, before any work."""
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    assert atlas.main(["--preset", "tiny", "--out", str(blocker / "sub"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot make the folder" in err and len(err.strip().splitlines()) == 1
