@@ -24,8 +24,8 @@ import dolc_gym  # noqa: E402
 from baselines import CheckpointError, RepetitiveLearningController, run_trials  # noqa: E402
 from train import evaluate as evaluate_mod  # noqa: E402
 from train.agents import ResidualPolicyAgent, UnsafeCheckpointError  # noqa: E402
-from train.rundir import POLICY_FILE, write_manifest  # noqa: E402
 from train.residual import TrainArgs, train_run  # noqa: E402
+from train.rundir import POLICY_FILE, write_manifest  # noqa: E402
 from train.wrappers import policy_observation, residual_torque  # noqa: E402
 
 TINY = {

@@ -17,11 +17,11 @@ import dolc_gym
 from baselines import CheckpointError, RepetitiveLearningController, ZeroFeedforward, run_trials
 from baselines.runner import flatten_metrics
 from train.agents import ResidualPolicyAgent
-from train.rundir import write_manifest
 from train.bases import BASE_AGENTS, BaseSpecError, load_base, make_base, normalize_spec, save_base
 from train.config import load_hyperparams
 from train.evaluate import evaluate
 from train.residual import TrainArgs, make_model, make_training_env, train_run
+from train.rundir import write_manifest
 from train.wrappers import ResidualWrapper, make_residual_env
 
 FS = 10
