@@ -8,7 +8,7 @@ from typing import Any
 
 import yaml
 
-from dolc_gym.io import to_jsonable, write_json_atomic
+from dolc_gym.io import to_jsonable, write_atomic, write_json_atomic
 from dolc_gym.results.provenance import git_commit, provenance
 
 __all__ = ["versions", "git_commit", "has_tensorboard", "write_json", "write_yaml", "to_jsonable"]
@@ -35,5 +35,5 @@ def write_json(path: Path, data: Any) -> None:
 
 
 def write_yaml(path: Path, data: Any) -> None:
-    """Write ``data`` as block-style YAML (keys in insertion order)."""
-    Path(path).write_text(yaml.safe_dump(to_jsonable(data), sort_keys=False, default_flow_style=None))
+    """Write ``data`` as block-style YAML (keys in insertion order), atomically (:func:`dolc_gym.io.write_atomic`)."""
+    write_atomic(path, yaml.safe_dump(to_jsonable(data), sort_keys=False, default_flow_style=None))
