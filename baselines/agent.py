@@ -177,6 +177,20 @@ class Agent(ABC):
         #: it started with, as after a diverged trial: a bool, or ``(B,)`` bools for a batch.
         self.memory_restored: Any = False
 
+    @classmethod
+    def build(cls, env: Any = None, **kwargs: Any) -> "Agent":
+        """A fresh agent with constructor settings ``kwargs``: ``cls.from_env(env, **kwargs)`` if it
+        :attr:`needs_env`, else ``cls(**kwargs)``.
+
+        Raises:
+            ValueError: a class that needs the env, built without one.
+        """
+        if not cls.needs_env:
+            return cls(**kwargs)
+        if env is None:
+            raise ValueError(f"{cls.__name__} reads the env it acts in; build it with the env")
+        return cls.from_env(env, **kwargs)  # type: ignore[attr-defined]
+
     @property
     def name(self) -> str:
         """This agent's display name: :attr:`key` unless set (``frozen_rlc``, ``sac_residual_fb_dob``)."""

@@ -38,7 +38,7 @@ from typing import Any, Callable
 import gymnasium as gym
 
 import dolc_gym
-from baselines import CONTROLLERS, Agent, run_trials, run_trials_vector
+from baselines import CONTROLLERS, Agent, controller, run_trials, run_trials_vector
 from dolc_gym.results.report import rate_label
 from train.algos import ALGOS, is_class_path
 
@@ -95,15 +95,11 @@ def _controller_methods() -> list[Method]:
     for cls in CONTROLLERS.values():
         for key, label, kwargs, env in [(cls.key, cls.label, {}, {}),
                                         *((k, v.label, v.kwargs, v.env) for k, v in cls.variants.items())]:
-            out.append(Method(key, label, "single" if cls.needs_env else "vector", _builder(cls, kwargs), dict(env),
+            make = (lambda env, c=cls, kw=kwargs: c.build(env, **kw)) if cls.needs_env else \
+                (lambda c=cls, kw=kwargs: c.build(**kw))
+            out.append(Method(key, label, "single" if cls.needs_env else "vector", make, dict(env),
                               protocol="sim" if cls.privileged else None))
     return out
-
-
-def _builder(cls: type[Agent], kwargs: dict[str, Any]) -> Callable[..., Agent]:
-    if cls.needs_env:
-        return lambda env: cls.from_env(env, **kwargs)  # type: ignore[attr-defined]
-    return lambda: cls(**kwargs)
 
 
 def _file_entries(algo: str) -> dict[str, dict[str, Any]]:
@@ -132,9 +128,10 @@ def _rl_methods() -> list[Method]:
                            None) or {}
             base = wrapper.get("base") or {} if entry is not None else {}
             over = "over feedback + DOB"
-            if base.get("agent") in CONTROLLERS_BY_CLASS and base["agent"] != "ZeroFeedforward":
+            cls = controller(base["agent"]) if base.get("agent") in _CLASS_NAMES else None
+            if cls is not None and cls.key != "fb_dob":
                 kw = ", ".join(f"{k}={v}" for k, v in (base.get("kwargs") or {}).items())
-                over = f"on {CONTROLLERS_BY_CLASS[base['agent']].key}" + (f" ({kw})" if kw else "")
+                over = f"on {cls.key}" + (f" ({kw})" if kw else "")
             protocol = (spec.get("env_kwargs") or {}).get("protocol")
             where = f"{algo}.yml" + (f": {entry}" if entry else "") + (f"; {protocol} protocol" if protocol else "")
             out.append(Method(f"{algo}_{entry or 'residual'}", f"{ALGOS[algo].label} residual {over}, online ({where})",
@@ -143,7 +140,7 @@ def _rl_methods() -> list[Method]:
     return out
 
 
-CONTROLLERS_BY_CLASS = {c.__name__: c for c in CONTROLLERS.values()}
+_CLASS_NAMES = {c.__name__ for c in CONTROLLERS.values()} | set(CONTROLLERS)
 #: Plugins that failed to load: ``{entry-point name: error}`` (shown by ``--list``; they never stop a run).
 PLUGIN_ERRORS: dict[str, str] = {}
 
@@ -198,7 +195,7 @@ def user_method(path: str, name: str | None = None) -> Method:
     if not re.match(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", key):
         raise ValueError(f"method {path!r}: its name {key!r} must be letters, digits, '_', '.', '-'")
     if cls is not None:
-        make = (lambda env: cls.from_env(env)) if cls.needs_env else (lambda env: cls())  # type: ignore[attr-defined]
+        make = cls.build
     else:
         takes_env = any(p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
                         for p in inspect.signature(obj).parameters.values())

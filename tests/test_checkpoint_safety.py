@@ -20,6 +20,8 @@ pytest.importorskip("stable_baselines3")  # the rl extra
 torch = pytest.importorskip("torch")
 yaml = pytest.importorskip("yaml")
 
+from rundir_edits import edit_json, edit_yaml, rehash  # noqa: E402
+
 import dolc_gym  # noqa: E402
 from baselines import CheckpointError, RepetitiveLearningController, run_trials  # noqa: E402
 from train import evaluate as evaluate_mod  # noqa: E402
@@ -78,25 +80,6 @@ def _crafted_model_zip(path, marker):
 def _obs_batch(n=512):
     rng = np.random.default_rng(0)
     return (3.0 * rng.standard_normal((n, 14))).astype(np.float32)
-
-
-def _edit_json(path, fn):
-    d = json.loads(path.read_text())
-    fn(d)
-    path.write_text(json.dumps(d))
-
-
-def _edit_yaml(path, fn):
-    d = yaml.safe_load(path.read_text())
-    fn(d)
-    path.write_text(yaml.safe_dump(d))
-
-
-def _rehash(run_dir):
-    import hashlib
-
-    sha = hashlib.sha256((run_dir / POLICY_FILE).read_bytes()).hexdigest()
-    _edit_json(run_dir / "agent.json", lambda d: d["policy"].__setitem__("sha256", sha))
 
 
 # -- (a) a crafted model.zip never runs -------------------------------------------------------------
@@ -204,26 +187,26 @@ def test_reloaded_policy_acts_bit_identically(runs, algo):
 # -- (d) tampered files -------------------------------------------------------------------------------
 def _not_a_state_dict(d):
     torch.save([torch.zeros(3)], d / POLICY_FILE)
-    _rehash(d)
+    rehash(d)
 
 
 def _pickle_payload_in_policy_pt(d):
     torch.save({"x": _Touch(d.parent / "pwned_pt")}, d / POLICY_FILE)
-    _rehash(d)
+    rehash(d)
 
 
 def _missing_tensor(d):
     state = torch.load(d / POLICY_FILE, weights_only=True)
     state.pop("action_net.weight")
     torch.save(state, d / POLICY_FILE)
-    _rehash(d)
+    rehash(d)
 
 
 def _wrong_shape(d):
     state = torch.load(d / POLICY_FILE, weights_only=True)
     state["action_net.bias"] = torch.zeros(3)
     torch.save(state, d / POLICY_FILE)
-    _rehash(d)
+    rehash(d)
 
 
 def _appended_bytes(d):
@@ -232,11 +215,11 @@ def _appended_bytes(d):
 
 
 def _agent(fn):
-    return lambda d: _edit_json(d / "agent.json", fn)
+    return lambda d: edit_json(d / "agent.json", fn)
 
 
 def _config(fn):
-    return lambda d: _edit_yaml(d / "config.yaml", fn)
+    return lambda d: edit_yaml(d / "config.yaml", fn)
 
 
 TAMPER = {
@@ -299,8 +282,8 @@ def test_hybrid_base_memory_must_match_the_policy_timing(runs, tmp_path):
     rlc = RepetitiveLearningController()
     run_trials(gym.make(dolc_gym.ENV_ID, frame_skip=20), rlc, 1, seed=0)  # 100 steps per trial, not 200
     rlc.save(d / "base_rlc.npz")
-    _edit_json(d / "agent.json", lambda c: c.__setitem__("base", "rlc"))
-    _edit_yaml(d / "config.yaml", lambda c: c.__setitem__("base", "rlc"))
+    edit_json(d / "agent.json", lambda c: c.__setitem__("base", "rlc"))
+    edit_yaml(d / "config.yaml", lambda c: c.__setitem__("base", "rlc"))
     write_manifest(d)
     with pytest.raises(CheckpointError, match=r"base_rlc\.npz holds a memory of 100 steps.*steps_per_trial is 200"):
         ResidualPolicyAgent.load(d)

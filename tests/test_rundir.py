@@ -5,14 +5,14 @@ and checks the manifest refuses it naming the file; and that ``dolc-bench --resu
 never reuses units computed from another base.
 """
 
-import json
 import shutil
 
 import numpy as np
 import pytest
-import yaml
 
 pytest.importorskip("stable_baselines3")
+
+from rundir_edits import edit_json, edit_yaml, rebind  # noqa: E402
 
 from baselines.agent import CheckpointError  # noqa: E402
 from bench.cli import main as bench_main  # noqa: E402
@@ -42,25 +42,13 @@ def test_a_genuine_run_directory_is_bound_and_loads(two_runs):
     ResidualPolicyAgent.load(two_runs[0])
 
 
-def _edit_json(path, fn):
-    doc = json.loads(path.read_text())
-    fn(doc)
-    path.write_text(json.dumps(doc))
-
-
-def _edit_yaml(path, fn):
-    doc = yaml.safe_load(path.read_text())
-    fn(doc)
-    path.write_text(yaml.safe_dump(doc))
-
-
 ATTACKS = {
     "another_runs_base": (lambda d, other: shutil.copy(other / BASE_FILE, d / BASE_FILE), "base.npz"),
-    "edited_residual_gate": (lambda d, other: _edit_json(d / "agent.json", lambda c: c.update(residual_gate=0.0)),
+    "edited_residual_gate": (lambda d, other: edit_json(d / "agent.json", lambda c: c.update(residual_gate=0.0)),
                              "agent.json"),
     "timing_erased_and_rate_changed": (
-        lambda d, other: (_edit_json(d / "agent.json", lambda c: c.update(env_timing=None)),
-                          _edit_yaml(d / "config.yaml", lambda c: c["env_kwargs"].update(frame_skip=1))),
+        lambda d, other: (edit_json(d / "agent.json", lambda c: c.update(env_timing=None)),
+                          edit_yaml(d / "config.yaml", lambda c: c["env_kwargs"].update(frame_skip=1))),
         r"(agent\.json|config\.yaml)"),
     "policy_grafted_with_its_agent_json": (
         lambda d, other: [shutil.copy(other / n, d / n) for n in ("policy.pt", "agent.json")], r"(policy\.pt|agent\.json)"),
@@ -115,24 +103,12 @@ def test_resume_after_replacing_the_base_never_mixes_two_bases(two_runs, tmp_pat
 
 
 # -- resource bombs, refused before anything is allocated (issue 25 item 3) ----------------------------------
-def _rebind(d):
-    """Make agent.json's policy hash and the manifest agree with the files again (a forger's edit)."""
-    import hashlib
-
-    from train.rundir import write_manifest
-
-    doc = json.loads((d / "agent.json").read_text())
-    doc["policy"]["sha256"] = hashlib.sha256((d / "policy.pt").read_bytes()).hexdigest()
-    (d / "agent.json").write_text(json.dumps(doc))
-    write_manifest(d)
-
-
 def test_a_huge_described_network_is_refused_before_it_is_built(two_runs, tmp_path):
     import time
 
     d = _copy(two_runs[0], tmp_path)
-    _edit_json(d / "agent.json", lambda c: c["policy"]["kwargs"].update(net_arch=[12000, 12000]))
-    _rebind(d)
+    edit_json(d / "agent.json", lambda c: c["policy"]["kwargs"].update(net_arch=[12000, 12000]))
+    rebind(d)
     t0 = time.perf_counter()
     with pytest.raises(CheckpointError, match=r"net_arch: describes at least 144\d+ weights"):
         ResidualPolicyAgent.load(d)
@@ -145,7 +121,7 @@ def test_a_compressed_policy_archive_is_refused_unread(two_runs, tmp_path):
     d = _copy(two_runs[0], tmp_path)
     with zipfile.ZipFile(d / "policy.pt", "w", compression=zipfile.ZIP_DEFLATED) as z:
         z.writestr("archive/data/0", bytes(64 * 2**20))  # 64 MiB of zeros in ~64 kB
-    _rebind(d)
+    rebind(d)
     assert (d / "policy.pt").stat().st_size < 2**20
     with pytest.raises(CheckpointError, match="compressed records"):
         ResidualPolicyAgent.load(d)
@@ -159,7 +135,7 @@ def test_non_finite_weights_are_refused_at_load(two_runs, tmp_path):
     name = next(k for k, v in state.items() if v.is_floating_point())
     state[name] = state[name].clone().fill_(float("nan"))
     torch.save(state, d / "policy.pt")
-    _rebind(d)
+    rebind(d)
     with pytest.raises(CheckpointError, match=r"non-finite weights in \['" + name.replace(".", r"\.")):
         ResidualPolicyAgent.load(d)
 

@@ -88,12 +88,10 @@ def make_base(spec: Any, env: Any = None) -> Agent:
         ValueError: settings the agent's constructor refuses.
     """
     spec = normalize_spec(spec)
-    cls, kwargs = BASE_AGENTS[spec["agent"]], spec["kwargs"]
-    if cls.needs_env:
-        if env is None:
-            raise BaseSpecError(f"base {spec['agent']} reads the env it acts in; build it with the env")
-        return cls.from_env(env, **kwargs)
-    return cls(**kwargs)
+    cls = BASE_AGENTS[spec["agent"]]
+    if cls.needs_env and env is None:
+        raise BaseSpecError(f"base {spec['agent']} reads the env it acts in; build it with the env")
+    return cls.build(env, **spec["kwargs"])
 
 
 def base_spec(agent: Agent) -> dict[str, Any]:
