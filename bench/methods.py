@@ -217,14 +217,17 @@ def _checked(make: Callable[[Any], Any], path: str) -> Callable[[Any], Agent]:
 
 def source_hash(m: Method) -> str | None:
     """A hash of a user method's source files (its package's ``.py`` files, or its module's), else ``None``."""
-    if m.source is None:
-        return None
-    module = sys.modules.get(m.source.partition(":")[0]) or importlib.import_module(m.source.partition(":")[0])
+    return None if m.source is None else _source_hash(m.source)
+
+
+@lru_cache(maxsize=None)  # once per process: every unit of a run asks
+def _source_hash(source: str) -> str:
+    module = sys.modules.get(source.partition(":")[0]) or importlib.import_module(source.partition(":")[0])
     top = sys.modules.get(module.__name__.partition(".")[0], module)
     files = [Path(f) for f in [getattr(top, "__file__", None)] if f]
     if files and files[0].name == "__init__.py":
         files = sorted(files[0].parent.rglob("*.py"))
-    h = hashlib.sha256(m.source.encode())
+    h = hashlib.sha256(source.encode())
     for f in files:
         h.update(f.name.encode())
         h.update(f.read_bytes())
