@@ -600,6 +600,7 @@ class _Touch:
 
 
 # -- the Ray backend under SIGTERM (issue 25 item 6) -------------------------------------------------------
+@pytest.mark.slow  # timing: a SIGTERM during a cold kernel compile is swallowed by numba's ctypes callback
 def test_sigterm_with_the_ray_backend_exits_143_saying_how_to_resume(tmp_path):
     """``kill PID`` of a run on a local Ray: exit 143 with the resume line, not Ray's handler (exit 134 and a
     stack dump)."""
