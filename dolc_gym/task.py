@@ -30,7 +30,7 @@ trials smoothly. Time laws of ``phi``, with ``s = t / T`` (``phi`` times ``direc
 * ``"constant"``: ``phi = 2 pi s`` (the paper-literal constant phase rate ``2 pi / T``); a resting
   arm starts with a velocity error.
 
-``pick_place``: waypoints ``w_0 .. w_{n-1}`` (``centre_m`` + ``waypoints_m``) visited in order and
+``pick_place``: waypoints ``w_0 .. w_{n-1}`` (``centre_m + scale * waypoints_m``) visited in order and
 back to ``w_0``; segment ``i`` (``i = 0 .. n-1``) moves ``w_i -> w_{i+1 mod n}`` in ``move_s`` by the
 minimum-jerk law then dwells ``dwell_s`` at ``w_{i+1}``, so ``T = n (move_s + dwell_s)``. With
 ``sigma = (t - t_i) / move_s`` in the move::
@@ -45,11 +45,11 @@ minimum-jerk law then dwells ``dwell_s`` at ``w_{i+1}``, so ``T = n (move_s + dw
 by ``T/4`` (``phi_k - pi k / 2``). Per joint::
 
     r(t)  = sum_k sin(w_k t + phi_k) - sum_k sin(phi_k) - (r_s'(0) / w_1) sin(w_1 t)
-    q_d   = q0 + A r(t) / max_t |r(t)|
+    q_d   = q0 + A r(t) / max_t |r(t)|,   A = scale * amplitude_rad
 
 where ``r_s'(0) = sum_k w_k cos(phi_k)``: the first-harmonic term makes ``dq_d(0) = 0`` and the
 constant makes ``q_d(0) = q0``, so the arm starts at rest at ``q0`` (``ddq_d(0)`` is not zero in
-general); the peak ``|q_d - q0|`` is ``A = amplitude_rad`` (the maximum over a 4001-point grid).
+general); the peak ``|q_d - q0|`` is ``A`` (the maximum over a 4001-point grid).
 
 Margins (:meth:`Task.check_reachable`, sampled at :data:`REACH_SAMPLES` times over one period plus
 the exact extremes where cheap): the distance ``|x|`` of the path from the base stays within
@@ -75,8 +75,9 @@ __all__ = ["Task", "CircleTask", "Figure8Task", "RoseTask", "PickPlaceTask", "Jo
            "torque_peaks"]
 
 TIME_LAWS = ("smooth", "constant")
-#: Kinds of :attr:`Task.shift_fields`: ``"size"`` multiplies the value (every number of it) by a
-#: factor, ``"centre"`` adds an ``(x, y)`` offset (m) to a pair, ``"period"`` multiplies by a factor.
+#: Kinds of :attr:`Task.shift_fields`: ``"size"`` multiplies a number (m, rad or a dimensionless
+#: scale) by a factor, ``"centre"`` adds an ``(x, y)`` offset (m) to a pair, ``"period"`` multiplies
+#: a duration (s) by a factor.
 SHIFT_KINDS = ("size", "centre", "period")
 #: Distance (m) the path keeps from the inner ``|l1 - l2|`` and outer ``l1 + l2`` reach limits.
 WORKSPACE_MARGIN_M = 0.01
@@ -98,10 +99,6 @@ def _fmt(v: Any) -> str:
 
 def _jsonable(v: Any) -> Any:
     return [_jsonable(x) for x in v] if isinstance(v, (tuple, list)) else v
-
-
-def _scale(v: Any, f: float) -> Any:
-    return tuple(_scale(x, f) for x in v) if isinstance(v, tuple) else v * f
 
 
 @dataclass(frozen=True)
@@ -173,7 +170,7 @@ class Task:
         changes = {}
         for k, kind in self.shift_fields.items():
             v = getattr(self, k)
-            changes[k] = (v[0] + dx, v[1] + dy) if kind == "centre" else _scale(v, size if kind == "size" else period)
+            changes[k] = (v[0] + dx, v[1] + dy) if kind == "centre" else v * (size if kind == "size" else period)
         return self.replace(**changes)
 
     def _refuse(self, what: str) -> ValueError:
@@ -326,10 +323,11 @@ class Figure8Task(_CurveTask):
     """Figure-eight (lemniscate of Gerono) ``x = c + R (sin phi, sin phi cos phi)``, starting at the centre.
 
     Attributes:
-        centre_m: crossing point (x, y) in m.
-        radius_m: half-width ``R`` in m (the figure is ``2 R`` wide and ``R`` high).
-        period_s: trial period ``T`` in s (one figure eight per trial).
-        direction: +1 (default: first lobe counter-clockwise) or -1 (mirror sense).
+        centre_m: crossing point (x, y) in m (default (0.4, 0.4)).
+        radius_m: half-width ``R`` in m (default 0.2; the figure is ``2 R`` wide and ``R`` high).
+        period_s: trial period ``T`` in s (default 3; one figure eight per trial).
+        direction: +1 (default: the ``+x`` lobe first, clockwise, then the ``-x`` lobe counter-clockwise)
+            or -1 (the ``+x`` lobe counter-clockwise first).
         time_law: ``"smooth"`` (default) or ``"constant"`` (see module docstring).
         elbow: sign of ``q2`` in the inverse kinematics (default -1: ``q2 < 0``).
     """
@@ -349,13 +347,14 @@ class RoseTask(_CurveTask):
     """Rhodonea (rose) ``x = c + R cos(k phi) (cos phi, sin phi)``, starting at ``c + (R, 0)``.
 
     Attributes:
-        centre_m: centre (x, y) in m (every petal passes through it).
-        radius_m: petal length ``R`` in m.
-        period_s: trial period ``T`` in s (``phi`` runs over ``2 pi`` per trial).
+        centre_m: centre (x, y) in m (default (0.4, 0.4); every petal passes through it).
+        radius_m: petal length ``R`` in m (default 0.15).
+        period_s: trial period ``T`` in s (default 5; ``phi`` runs over ``2 pi`` per trial).
         direction: +1 counter-clockwise (default), -1 clockwise.
         time_law: ``"smooth"`` (default) or ``"constant"`` (see module docstring).
         elbow: sign of ``q2`` in the inverse kinematics (default -1: ``q2 < 0``).
-        petals: ``k`` (int >= 2): ``k`` petals (each traced twice per trial) for odd ``k``, ``2 k`` for even.
+        petals: ``k`` (int >= 2, default 3): ``k`` petals (each traced twice per trial) for odd ``k``,
+            ``2 k`` petals (each traced once) for even ``k``.
     """
 
     radius_m: float = 0.15
@@ -382,11 +381,14 @@ class PickPlaceTask(CartesianTask):
     """Point-to-point cycle through waypoints: minimum-jerk moves and dwells (module docstring).
 
     Attributes:
-        centre_m: reference point (x, y) in m; the waypoints are given relative to it.
+        centre_m: reference point (x, y) in m (default (0.4, 0.4)); the waypoints are relative to it.
         waypoints_m: ``n >= 2`` waypoints ``(dx, dy)`` in m relative to ``centre_m``, visited in
-            order from the first (where the trial starts, at rest) and back to it.
-        move_s: duration of each move in s.
-        dwell_s: rest at each waypoint after arriving, in s (0 allowed).
+            order from the first (where the trial starts, at rest) and back to it (default: the
+            corners of a 0.3 m square, ``(0.15, -0.15), (0.15, 0.15), (-0.15, 0.15), (-0.15, -0.15)``).
+        move_s: duration of each move in s (default 0.6).
+        dwell_s: rest at each waypoint after arriving, in s (default 0.15; 0 allowed).
+        scale: factor (dimensionless, default 1) on the waypoints' offsets from ``centre_m``: the
+            cycle's size in one number (what a reference shift draws).
         elbow: sign of ``q2`` in the inverse kinematics (default -1: ``q2 < 0``).
 
     ``period_s`` is derived: ``n (move_s + dwell_s)`` in s (a read-only property).
@@ -397,13 +399,14 @@ class PickPlaceTask(CartesianTask):
     move_s: float = 0.6
     dwell_s: float = 0.15
     elbow: int = -1
+    scale: float = 1.0
 
     name: ClassVar[str] = "pick_place"
-    #: a reference shift translates the whole cycle, scales it about ``centre_m`` and its timing
-    shift_fields: ClassVar[dict[str, str]] = {"waypoints_m": "size", "centre_m": "centre", "move_s": "period",
+    #: a reference shift scales the cycle about ``centre_m``, translates it and scales its timing
+    shift_fields: ClassVar[dict[str, str]] = {"scale": "size", "centre_m": "centre", "move_s": "period",
                                               "dwell_s": "period"}
-    _geometry: ClassVar[tuple[str, ...]] = ("waypoints_m", "centre_m")
-    _remedy: ClassVar[str] = "move centre_m or bring waypoints_m closer to it"
+    _geometry: ClassVar[tuple[str, ...]] = ("waypoints_m", "scale", "centre_m")
+    _remedy: ClassVar[str] = "move centre_m, or bring waypoints_m closer to it (or reduce scale)"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "centre_m", real_pair(self.centre_m, "centre_m", "finite, in metres",
@@ -411,8 +414,10 @@ class PickPlaceTask(CartesianTask):
         w = self.waypoints_m
         if isinstance(w, np.ndarray):
             w = w.tolist()
-        if not isinstance(w, (list, tuple)) or len(w) < 2:
-            raise SettingTypeError(f"waypoints_m must be a list of at least 2 (dx, dy) pairs in metres, got {got(w)}")
+        if not isinstance(w, (list, tuple)):
+            raise SettingTypeError(f"waypoints_m must be a list of (dx, dy) pairs in metres, got {got(w)}")
+        if len(w) < 2:
+            raise ValueError(f"waypoints_m must hold at least 2 (dx, dy) pairs, got {w!r}")
         object.__setattr__(self, "waypoints_m", tuple(
             real_pair(v, f"waypoints_m[{i}]", "finite, in metres relative to centre_m", scalar=False, of="dx, dy")
             for i, v in enumerate(w)))
@@ -421,6 +426,7 @@ class PickPlaceTask(CartesianTask):
         object.__setattr__(self, "dwell_s", real(self.dwell_s, "dwell_s",
                                                  "a non-negative finite number of seconds (float)", NON_NEGATIVE))
         object.__setattr__(self, "elbow", integer(self.elbow, *_ELBOW))
+        object.__setattr__(self, "scale", real(self.scale, "scale", "a positive finite factor (float)", POSITIVE))
 
     @property
     def period_s(self) -> float:
@@ -428,7 +434,7 @@ class PickPlaceTask(CartesianTask):
         return len(self.waypoints_m) * (self.move_s + self.dwell_s)
 
     def _points(self) -> np.ndarray:
-        return np.asarray(self.centre_m) + np.asarray(self.waypoints_m)
+        return np.asarray(self.centre_m) + self.scale * np.asarray(self.waypoints_m)
 
     def cartesian(self, t: Any, p: ArmParams | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Desired end-effector position (m), velocity (m/s), acceleration (m/s^2), ``(..., 2)``."""
@@ -456,11 +462,15 @@ class JointMultisineTask(Task):
     """Joint-space periodic multisine about a posture, Schroeder phases, starting at rest (module docstring).
 
     Attributes:
-        q0_rad: posture ``(q1, q2)`` in rad about which the joints move; ``q_d(0) = q0``, ``dq_d(0) = 0``.
-        amplitude_rad: peak ``|q_d - q0|`` per joint in rad (a number or a pair; 0 holds the joint still).
-        bandwidth_hz: highest frequency in Hz; harmonics ``k / T`` for ``k = 1 .. floor(bandwidth_hz T)``
-            (needs ``bandwidth_hz >= 1 / T``).
-        period_s: trial period ``T`` in s (fundamental ``1 / T``).
+        q0_rad: posture ``(q1, q2)`` in rad about which the joints move; ``q_d(0) = q0``, ``dq_d(0) = 0``
+            (default (1.25, -1.4), about the circle's start posture ``(1.254, -1.405)``).
+        amplitude_rad: peak ``|q_d - q0|`` per joint in rad (a number or a pair, default 0.2 each;
+            0 holds the joint still).
+        bandwidth_hz: highest frequency in Hz (default 1.5); harmonics ``k / T`` for
+            ``k = 1 .. floor(bandwidth_hz T)`` (needs ``bandwidth_hz >= 1 / T``).
+        period_s: trial period ``T`` in s (default 2; fundamental ``1 / T``).
+        scale: factor (dimensionless, default 1) on ``amplitude_rad``: the peak is
+            ``scale * amplitude_rad`` (what a reference shift draws).
         elbow: sign that ``q2`` keeps along the trial (default -1: ``q2 < 0``).
     """
 
@@ -469,10 +479,11 @@ class JointMultisineTask(Task):
     bandwidth_hz: float = 1.5
     period_s: float = 2.0
     elbow: int = -1
+    scale: float = 1.0
 
     name: ClassVar[str] = "joint_multisine"
-    shift_fields: ClassVar[dict[str, str]] = {"amplitude_rad": "size", "period_s": "period"}
-    _geometry: ClassVar[tuple[str, ...]] = ("amplitude_rad", "q0_rad")
+    shift_fields: ClassVar[dict[str, str]] = {"scale": "size", "period_s": "period"}
+    _geometry: ClassVar[tuple[str, ...]] = ("amplitude_rad", "scale", "q0_rad")
     _remedy: ClassVar[str] = "reduce amplitude_rad or move q0_rad[1] away from q2 = 0 and pi"
 
     def __post_init__(self) -> None:
@@ -487,6 +498,8 @@ class JointMultisineTask(Task):
                                                       f"a finite frequency >= 1 / period_s = {1 / T:.6g} Hz (float)",
                                                       lambda f: math.isfinite(f) and f * T >= 1 - 1e-9))
         object.__setattr__(self, "elbow", integer(self.elbow, *_ELBOW))
+        object.__setattr__(self, "scale", real(self.scale, "scale", "a non-negative finite factor (float)",
+                                               NON_NEGATIVE))
         t = self._times()
         self._check_sin_q2(np.sin(self.joint(None, t)[0][:, 1]), t)
 
@@ -501,7 +514,7 @@ class JointMultisineTask(Task):
         a[:, 0] -= (a @ w) / w[0]  # dq_d(0) = 0
         coef = np.stack([a, b, np.broadcast_to(w, a.shape)])
         peak = np.max(np.abs(self._series(self._times(), 0, coef)), axis=0)
-        coef[:2] *= (np.asarray(self.amplitude_rad) / np.where(peak > 0, peak, 1.0))[:, None]
+        coef[:2] *= (self.scale * np.asarray(self.amplitude_rad) / np.where(peak > 0, peak, 1.0))[:, None]
         return coef
 
     def _series(self, t: Any, order: int, coef: np.ndarray | None = None) -> np.ndarray:

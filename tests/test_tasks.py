@@ -26,7 +26,7 @@ NON_DEFAULT = {
     "circle": {"time_law": "constant", "direction": -1, "radius_m": 0.2},
     "figure8": {"time_law": "constant", "direction": -1, "centre_m": [0.45, 0.35], "radius_m": 0.15},
     "rose": {"petals": 4, "radius_m": 0.12, "direction": -1, "period_s": 4.0},
-    "pick_place": {"waypoints_m": [[0.1, 0.0], [-0.1, 0.1]], "move_s": 0.5, "dwell_s": 0.0},
+    "pick_place": {"waypoints_m": [[0.1, 0.0], [-0.1, 0.1]], "move_s": 0.5, "dwell_s": 0.0, "scale": 1.2},
     "joint_multisine": {"q0_rad": [0.8, -2.0], "amplitude_rad": [0.3, 0.1], "bandwidth_hz": 3.0, "period_s": 2.5},
 }
 CASES = [(name, {}) for name in TASKS] + list(NON_DEFAULT.items())
@@ -192,6 +192,7 @@ def test_joint_multisine_amplitude_and_bandwidth():
     ("figure8", {"radius_m": 0.6}, "radius_m"),
     ("rose", {"radius_m": 0.6}, "radius_m"),
     ("pick_place", {"waypoints_m": [[0.0, 0.0], [0.6, 0.0]]}, "waypoints_m"),
+    ("pick_place", {"scale": 2.5}, "scale"),
 ])
 def test_too_large_refused_naming_the_parameter(name, kw, field):
     task = make_task(name, kw)
@@ -255,6 +256,7 @@ def test_make_task_errors_name_the_field():
                             ("pick_place", {"dwell_s": -1.0}, "dwell_s"),
                             ("joint_multisine", {"bandwidth_hz": 0.2}, "bandwidth_hz"),
                             ("joint_multisine", {"amplitude_rad": -0.1}, "amplitude_rad"),
+                            ("joint_multisine", {"scale": -1.0}, "scale"), ("pick_place", {"scale": 0}, "scale"),
                             ("joint_multisine", {"period_s": True}, "period_s")]:
         with pytest.raises(ValueError, match=field):
             make_task(name, kw)
@@ -286,11 +288,18 @@ def test_shifted_and_replace():
     task = CircleTask().shifted(size=1.1, centre=(0.01, -0.02), period=0.9)
     assert task.radius_m == pytest.approx(0.275) and task.period_s == pytest.approx(1.8)
     assert task.centre_m == pytest.approx((0.41, 0.38))
-    pp = PickPlaceTask().shifted(size=0.5, period=2.0)
-    np.testing.assert_allclose(pp.waypoints_m, 0.5 * np.array(PickPlaceTask().waypoints_m), rtol=1e-15)
-    assert pp.period_s == pytest.approx(2 * PickPlaceTask().period_s)
+    pp = PickPlaceTask().shifted(size=0.5, centre=(0.01, 0.0), period=2.0)
+    assert pp.scale == 0.5 and pp.period_s == pytest.approx(2 * PickPlaceTask().period_s)
+    np.testing.assert_allclose(pp.cartesian(0.0)[0], np.add((0.41, 0.4), 0.5 * np.array(pp.waypoints_m[0])),
+                               rtol=0, atol=1e-15)
     ms = JointMultisineTask().shifted(size=0.5)
-    assert ms.amplitude_rad == (0.1, 0.1)
+    assert ms.scale == 0.5
+    np.testing.assert_allclose(ms.joint(P, np.linspace(0, 2, 101))[0] - ms.q0_rad,
+                               0.5 * (JointMultisineTask().joint(P, np.linspace(0, 2, 101))[0] - ms.q0_rad), atol=1e-15)
+    for cls in TASKS.values():  # every "size" and "period" field is a number, every "centre" field a pair
+        for f, kind in cls.shift_fields.items():
+            v = getattr(cls(), f)
+            assert isinstance(v, tuple) and len(v) == 2 if kind == "centre" else isinstance(v, float)
     with pytest.raises(ValueError, match="radius_m"):
         CircleTask().replace(radius_m=-1.0)
 
