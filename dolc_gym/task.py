@@ -154,7 +154,7 @@ class Task:
 
     @property
     def label(self) -> str:
-        """The name plus the parameters that differ from the defaults, e.g. ``figure8(radius_m=0.2)``."""
+        """The name plus the parameters that differ from the defaults, e.g. ``figure8(radius_m=0.15)``."""
         default = type(self)()._params()
         diff = [f"{k}={_fmt(v)}" for k, v in self._params().items() if v != default[k]]
         return f"{self.name}({', '.join(diff)})" if diff else self.name
