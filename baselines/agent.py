@@ -41,7 +41,7 @@ import numpy as np
 from dolc_gym.io import to_jsonable, write_atomic
 
 __all__ = ["Agent", "FusedPlan", "CheckpointError", "TrialTiming", "Variant", "CONTROLLERS", "register", "controller",
-           "memory_state", "restore_memory", "trial_memory"]
+           "memory_state", "restore_memory", "trial_memory", "resample_memory", "follow_reference"]
 
 FORMAT_VERSION = 1
 _META_KEY = "__meta_json__"
@@ -53,7 +53,7 @@ class CheckpointError(ValueError):
 
 #: Reset-info entries (besides the timing) a time-indexed memory depends on, when the env reports
 #: them (:func:`dolc_gym.envs.two_link_dob.learning_settings`): recorded in checkpoints and compared.
-SETTING_KEYS = ("time_law", "sim_dt_s", "frame_skip", "gains", "dob")
+SETTING_KEYS = ("time_law", "task", "sim_dt_s", "frame_skip", "gains", "dob")
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -67,6 +67,35 @@ def _same(a: Any, b: Any) -> bool:
     if isinstance(a, (int, float)) and isinstance(b, (int, float)):
         return math.isclose(a, b, rel_tol=1e-9, abs_tol=0.0)
     return a == b
+
+
+#: The settings that change with the reference (``reference_shift``), besides period and length.
+_REFERENCE_KEYS = ("time_law", "task")
+
+
+def resample_memory(memory: np.ndarray, n: int) -> np.ndarray:
+    """A periodic memory ``(..., m, 2)`` indexed by agent step (sample ``i`` at phase ``i / m`` of
+    the trial) resampled to ``n`` steps by linear interpolation in the phase, ``(..., n, 2)``."""
+    m = memory.shape[-2]
+    if m == n:
+        return memory
+    old, new = np.arange(m) / m, np.arange(n) / n
+    flat = memory.reshape(-1, m, 2)
+    out = np.stack([[np.interp(new, old, arm[:, j], period=1.0) for j in range(2)] for arm in flat], axis=0)
+    return np.ascontiguousarray(np.swapaxes(out, 1, 2).reshape(*memory.shape[:-2], n, 2))
+
+
+def follow_reference(agent: "Agent", timing: TrialTiming, mismatch: str) -> None:
+    """What a learner with a time-indexed ``memory`` does when the trial's settings change: a new
+    reference only (``reference_shift``: task, period, trial length) resamples the memory over the
+    phase (:func:`resample_memory`); anything else, or a memory from a checkpoint, is refused
+    (:meth:`TrialTiming.refuse`)."""
+    assert agent.timing is not None  # Agent.begin_trial calls _check_timing only with a timing to compare against
+    if agent.timing.from_checkpoint or not agent.timing.new_reference(timing):
+        agent.timing.refuse(timing, mismatch)
+    memory = getattr(agent, "memory", None)
+    if memory is not None:
+        agent.memory = resample_memory(memory, timing.steps_per_trial)
 
 
 class TrialTiming:
@@ -111,6 +140,14 @@ class TrialTiming:
             if not _same(a, b):
                 return f"{name} {a!r} vs {b!r}"
         return None
+
+    def new_reference(self, other: "TrialTiming") -> bool:
+        """Whether ``other`` differs from this timing in its reference only (task, period and
+        trial length), with the same rates, gains and observer: a memory indexed by the phase
+        ``t / T`` then carries over (:func:`resample_memory`)."""
+        return all(_same(getattr(self, k), getattr(other, k)) for k in ("control_dt_s", "reset_mode")) and all(
+            _same(self.settings[k], other.settings[k]) for k in SETTING_KEYS
+            if k not in _REFERENCE_KEYS and k in self.settings and k in other.settings)
 
     def refuse(self, other: "TrialTiming", mismatch: str) -> None:
         """Raise: a memory learnt under these settings cannot be used under ``other``'s.

@@ -54,7 +54,7 @@ from dolc_gym._checks import NON_NEGATIVE, POSITIVE, real_pair
 from dolc_gym.control import DOBConfig, FeedbackGains
 from dolc_gym.sim import OBS_SLICES
 
-from .agent import Agent, FusedPlan, TrialTiming, memory_state, register, restore_memory, trial_memory
+from .agent import Agent, FusedPlan, TrialTiming, follow_reference, memory_state, register, restore_memory, trial_memory
 from .filters import zero_phase_lowpass
 
 __all__ = ["DTypeILC", "PDTypeILC", "NormOptimalILC", "closed_loop_error_tf"]
@@ -112,10 +112,9 @@ class _TrialILC(Agent):
         """Subclass hook: per-timing precomputation, once the trial's timing is accepted."""
 
     def _check_timing(self, timing: TrialTiming, mismatch: str) -> None:
-        """Refuse an env whose timing or learning settings differ from the memory's (a checkpoint's:
-        :class:`~baselines.agent.CheckpointError`)."""
-        assert self.timing is not None  # Agent.begin_trial calls this only with a timing to compare against
-        self.timing.refuse(timing, mismatch)
+        """A new reference resamples the memory over the phase; other settings than the memory's are
+        refused (a checkpoint's: :class:`~baselines.agent.CheckpointError`): :func:`~baselines.agent.follow_reference`."""
+        follow_reference(self, timing, mismatch)
 
     def _record(self, j: int, obs: np.ndarray) -> None:
         """Store ``e``, ``de`` of sample ``j`` (1..n) at row ``j - 1``."""

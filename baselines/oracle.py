@@ -163,6 +163,11 @@ class OracleFeedforward(Agent):
         self.feedforward_sim = tau_ff
         self.feedforward = tau_ff.reshape(-1, self.frame_skip, 2).mean(axis=1)
 
+    def _check_timing(self, timing, mismatch):
+        """Built for one reference: a trial with another (``reference_shift``) is refused."""
+        raise ValueError(f"{type(self).__name__} is built from the reference of the env it was made for and "
+                         f"cannot follow a changed one ({mismatch}); rebuild it for each reference")
+
     # -- protocol -------------------------------------------------------------------------------
     def begin_trial(self, info: dict[str, Any]) -> None:
         """Recompute the feed-forward from the env's current ``realisation`` (call after ``reset``)."""

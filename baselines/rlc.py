@@ -32,7 +32,17 @@ from dolc_gym._checks import NON_NEGATIVE, real_pair
 from dolc_gym.control import filtered_error
 from dolc_gym.sim import OBS_SLICES
 
-from .agent import Agent, FusedPlan, TrialTiming, Variant, memory_state, register, restore_memory, trial_memory
+from .agent import (
+    Agent,
+    FusedPlan,
+    TrialTiming,
+    Variant,
+    follow_reference,
+    memory_state,
+    register,
+    restore_memory,
+    trial_memory,
+)
 from .filters import zero_phase_lowpass
 
 __all__ = ["RepetitiveLearningController", "MODES", "learning_law"]
@@ -130,10 +140,9 @@ class RepetitiveLearningController(Agent):
         self._memory_at_start = self.memory.copy()
 
     def _check_timing(self, timing: TrialTiming, mismatch: str) -> None:
-        """Refuse an env whose timing or learning settings differ from the memory's (a checkpoint's:
-        :class:`~baselines.agent.CheckpointError`)."""
-        assert self.timing is not None  # Agent.begin_trial calls this only with a timing to compare against
-        self.timing.refuse(timing, mismatch)
+        """A new reference resamples the memory over the phase; other settings than the memory's are
+        refused (a checkpoint's: :class:`~baselines.agent.CheckpointError`): :func:`~baselines.agent.follow_reference`."""
+        follow_reference(self, timing, mismatch)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         """``tau_l(t) = tau_l(t - T) + Kl r(t)`` (eq. 16) or the stored memory (ilc mode), N m."""

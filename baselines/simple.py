@@ -76,6 +76,11 @@ class NominalFeedforward(Agent):
         kwargs.setdefault("nominal_damping", u.dob_config.nominal_damping)
         return cls(u.reference["ddq_d"][:-1:u.frame_skip], **kwargs)
 
+    def _check_timing(self, timing, mismatch):
+        """Built for one reference: a trial with another (``reference_shift``) is refused."""
+        raise ValueError(f"{type(self).__name__} is built from the reference of the env it was made for and "
+                         f"cannot follow a changed one ({mismatch}); rebuild it for each reference")
+
     def begin_trial(self, info):
         super().begin_trial(info)
         if self.timing.steps_per_trial != len(self.ddq_d):

@@ -56,6 +56,7 @@ from .executor import Item, Outcome, run_items
 from .methods import DEFAULT_METHODS, METHODS, PLUGIN_ERRORS, method, resolve_method, source_hash
 from .ray_backend import BackendError
 from .units import (
+    DEFAULT_TASK,
     FolderError,
     FolderLock,
     check_name,
@@ -63,6 +64,8 @@ from .units import (
     load_unit,
     prepare_folder,
     settings_hash,
+    split_track,
+    track_key,
     unit_path,
     unit_record,
 )
@@ -73,8 +76,10 @@ TIME_LAWS = ("smooth", "constant")
 RESET_MODES = ("identical", "continuous")
 LIMITS = {"benchmark": BENCHMARK_LIMITS, "paper": PAPER_LITERAL_LIMITS}
 #: Settings that define a results folder (a resume must match them).
-IDENTITY = ("methods", "scenarios", "seeds", "trials", "time_law", "reset_mode", "frame_skip", "limits", "pretrained",
-            "protocol", "reward_source")
+IDENTITY = ("methods", "tasks", "scenarios", "seeds", "trials", "time_law", "reset_mode", "frame_skip", "limits",
+            "pretrained", "protocol", "reward_source")
+#: What a results folder from before an identity entry existed holds for it.
+IDENTITY_DEFAULTS: dict[str, Any] = {"tasks": {DEFAULT_TASK: {}}}
 
 
 def _csv_list(text: str) -> list[str]:
@@ -82,6 +87,19 @@ def _csv_list(text: str) -> list[str]:
     if not any(items) or not all(items):  # "--methods ," or "a,,b": never the defaults in silence
         raise argparse.ArgumentTypeError(f"a comma list of names, got {text!r}")
     return items
+
+
+def _json_object(text: str) -> dict[str, Any]:
+    import json
+
+    try:
+        value = json.loads(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"not JSON ({exc}): {text!r}") from None
+    if not isinstance(value, dict) or not all(isinstance(v, dict) for v in value.values()):
+        raise argparse.ArgumentTypeError(f'a JSON object {{task name: {{setting: value}}}}, e.g. \'{{"rose": {{"petals": 5}}}}\', '
+                                         f"got {text!r}")
+    return value
 
 
 #: The most seeds one run takes (a typo such as 300000000 is refused, not allocated).
@@ -119,6 +137,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--methods", type=_csv_list, default=None,
                     help="comma list of NAME or NAME@RATE (default: the comparison above)")
     ap.add_argument("--scenarios", type=_csv_list, default=None, help="comma list; combine components with '+'")
+    ap.add_argument("--tasks", type=_csv_list, default=None,
+                    help="comma list of reference families (default circle, the paper's; --list shows them with "
+                         "their torque peaks)")
+    ap.add_argument("--task-kwargs", type=_json_object, default=None,
+                    help="settings of the tasks, as JSON: {\"rose\": {\"petals\": 5}, \"circle\": {\"radius_m\": 0.2}}")
     ap.add_argument("--seeds", type=_seeds, default=None,
                     help=f"a count N (seeds 0..N-1), a list or a range (default {DEFAULT_SEEDS}: seeds 0-{DEFAULT_SEEDS - 1})")
     ap.add_argument("--trials", type=int, default=None, help="trials per seed (default 20; 300 with --long)")
@@ -165,6 +188,22 @@ def method_legend(specs: list[str], method_specs: dict[str, str] | None = None) 
     return "\n".join(f"- `{s}`: {method(given.get(s, s).split('@')[0]).label}" for s in specs)
 
 
+def task_legend() -> str:
+    """The tasks (``--tasks``) with their period and inverse-dynamics torque peaks, for ``--list``."""
+    from dolc_gym.physics import ArmParams
+    from dolc_gym.task import TASKS, make_task, torque_peaks
+
+    lines = ["tasks (--tasks NAME, settings in --task-kwargs; peak |tau| per joint of the rigid-body inverse dynamics "
+             "along the default reference, Table-1 arm, N m: the benchmark's +-100 N m clip bounds the feed-forward "
+             "only, beside the DOB's and the feedback's share):"]
+    for name, cls in TASKS.items():
+        task = make_task(name)
+        peaks = torque_peaks(task, ArmParams())
+        doc = (cls.__doc__ or "").strip().splitlines()[0].rstrip(".")
+        lines.append(f"- `{name}` (T = {task.period_s:g} s): {doc}; peak |tau| {peaks[0]:.1f}, {peaks[1]:.1f} N m")
+    return "\n".join(lines)
+
+
 def _kind(cfg: dict[str, Any], label: str) -> str:
     return method(cfg["method_specs"][label].split("@")[0]).kind
 
@@ -183,6 +222,8 @@ def apply_preset(args: argparse.Namespace) -> argparse.Namespace:
         args.methods = _csv_list(p["methods"])
     if args.scenarios is None and "scenarios" in p:
         args.scenarios = _csv_list(p["scenarios"])
+    if args.tasks is None and "tasks" in p:
+        args.tasks = _csv_list(p["tasks"])
     if args.seeds is None and "seeds" in p:
         args.seeds = list(range(int(p["seeds"])))
     if args.trials is None and "trials" in p:
@@ -213,6 +254,7 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
             raise UsageError(str(exc)) from None
         if name not in canon:
             canon.append(name)
+    tasks = resolve_tasks(args.tasks or [DEFAULT_TASK], args.task_kwargs or {})
     pretrained = None
     if args.trust_pickle and not args.pretrained:
         raise UsageError("--trust-pickle applies only to --pretrained RUN_DIR")
@@ -253,12 +295,36 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
                   "protocol": args.protocol, "reward_source": args.reward_source}
     return {
         "protocol": args.protocol, "reward_source": args.reward_source,
-        "methods": list(runs), "method_specs": runs, "scenarios": canon,
+        "methods": list(runs), "method_specs": runs, "scenarios": canon, "tasks": tasks,
+        "tracks": [track_key(t, sc) for t in tasks for sc in canon],
         "seeds": args.seeds or list(range(DEFAULT_SEEDS)), "trials": trials, "time_law": args.time_law,
         "reset_mode": args.reset_mode, "frame_skip": args.frame_skip, "limits": args.limits,
         "env_kwargs": env_kwargs, "pretrained": pretrained, "workers": workers, "name": name,
         "backend": args.backend, "address": args.address, "trust_pickle": bool(args.trust_pickle),
     }
+
+
+def resolve_tasks(names: list[str], kwargs: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """``{task label: env settings}`` of the tasks named (``{}`` for the paper's circle: the env's
+    default); raises :class:`UsageError` naming a bad task or setting."""
+    from dolc_gym.physics import ArmParams
+    from dolc_gym.task import make_task
+
+    unused = set(kwargs) - set(names)
+    if unused:
+        raise UsageError(f"--task-kwargs names {sorted(unused)}, which --tasks does not list")
+    tasks: dict[str, dict[str, Any]] = {}
+    default = make_task(DEFAULT_TASK)
+    for name in names:
+        try:
+            task = make_task(name, kwargs.get(name))
+            task.check_reachable(ArmParams())
+        except (ValueError, TypeError) as exc:
+            raise UsageError(f"--tasks {name}: {exc}") from None
+        if task.label in tasks:
+            raise UsageError(f"--tasks lists {task.label} twice")
+        tasks[task.label] = {} if task == default else {"task": task.name, "task_kwargs": task.to_dict()}
+    return tasks
 
 
 def _run_dir_hash(run_dir: str | None) -> str | None:
@@ -269,32 +335,35 @@ def _run_dir_hash(run_dir: str | None) -> str | None:
     return identity_hash(run_dir)
 
 
-def _unit_settings(cfg: dict[str, Any], label: str) -> str:
+def _unit_settings(cfg: dict[str, Any], label: str, track: str) -> str:
     run = resolve_method(cfg["method_specs"][label], cfg["frame_skip"])
     pre = cfg["pretrained"] if run.name == "pretrained" else None
     if "_pretrained_hash" not in cfg:
         cfg["_pretrained_hash"] = _run_dir_hash(cfg["pretrained"])
     settings = {"env": cfg["env_kwargs"], "frame_skip": run.frame_skip, "method_env": run.method.env_kwargs,
                 "pretrained": pre, "pretrained_files": cfg["_pretrained_hash"] if pre else None}
+    task = cfg.get("tasks", {}).get(split_track(track)[0])
+    if task:  # not the paper's circle (whose units keep the identity they had before tasks had names)
+        settings["task"] = task
     if run.method.source is not None:  # a user's method: its source files are part of the identity
         settings["source"] = {"path": run.method.source, "files": source_hash(run.method)}
     return settings_hash(settings)
 
 
-def _expected(cfg: dict[str, Any], label: str, scenario: str, seed: int) -> dict[str, Any]:
-    return {"method": label, "scenario": scenario, "seed": seed, "n_trials": cfg["trials"],
-            "settings": _unit_settings(cfg, label)}
+def _expected(cfg: dict[str, Any], label: str, track: str, seed: int) -> dict[str, Any]:
+    return {"method": label, "scenario": track, "seed": seed, "n_trials": cfg["trials"],
+            "settings": _unit_settings(cfg, label, track)}
 
 
 def verify_units(cfg: dict[str, Any], units: Path, code: str | None,
                  versions: dict[str, str] | None = None) -> tuple[dict, dict[tuple, str]]:
-    """Stored valid units ``{(label, scenario, seed): record}`` and the invalid ones with the reason.
+    """Stored valid units ``{(label, track, seed): record}`` and the invalid ones with the reason.
 
     ``code``, ``versions``: the source hash and library versions a unit must carry (``None``: any),
     compared per unit, not only in the folder's ``config.json``.
     """
     valid, invalid = {}, {}
-    for scenario in cfg["scenarios"]:
+    for scenario in cfg["tracks"]:
         for label in cfg["methods"]:
             for s in cfg["seeds"]:
                 exp = _expected(cfg, label, scenario, s)
@@ -311,14 +380,16 @@ def verify_units(cfg: dict[str, Any], units: Path, code: str | None,
 
 
 def plan(cfg: dict[str, Any], done: dict) -> list[Item]:
-    """Work items still to run: batched methods get all their missing seeds in one item."""
+    """Work items still to run: batched methods get all their missing seeds in one item (one per seed
+    where the reference changes per trial: the arms of a batch share one reference)."""
     todo: list[Item] = []
-    for scenario in cfg["scenarios"]:
+    for scenario in cfg["tracks"]:
+        shifts = make_scenario(split_track(scenario)[1]).shifts_task
         for label in cfg["methods"]:
             missing = tuple(s for s in cfg["seeds"] if (label, scenario, s) not in done)
             if not missing:
                 continue
-            if _kind(cfg, label) == "vector":
+            if _kind(cfg, label) == "vector" and not shifts:
                 todo.append((label, scenario, missing))
             else:
                 todo += [(label, scenario, (s,)) for s in missing]
@@ -333,11 +404,12 @@ def per_trial_rows(cfg: dict[str, Any], valid: dict) -> list[dict[str, Any]]:
     from baselines.runner import flatten_metrics
 
     rows = []
-    for (label, scenario, seed), rec in valid.items():
+    for (label, track, seed), rec in valid.items():
         run = resolve_method(cfg["method_specs"][label], cfg["frame_skip"])
         n = len(rec["trials"])
+        task, scenario = split_track(track)
         for t, m in enumerate(rec["trials"], start=1):
-            rows.append({"method": label, "scenario": scenario, "time_law": cfg["time_law"],
+            rows.append({"method": label, "task": task, "scenario": scenario, "time_law": cfg["time_law"],
                          "protocol": run.method.protocol or cfg["env_kwargs"].get("protocol", "sim"),
                          "reward_source": cfg["env_kwargs"].get("reward_source", "measured"), "seed": seed, "trial": t,
                          "control_rate_hz": 1.0 / (1e-3 * run.frame_skip),
@@ -365,7 +437,7 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
             old = read_json(cfg_path)
         except ValueError as exc:
             raise FolderError(str(exc)) from None
-        diff = [k for k in IDENTITY if old.get(k) != cfg.get(k)]
+        diff = [k for k in IDENTITY if old.get(k, IDENTITY_DEFAULTS.get(k)) != cfg.get(k)]
         if diff:
             raise FolderError(f"{out} holds a run with different {diff}; use another --name or --overwrite")
         was = old.get("provenance", {}).get("versions", {})
@@ -392,9 +464,11 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
             print(f"  {unit_path(units, label, scenario, seed).name}: {why}", file=sys.stderr)
     todo = plan(cfg, valid)
     n_units = sum(len(i[2]) for i in todo)
-    total = len(cfg["methods"]) * len(cfg["scenarios"]) * len(cfg["seeds"])
+    total = len(cfg["methods"]) * len(cfg["tracks"]) * len(cfg["seeds"])
+    n_tasks = len(cfg.get("tasks", ())) or 1
     if not quiet:
         print(f"dolc-bench: {n_units} of {total} units to run ({len(cfg['methods'])} methods x "
+              f"{f'{n_tasks} tasks x ' if n_tasks > 1 else ''}"
               f"{len(cfg['scenarios'])} scenario{'s' if len(cfg['scenarios']) > 1 else ''} x "
               f"{len(cfg['seeds'])} seed{'s' if len(cfg['seeds']) > 1 else ''}; one unit = one method on one "
               f"scenario and seed, {cfg['trials']} trials) with {cfg['workers']} worker(s)", file=sys.stderr)
@@ -449,7 +523,15 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
     if valid:
         df = per_trial_frame(per_trial_rows(cfg, valid))
         reference = next((label for label in cfg["methods"] if label.split("@")[0] == "rlc"), None)
-        records, table, files = write_report(df, out, meta, reference=reference, plots=plots, legend=legend)
+        suite: list = []
+        suite_files: list[str] = []
+        if df["task"].nunique() > 1:  # the task suite's aggregate view
+            from dolc_gym.results.suite import write_suite
+
+            _, suite, suite_files = write_suite(df, out, plots=plots)
+        records, table, files = write_report(df, out, meta, reference=reference, plots=plots, legend=legend,
+                                             suite=suite)
+        files += suite_files
         summary.update(records=records, table=table, files=files)
     meta["wall_s_last_invocation"] = wall
     write_json_atomic(cfg_path, meta)
@@ -470,6 +552,7 @@ def main(argv: list[str] | None = None) -> int:
                 print("\nplugins that did not load (entry points dolc_gym.methods):\n"
                       + "\n".join(f"- `{k}`: {v}" for k, v in PLUGIN_ERRORS.items()))
             print("\nscenario components (combine with '+'): " + ", ".join(SCENARIOS))
+            print("\n" + task_legend())
             from .presets import PRESETS
 
             print("\npresets (--preset NAME):\n" + "\n".join(f"- `{k}`: {p['doc']}" for k, p in PRESETS.items()))
@@ -502,7 +585,8 @@ def main(argv: list[str] | None = None) -> int:
     if summary["table"]:
         print(summary["table"])
     n = len(cfg["methods"])
-    print(f"\n{n} method{'s' if n > 1 else ''} x {len(cfg['scenarios'])} scenario"
+    n_tasks = len(cfg["tasks"])
+    print(f"\n{n} method{'s' if n > 1 else ''} x {f'{n_tasks} tasks x ' if n_tasks > 1 else ''}{len(cfg['scenarios'])} scenario"
           f"{'s' if len(cfg['scenarios']) > 1 else ''} x {len(cfg['seeds'])} seed{'s' if len(cfg['seeds']) > 1 else ''}"
           f" x {cfg['trials']} trials; {summary['units_run']} units run in {summary['wall_s']:.1f} s with "
           f"{cfg['workers']} worker(s); protocol: {cfg['protocol']} (reward: {cfg['reward_source']}); "

@@ -338,7 +338,7 @@ def run_unit(run: MethodRun, scenario: str, seeds: list[int], n_trials: int, env
     if m.kind == "single":
         out = {}
         for s in seeds:
-            env = gym.make(dolc_gym.ENV_ID, **kw)
+            env = dolc_gym.make_env(**kw)  # the TimeLimit fitted to the task's trial
             out[s] = run_trials(env, m.make_agent(env), n_trials, seed=s).metrics
             env.close()
         return out

@@ -1,7 +1,7 @@
 """Named configurations of ``dolc-bench`` (``--preset NAME``); explicit flags override their entries.
 
 Each preset is a dict of command-line settings: ``methods`` (comma list of NAME or NAME@RATE),
-``scenarios``, ``seeds`` (a count), ``trials``, ``name`` (results folder) and a ``doc`` line
+``tasks``, ``scenarios``, ``seeds`` (a count), ``trials``, ``name`` (results folder) and a ``doc`` line
 that ``dolc-bench --list`` prints.
 """
 
@@ -25,6 +25,19 @@ PRESETS: dict[str, dict[str, Any]] = {
              "scenarios": "nominal", "seeds": 10, "trials": 20, "name": "race"},
     # The longer run: three scenarios and trial 100; one seed (TQC costs ~13 s per trial here, the hybrid ~3 s: 51 min
     # measured on 2 cores, train/README.md); --seeds 10 for intervals (~8 h).
+    # The task suite: every reference family under nominal, a repeating plant change and references that change
+    # every trial, for the learning controllers and ILC (docs/tasks.md); suite_rl adds the strongest RL methods.
+    "suite": {"doc": "every task x nominal, payload+coulomb, reference_shift; the non-RL methods; 10 seeds, "
+                     "20 trials (docs/tasks.md)",
+              "methods": "fb_dob,rlc,rlc_filtered,ilc_d,ilc_pd_q,ilc_norm_opt",
+              "tasks": "circle,figure8,rose,pick_place,joint_multisine",
+              "scenarios": "nominal,payload+coulomb,reference_shift", "seeds": 10, "trials": 20, "name": "suite"},
+    "suite_rl": {"doc": "the suite with the online PPO residual and the SAC hybrid beside the non-RL methods; "
+                        "3 seeds (docs/tasks.md)",
+                 "methods": "fb_dob,rlc,rlc_filtered,ilc_d,ilc_pd_q,ilc_norm_opt,ppo_residual,sac_hybrid",
+                 "tasks": "circle,figure8,rose,pick_place,joint_multisine",
+                 "scenarios": "nominal,payload+coulomb,reference_shift", "seeds": 3, "trials": 20,
+                 "name": "suite_rl"},
     "race_long": {"doc": "the race on nominal, payload+coulomb and nonrepeating+sensor_noise, 100 trials, 1 seed "
                          "(51 min on 2 cores)",
                   "methods": "fb_dob,rlc,rlc@100Hz,rlc_filtered,rlc_filtered@100Hz,ilc_pd_q,ilc_norm_opt,"

@@ -20,8 +20,6 @@ from __future__ import annotations
 import tempfile
 from typing import Any
 
-import gymnasium as gym
-
 import dolc_gym
 from baselines import run_trials
 
@@ -64,7 +62,7 @@ def run_sb3_unit(method: Any, env_kw: dict[str, Any], seeds: list[int], n_trials
         kw = {**cfg["env_kwargs"], **{k: v for k, v in env.items() if k != "frame_skip"},
               "scenario": scenario}
         for s in seeds:
-            env = gym.make(dolc_gym.ENV_ID, **kw)
+            env = dolc_gym.make_env(**kw)  # the TimeLimit fitted to the task's trial
             agent = ResidualPolicyAgent.load(run_dir, freeze_base=True, trust_pickle=bool(options.get("trust_pickle")),
                                              env=env)
             out[s] = run_trials(env, agent, n_trials, seed=s).metrics

@@ -30,7 +30,7 @@ from typing import Any
 from dolc_gym.io import json_bytes, read_json, to_jsonable, write_json_atomic
 from dolc_gym.results.provenance import versions
 
-__all__ = ["UNIT_FORMAT", "MARKER", "unit_path", "unit_record", "load_unit", "settings_hash", "code_hash",
+__all__ = ["UNIT_FORMAT", "MARKER", "DEFAULT_TASK", "track_key", "split_track", "unit_path", "unit_record", "load_unit", "settings_hash", "code_hash",
            "FolderLock", "FolderError", "prepare_folder", "check_name"]
 
 UNIT_FORMAT = "dolc-bench-unit/1"
@@ -60,6 +60,23 @@ def code_hash() -> str:
                 h.update(str(path.relative_to(_ROOT)).encode())
                 h.update(path.read_bytes())
     return h.hexdigest()[:16]
+
+
+#: The task of a track named by its scenario alone: the paper's circle with its defaults.
+DEFAULT_TASK = "circle"
+_TRACK_SEP = "|"
+
+
+def track_key(task: str, scenario: str) -> str:
+    """The name of one task (its label) under one scenario in units and items: the scenario alone for
+    the paper's circle (so units from before tasks had names keep their identity), else ``task|scenario``."""
+    return scenario if task == DEFAULT_TASK else f"{task}{_TRACK_SEP}{scenario}"
+
+
+def split_track(track: str) -> tuple[str, str]:
+    """``(task label, scenario)`` of a :func:`track_key`."""
+    task, sep, scenario = track.rpartition(_TRACK_SEP)
+    return (task, scenario) if sep else (DEFAULT_TASK, track)
 
 
 def unit_path(units: Path, method: str, scenario: str, seed: int) -> Path:

@@ -12,7 +12,7 @@ from typing import Any
 
 __all__ = ["Item", "Outcome", "execute_item", "pinned_threads"]
 
-#: One work item: (method label, scenario, seeds).
+#: One work item: (method label, track, seeds); a track is a task under a scenario (:func:`bench.units.track_key`).
 Item = tuple[str, str, tuple[int, ...]]
 
 
@@ -42,13 +42,16 @@ class pinned_threads:
 def execute_item(item: Item, cfg: dict[str, Any]) -> Outcome:
     """Run one item (in whatever process); exceptions become a ``failed`` outcome."""
     from .methods import resolve_method, run_unit
+    from .units import split_track
 
-    label, scenario, seeds = item
+    label, track, seeds = item
     t0 = time.perf_counter()
     try:
+        task, scenario = split_track(track)
         run = resolve_method(cfg["method_specs"][label], cfg["frame_skip"])
+        env_kwargs = {**cfg["env_kwargs"], **cfg.get("tasks", {}).get(task, {})}
         with pinned_threads():
-            res = run_unit(run, scenario, list(seeds), cfg["trials"], cfg["env_kwargs"],
+            res = run_unit(run, scenario, list(seeds), cfg["trials"], env_kwargs,
                            {"pretrained": cfg.get("pretrained"), "trust_pickle": cfg.get("trust_pickle", False)})
         return Outcome("ok", res, wall_s=time.perf_counter() - t0)
     except Exception:  # recorded with its traceback; the run goes on

@@ -33,12 +33,13 @@ DEFAULT_MAX_EPISODE_STEPS = 2000
 ENV_ID = "dolc_gym/TwoLinkDOB-v0"
 
 def trial_steps(**env_kwargs: Any) -> int:
-    """Agent steps per trial (one episode) of an env built with ``env_kwargs``; validates them."""
+    """Agent steps per trial (one episode) of an env built with ``env_kwargs``, the longest one under a
+    ``reference_shift``; validates them."""
     from .sim import SimSettings
 
     for key in ("render_mode", "render_every", "render_size", "render_arm"):  # rendering, not simulation
         env_kwargs.pop(key, None)
-    return SimSettings.build(**env_kwargs).steps_per_trial
+    return SimSettings.build(**env_kwargs).max_steps_per_trial
 
 
 def make_env(max_episode_steps: int | None = None, **env_kwargs: Any) -> gym.Env:

@@ -6,17 +6,18 @@ component may draw *constants* (kept for every trial until the next seeded reset
 "is maintained through operations", Assumption 1) and *per-trial* values (redrawn every trial).
 Components always draw in registry order, so ``"coulomb+payload"`` equals ``"payload+coulomb"``.
 
-==============  =====================================================  ==========================
-name            what it does                                            draws
-==============  =====================================================  ==========================
-nominal         Table 1 only                                           nothing
-param_shift     masses, inertias, viscous friction x U(1-s, 1+s)       per trial
-payload         point mass at link 2's tip, U(mass range) kg           once per seed
-coulomb         Coulomb/Stribeck joint friction, scaled U(1-s, 1+s)    once per seed
-external        repeating joint torque, sum of harmonics of 1/T        once per seed
-nonrepeating    band-limited random joint torque, new every trial      per trial
-sensor_noise    Gaussian noise on measured q; dq estimated from q      per trial
-==============  =====================================================  ==========================
+===============  ====================================================  ==========================
+name             what it does                                          draws
+===============  ====================================================  ==========================
+nominal          Table 1 only                                          nothing
+reference_shift  the task's size, centre and period (the reference)    per trial
+param_shift      masses, inertias, viscous friction x U(1-s, 1+s)      per trial
+payload          point mass at link 2's tip, U(mass range) kg          once per seed
+coulomb          Coulomb/Stribeck joint friction, scaled U(1-s, 1+s)   once per seed
+external         repeating joint torque, sum of harmonics of 1/T       once per seed
+nonrepeating     band-limited random joint torque, new every trial     per trial
+sensor_noise     Gaussian noise on measured q; dq estimated from q     per trial
+===============  ====================================================  ==========================
 
 External torques ``tau_ext`` (N m) are *added* to the motor torque at the joints:
 ``M ddq + v + f + g = tau + tau_ext``.
@@ -43,6 +44,7 @@ __all__ = [
     "Realisation",
     "Disturbance",
     "Nominal",
+    "ReferenceShift",
     "ParamShift",
     "TipPayload",
     "CoulombFriction",
@@ -124,6 +126,57 @@ class Disturbance:
     def apply(self, real: Realisation, constants: dict[str, Any], rng: np.random.Generator,
               ctx: TrialContext) -> None:
         """Modify ``real`` in place for one trial, drawing per-trial values from ``rng``."""
+
+
+@dataclass(frozen=True)
+class ReferenceShift(Disturbance):
+    """The task's parameters drawn anew every trial (the reference changes from trial to trial).
+
+    Each field the task declares in ``shift_fields`` (:mod:`dolc_gym.task`) is drawn about the
+    env's task: a ``"size"`` field times ``U(1 - size_spread, 1 + size_spread)``, a ``"centre"``
+    field (x, y) plus ``U(-centre_m, centre_m)`` per axis (m), a ``"period"`` field times
+    ``U(1 - period_spread, 1 + period_spread)``, the resulting period rounded to whole control
+    steps (the trial length follows it). A draw whose path leaves the workspace margins is drawn
+    again (at most :data:`MAX_REDRAWS` times). Drawn first in a trial, from the env's generator, so
+    every method meets the same reference sequence for the same seed.
+    """
+
+    name: ClassVar[str] = "reference_shift"
+    size_spread: float = 0.2
+    centre_m: float = 0.05
+    period_spread: float = 0.2
+
+    def __post_init__(self) -> None:
+        for f in ("size_spread", "period_spread"):
+            real(getattr(self, f), f, "a fraction in [0, 1) (float)", lambda x: 0.0 <= x < 1.0)
+        real(self.centre_m, "centre_m", "a non-negative finite shift in m (float)", NON_NEGATIVE)
+
+    def shift(self, task: Any, rng: np.random.Generator, quantum_s: float, params: ArmParams) -> tuple[Any, dict]:
+        """A task drawn about ``task`` (see the class docstring) and the values drawn."""
+        for _ in range(MAX_REDRAWS):
+            changes: dict[str, Any] = {}
+            for f, kind in task.shift_fields.items():
+                v = getattr(task, f)
+                if kind == "size":
+                    changes[f] = float(v) * rng.uniform(1.0 - self.size_spread, 1.0 + self.size_spread)
+                elif kind == "centre":
+                    d = rng.uniform(-self.centre_m, self.centre_m, 2)
+                    changes[f] = (float(v[0] + d[0]), float(v[1] + d[1]))
+                elif kind == "period":
+                    x = float(v) * rng.uniform(1.0 - self.period_spread, 1.0 + self.period_spread)
+                    changes[f] = max(1, round(x / quantum_s)) * quantum_s
+            try:
+                new = task.replace(**changes)
+                new.check_reachable(params)
+            except ValueError:
+                continue
+            return new, {"reference_shift": {"task": new.label, **to_jsonable(changes)}}
+        raise ValueError(f"reference_shift: no reachable draw about {task.label} in {MAX_REDRAWS} tries; reduce "
+                         "size_spread or centre_m")
+
+
+#: Draws of :class:`ReferenceShift` tried before it gives up.
+MAX_REDRAWS = 100
 
 
 @dataclass(frozen=True)
@@ -319,7 +372,8 @@ class SensorNoise(Disturbance):
 #: Registry of scenario components, in the order they draw and apply.
 SCENARIOS: dict[str, type[Disturbance]] = {
     cls.name: cls
-    for cls in (Nominal, ParamShift, TipPayload, CoulombFriction, ExternalTorque, NonRepeatingTorque, SensorNoise)
+    for cls in (Nominal, ReferenceShift, ParamShift, TipPayload, CoulombFriction, ExternalTorque, NonRepeatingTorque,
+                SensorNoise)
 }
 
 
@@ -339,6 +393,20 @@ class Scenario:
     def time_varying(self) -> bool:
         """Whether any component adds time-varying torque or measurement noise."""
         return any(c.time_varying for c in self.components)
+
+    @property
+    def shifts_task(self) -> bool:
+        """Whether a component draws a new reference every trial (``reference_shift``)."""
+        return any(isinstance(c, ReferenceShift) for c in self.components)
+
+    def shift_task(self, task: Any, rng: np.random.Generator, quantum_s: float,
+                   params: ArmParams | None = None) -> tuple[Any, dict[str, Any]]:
+        """This trial's task drawn about ``task`` and the values drawn (``task`` itself without a
+        ``reference_shift``); periods are whole multiples of ``quantum_s`` (s)."""
+        for c in self.components:
+            if isinstance(c, ReferenceShift):
+                return c.shift(task, rng, quantum_s, params if params is not None else ArmParams())
+        return task, {}
 
     def check_rate(self, sim_dt_s: float) -> None:
         """Raise ``ValueError`` if a component's setting does not fit the simulation step (s)."""

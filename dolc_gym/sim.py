@@ -8,6 +8,7 @@ vector environment a batch of ``num_envs`` — one physics, one loop.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Sequence, TypeVar, overload
@@ -31,7 +32,7 @@ from .metrics import metrics_from_sums, trial_metrics
 from .physics import ArmParams, _fk, _holding_terms
 from .protocol import PROTOCOLS, REWARD_SOURCES
 from .scenarios import Realisation, Scenario, TrialContext, make_scenario
-from .task import CircleTask
+from .task import CircleTask, Task, make_task
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
@@ -168,11 +169,55 @@ def _bound_or_none(a: Any) -> Any:
     return None if math.isinf(a) else a
 
 
+#: The env's flat task keywords (the circle's, as before tasks had names) and their defaults.
+_FLAT_TASK_DEFAULTS = {"time_law": "smooth", "period_s": 2.0, "radius_m": 0.25, "centre_m": (0.4, 0.4), "direction": 1}
+
+
+def _build_task(task: Any, task_kwargs: dict[str, Any] | None, flat: dict[str, Any]) -> Task:
+    """The task of ``task`` (a name of :data:`dolc_gym.task.TASKS` or a :class:`Task`) and
+    ``task_kwargs``; the flat keywords (``time_law``, ``period_s``, ...) are the circle's, and set the
+    same-named fields of another task when given other than their (circle) defaults and
+    ``task_kwargs`` leaves them unset; for a task without such a field they must keep their defaults."""
+    if task_kwargs is not None and not isinstance(task_kwargs, dict):
+        raise SettingTypeError(f"task_kwargs must be a dict of the task's settings or None, got {task_kwargs!r}")
+    if isinstance(task, Task):
+        if task_kwargs:
+            raise ValueError("task_kwargs applies to a task given by name, not to a Task object")
+        fields: set[str] = set()
+    else:
+        if not isinstance(task, str):
+            raise SettingTypeError(f"task must be a task name or a Task, got {task!r} ({type(task).__name__})")
+        kwargs = dict(task_kwargs or {})
+        fields = {f.name for f in dataclasses.fields(make_task(task))} if task in _task_names() else set()
+        for key, value in flat.items():
+            if key in fields and key not in kwargs and (task == "circle" or not _equal(value, _FLAT_TASK_DEFAULTS[key])):
+                kwargs[key] = value
+        task = make_task(task, kwargs)
+    for key, value in flat.items():
+        if key not in fields and not _equal(value, _FLAT_TASK_DEFAULTS[key]):
+            raise ValueError(f"{key}={value!r} is a setting of the circle task; task {task.name!r} takes its "
+                             f"settings in task_kwargs")
+    return task
+
+
+def _task_names() -> tuple[str, ...]:
+    from .task import TASKS
+
+    return tuple(TASKS)
+
+
+def _equal(a: Any, b: Any) -> bool:
+    try:
+        return bool(np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float)))
+    except (TypeError, ValueError):
+        return a == b
+
+
 @dataclass(frozen=True)
 class SimSettings:
     """Every setting of a dolc_gym environment, validated (see :class:`dolc_gym.envs.TwoLinkDOBEnv`)."""
 
-    task: CircleTask
+    task: Task
     params: ArmParams
     dob: DOBConfig
     gains: FeedbackGains
@@ -216,10 +261,12 @@ class SimSettings:
         record: bool = True,
         reward_source: str = "measured",
         protocol: str = "sim",
+        task: Any = "circle",
+        task_kwargs: dict[str, Any] | None = None,
     ) -> "SimSettings":
         """Validate the keyword arguments of the environments; raises on any bad value."""
-        task = CircleTask(centre_m=centre_m, radius_m=radius_m, period_s=period_s, direction=direction,
-                          time_law=time_law)
+        task = _build_task(task, task_kwargs, {"time_law": time_law, "period_s": period_s, "radius_m": radius_m,
+                                               "centre_m": centre_m, "direction": direction})
         params = _coerce(params, ArmParams, "params")
         if isinstance(dob, bool):
             dob = DOBConfig(enabled=dob)
@@ -269,15 +316,28 @@ class SimSettings:
         return self.n_steps // self.frame_skip
 
     @property
+    def max_steps_per_trial(self) -> int:
+        """Agent steps of the longest trial these settings can draw (a ``reference_shift`` lengthens
+        the period by up to its ``period_spread``; a ``TimeLimit`` must not cut it)."""
+        spread = max((c.period_spread for c in self.scenario.components if hasattr(c, "period_spread")), default=0.0)
+        return math.ceil(self.steps_per_trial * (1.0 + spread)) + 1 if spread else self.steps_per_trial
+
+    @property
     def control_dt(self) -> float:
         """Agent step (s)."""
         return self.sim_dt * self.frame_skip
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-serialisable form (the keyword arguments that rebuild it)."""
+        """JSON-serialisable form (the keyword arguments that rebuild it): the circle's settings as the
+        flat keywords (as before tasks had names), any other task as ``task`` and ``task_kwargs``."""
+        if type(self.task) is CircleTask and self.task.elbow == -1:
+            task: dict[str, Any] = {"time_law": self.task.time_law, "period_s": self.task.period_s,
+                                    "radius_m": self.task.radius_m, "centre_m": list(self.task.centre_m),
+                                    "direction": self.task.direction}
+        else:
+            task = {"task": self.task.name, "task_kwargs": self.task.to_dict()}
         return {
-            "time_law": self.task.time_law, "period_s": self.task.period_s, "radius_m": self.task.radius_m,
-            "centre_m": list(self.task.centre_m), "direction": self.task.direction,
+            **task,
             "params": self.params.to_dict(),
             "dob": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(self.dob).items()},
             "gains": {"kp": list(self.gains.kp), "kv": list(self.gains.kv)},
@@ -311,7 +371,8 @@ class BatchSim:
     def __init__(self, settings: SimSettings, num: int = 1, params: Sequence[ArmParams] | None = None,
                  record: bool | None = None, threads: int | None = None) -> None:
         st = settings
-        self.settings = st
+        self.settings = st  # the current trial's (its task, under reference_shift)
+        self.base_task = st.task  # the task a reference_shift draws about
         self.num = int(num)
         if self.num < 1:
             raise ValueError(f"batch size must be >= 1, got {num!r}")
@@ -324,17 +385,13 @@ class BatchSim:
             st.task.check_reachable(p)
         self.base_params = params
         self.record = st.record if record is None else bool(record)
-        n = st.n_steps
-        t = np.arange(n + 1) * st.sim_dt
-        self.times_s = t
         # the reference depends only on the link lengths, shared by the batch
         if any((p.l1, p.l2) != (params[0].l1, params[0].l2) for p in params):
             raise ValueError("all arms of a batch must share the link lengths l1, l2 (one reference)")
-        q_d, dq_d, self.ddq_d = st.task.joint(params[0], t)
-        x_d, dx_d, _ = st.task.cartesian(t)
-        phase = 2.0 * np.pi * t / st.task.period_s
-        self.ref = np.ascontiguousarray(np.concatenate(
-            [q_d, dq_d, x_d, dx_d, np.sin(phase)[:, None], np.cos(phase)[:, None]], axis=1))
+        if self.num > 1 and st.scenario.shifts_task:
+            raise ValueError(f"scenario {st.scenario.name!r} draws a new reference per arm and trial, and the arms of "
+                             "a batch share one reference: use one arm per batch (num_envs=1)")
+        self._load_reference(st.task)
         q_f, qpn_f = design_dob(st.dob, st.sim_dt)
         self.q_filters = q_f
         self.filt = np.zeros((3, 2, 9))
@@ -366,8 +423,7 @@ class BatchSim:
         self._scratch_k = aligned_zeros((n_blocks, L.NSCRATCH * L.ROW))  # the kernel's working rows
         self.state = _Blocked(self._state_k, L.NS, B)
         self.out = _Blocked(self._out_k, L.NO, B)
-        self.rec = np.zeros((B, n + 1, L.NR)) if self.record else np.zeros((1, 1, L.NR))
-        self.dist = (np.zeros((B, n + 1, L.ND)) if st.scenario.time_varying else np.zeros((1, 1, L.ND)))
+        self._alloc_series()
         n_params = len(params[0].to_vector())
         self._pv_k = aligned_zeros((n_blocks, n_params * L.ROW))
         self.pv = _Blocked(self._pv_k, n_params, B)
@@ -384,16 +440,53 @@ class BatchSim:
         else:
             self._kernel = L.run_substeps_parallel if threads > 1 else L.run_substeps
 
+    def _load_reference(self, task: Task) -> None:
+        """The reference table of ``task`` at samples ``k sim_dt``, k = 0..N (``self.ref``)."""
+        st = self.settings
+        t = np.arange(st.n_steps + 1) * st.sim_dt
+        self.times_s = t
+        p = self.base_params[0]
+        q_d, dq_d, self.ddq_d = task.joint(p, t)
+        x_d, dx_d, _ = task.cartesian(t, p)
+        phase = 2.0 * np.pi * t / task.period_s
+        self.ref = np.ascontiguousarray(np.concatenate(
+            [q_d, dq_d, x_d, dx_d, np.sin(phase)[:, None], np.cos(phase)[:, None]], axis=1))
+
+    def _alloc_series(self) -> None:
+        """The per-sample arrays of a trial: the record and the time-varying disturbances."""
+        B, n = self.num, self.settings.n_steps
+        self.rec = np.zeros((B, n + 1, L.NR)) if self.record else np.zeros((1, 1, L.NR))
+        self.dist = (np.zeros((B, n + 1, L.ND)) if self.settings.scenario.time_varying else np.zeros((1, 1, L.ND)))
+
+    def _set_task(self, task: Task) -> None:
+        """Make ``task`` the reference of the next trial (one arm per batch): the settings of this
+        trial (:attr:`settings`, with its period's sample count), the reference and the series."""
+        st = self.settings
+        task.check_reachable(self.base_params[0])
+        n = round(task.period_s / st.sim_dt)
+        self.settings = dataclasses.replace(st, task=task, n_steps=n)
+        self.cfg[L.C_PERIOD] = task.period_s
+        self._load_reference(task)
+        if n != st.n_steps:
+            self._alloc_series()
+
     # ------------------------------------------------------------------ trials
     def draw(self, b: int, constants: list[dict[str, Any]], rng: np.random.Generator) -> Realisation:
         """Draw arm ``b``'s next trial from ``rng`` and load it into the batch arrays."""
         st = self.settings
         base = self.base_params[b]
+        if st.scenario.shifts_task:  # a new reference first: the other components draw for its length
+            task, drawn = st.scenario.shift_task(self.base_task, rng, st.control_dt, base)
+            if task != st.task:
+                self._set_task(task)
+                st = self.settings
         if not st.scenario.components and self._nominal_cache is not None and self._nominal_cache.params is base:
             real = self._nominal_cache  # nothing to draw: share one immutable realisation
         else:
             ctx = TrialContext(base, st.task.period_s, st.sim_dt, st.n_steps)
             real = st.scenario.realise(constants, rng, ctx)
+            if st.scenario.shifts_task:
+                real.drawn.update(drawn)
             if not st.scenario.components:
                 self._nominal_cache = real
         self.realisations[b] = real

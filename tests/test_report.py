@@ -122,7 +122,7 @@ def test_write_report_layout(tmp_path):
             assert {"iqm", "ci_low", "ci_high"} <= set(cell)
     assert "rlc@1kHz" in table and "P(beats rlc@1kHz)@2" in table
     header = (tmp_path / "per_trial.csv").read_text().splitlines()[0]
-    assert header.startswith("method,scenario,time_law,protocol,reward_source,seed,trial,executions,"
+    assert header.startswith("method,task,scenario,time_law,protocol,reward_source,seed,trial,executions,"
                              "executed_cartesian_rms_m,greedy_cartesian_rms_m")
 
 

@@ -1,4 +1,4 @@
-"""The restructuring of the open benchmark (issue 20) changed no number: a small grid's ``per_trial.csv``
+"""The restructuring of the open benchmark (issue 20) and the task suite (issue 21) changed no number: a small grid's ``per_trial.csv``
 equals the one main wrote before it (``tests/data/per_trial_before_restructuring.*``, commit 2b36dbe).
 
 Byte for byte on the kind of CPU that wrote the file; elsewhere to 1e-12 relative (NumPy's SIMD
@@ -38,6 +38,8 @@ def test_per_trial_csv_is_unchanged_by_the_restructuring(tmp_path):
     assert bench_main(argv) == 0
     a = pd.read_csv(tmp_path / "g" / "per_trial.csv", dtype=str)
     b = pd.read_csv(DATA / "per_trial_before_restructuring.csv", dtype=str)
+    # the task suite (issue 21) added one column, the task: the paper's circle in every row of this grid
+    assert (a.pop("task") == "circle").all()
     assert list(a.columns) == list(b.columns) and a[["method", "scenario", "seed", "trial"]].equals(
         b[["method", "scenario", "seed", "trial"]])
     same = ~a["method"].str.startswith(RENUMBERED)

@@ -26,9 +26,9 @@ def realise(spec, seed=0, trials=1, **kw):
 
 
 def test_all_documented_names_exist():
-    """The seven scenario names of the issue are registered."""
+    """The seven scenario names of the issue and the task suite's reference_shift are registered."""
     assert set(SCENARIOS) == {"nominal", "payload", "coulomb", "external", "nonrepeating", "sensor_noise",
-                              "param_shift"}
+                              "param_shift", "reference_shift"}
 
 
 def test_unknown_and_duplicate_names_raise():

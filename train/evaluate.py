@@ -102,7 +102,7 @@ def run_seed(cfg: dict[str, Any], key: str, run_dir: Any) -> int:
 
 def make_eval_env(run_cfg: dict[str, Any]) -> gym.Env:
     """The bare ``TwoLinkDOB-v0`` env with the run's settings (scenario, frame_skip, ...)."""
-    return gym.make(dolc_gym.ENV_ID, **run_cfg["env_kwargs"])
+    return dolc_gym.make_env(**run_cfg["env_kwargs"])  # the TimeLimit fitted to the task's trial
 
 
 def _summary(log: TrialLog, **extra: Any) -> dict[str, Any]:

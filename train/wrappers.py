@@ -46,6 +46,7 @@ from baselines.agent import Agent
 from dolc_gym._checks import POSITIVE, real_pair
 from dolc_gym.envs import OBS_SLICES, TwoLinkDOBEnv
 from dolc_gym.protocol import info_view
+from dolc_gym.registration import trial_steps
 
 from .bases import base_label, base_spec, make_base
 
@@ -670,7 +671,7 @@ def make_residual_env(
     fs = env_kwargs["frame_skip"]
     if not (isinstance(fs, (int, np.integer)) and not isinstance(fs, bool) and fs >= 1):
         raise ValueError(f"frame_skip must be a positive integer (simulation steps per RL step), got {fs!r}")
-    env = gym.make(dolc_gym.ENV_ID, disable_env_checker=True, **env_kwargs)
+    env = gym.make(dolc_gym.ENV_ID, disable_env_checker=True, max_episode_steps=trial_steps(**env_kwargs), **env_kwargs)
     return ResidualWrapper(TrialSequenceWrapper(env, rank, n_envs), **wrapper_kwargs)
 
 

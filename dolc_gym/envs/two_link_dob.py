@@ -83,8 +83,8 @@ measured ``q_meas``, ``dq_meas``; ``q_d``, ``dq_d``, ``e``, ``de``, ``r`` (measu
 (scenario torque); ``ff_saturated`` (per joint), ``torque_saturated_steps``, ``reward_terms``,
 ``diverged``. The reset info adds ``scenario``, ``drawn`` (the scenario's random values),
 ``steps_per_trial``, ``control_dt_s``, ``period_s``, ``reset_mode`` and the settings a learnt
-memory depends on (:func:`learning_settings`: ``time_law``, ``sim_dt_s``, ``frame_skip``, ``gains``,
-``dob``). At the last step of a trial: ``trial_metrics`` (:func:`dolc_gym.metrics.trial_metrics`).
+memory depends on (:func:`learning_settings`: ``time_law``, ``task`` (its label), ``sim_dt_s``,
+``frame_skip``, ``gains``, ``dob``). At the last step of a trial: ``trial_metrics`` (:func:`dolc_gym.metrics.trial_metrics`).
 
 ## Rendering
 
@@ -138,12 +138,12 @@ _INFO_END = 2 * len(INFO_NAMES)  # the per-joint pairs at the start of an info r
 
 
 def learning_settings(st: SimSettings) -> dict[str, Any]:
-    """The reset-info entries a learnt time-indexed memory depends on (JSON-serialisable): ``time_law``,
-    ``sim_dt_s`` (s), ``frame_skip``, ``gains`` (``kp``, ``kv`` per joint) and ``dob`` (every
+    """The reset-info entries a learnt time-indexed memory depends on (JSON-serialisable): ``time_law``
+    (``None`` for a task without one), ``task`` (:attr:`dolc_gym.task.Task.label`), ``sim_dt_s`` (s), ``frame_skip``, ``gains`` (``kp``, ``kv`` per joint) and ``dob`` (every
     :class:`~dolc_gym.control.DOBConfig` field). Checkpoints record them and refuse other values."""
     d = st.to_dict()
-    return {"time_law": d["time_law"], "sim_dt_s": d["sim_dt"], "frame_skip": d["frame_skip"],
-            "gains": d["gains"], "dob": d["dob"]}
+    return {"time_law": getattr(st.task, "time_law", None), "task": st.task.label, "sim_dt_s": d["sim_dt"],
+            "frame_skip": d["frame_skip"], "gains": d["gains"], "dob": d["dob"]}
 
 
 class TwoLinkDOBEnv(gym.Env):
@@ -155,6 +155,10 @@ class TwoLinkDOBEnv(gym.Env):
         radius_m: circle radius (m), default 0.25.
         centre_m: circle centre (m), default (0.4, 0.4).
         direction: +1 counter-clockwise (default) or -1.
+        task: the reference family, a name of :data:`dolc_gym.task.TASKS` (``"circle"`` default,
+            ``"figure8"``, ``"rose"``, ``"pick_place"``, ``"joint_multisine"``) or a task object;
+            the five keywords above are the circle's (and set the same-named fields of another task).
+        task_kwargs: the task's settings, e.g. ``{"petals": 3}`` for ``"rose"`` (its docstring).
         params: true arm parameters (:class:`ArmParams` or dict); default Table 1.
         dob: ``True`` (default observer, eq. 48, first-order Q at 100 Hz), ``False`` (no observer),
             a :class:`DOBConfig` or a dict of its fields.
@@ -190,7 +194,7 @@ class TwoLinkDOBEnv(gym.Env):
         super().__init__()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}")
-        self.settings = st = SimSettings.build(**kwargs)
+        st = SimSettings.build(**kwargs)
         self.render_mode = render_mode
         self.sim = BatchSim(st, 1)
         self._setup_render(render_every, render_size)
@@ -240,8 +244,13 @@ class TwoLinkDOBEnv(gym.Env):
             refuse("pickling or copying the plant")
         return self.__dict__.copy()
 
+    @property
+    def settings(self) -> SimSettings:
+        """The current trial's settings (its task and length change per trial under ``reference_shift``)."""
+        return self.sim.settings
+
     # convenient read-only views of the settings
-    task = property(lambda self: self.settings.task, doc="The :class:`CircleTask`.")
+    task = property(lambda self: self.settings.task, doc="The current trial's task (:mod:`dolc_gym.task`).")
     params = property(lambda self: self.settings.params, doc="Nominal (pre-scenario) :class:`ArmParams`.")
     dob_config = property(lambda self: self.settings.dob, doc="The :class:`DOBConfig`.")
     gains = property(lambda self: self.settings.gains, doc="The :class:`FeedbackGains`.")

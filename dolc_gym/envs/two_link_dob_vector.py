@@ -81,7 +81,7 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         if isinstance(render_arm, bool) or not isinstance(render_arm, (int, np.integer)) or not 0 <= render_arm < num_envs:
             raise ValueError(f"render_arm must be a sub-env index in [0, {num_envs}), got {render_arm!r}")
         per_env = isinstance(params, Sequence) and not isinstance(params, (str, dict))
-        self.settings = st = SimSettings.build(params=None if per_env else params, record=record, **kwargs)
+        st = SimSettings.build(params=None if per_env else params, record=record, **kwargs)
         if per_env:
             plist = [p if isinstance(p, ArmParams) else ArmParams(**p) for p in params]
             if len(plist) != num_envs:
@@ -112,6 +112,11 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         self.trial_index = np.full(self.num_envs, -1, dtype=np.int64)
         self._done = np.ones(self.num_envs, dtype=bool)
         self._reset_called = False
+
+    @property
+    def settings(self) -> SimSettings:
+        """The current trial's settings (its task and length change per trial under ``reference_shift``)."""
+        return self.sim.settings
 
     def __deepcopy__(self, memo: dict) -> "TwoLinkDOBVectorEnv":
         return copy_plant(self, memo, self.settings.protocol == "hardware")

@@ -41,8 +41,10 @@ Definitions (also written into ``summary.json``):
 from __future__ import annotations
 
 import os
+import re
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 
@@ -87,7 +89,7 @@ DEFINITIONS = {
                          f"{LEARNING_DIVERGENCE['vs_first']:g} x first trial",
 }
 
-_KEYS = ("method", "scenario", "time_law")
+_KEYS = ("method", "task", "scenario", "time_law")
 
 
 def rate_label(control_rate_hz: float) -> str:
@@ -118,6 +120,7 @@ def per_trial_frame(rows: Iterable[dict[str, Any]]):
             raise ValueError(f"per-trial rows need a {need!r} column, in every row")
     if "time_law" not in df:
         df["time_law"] = "smooth"
+    df["task"] = df["task"].fillna("circle") if "task" in df else "circle"  # the paper's circle, before tasks had names
     for col in ("protocol", "reward_source"):
         df[col] = df[col].fillna("unstated") if col in df else "unstated"
     df["executed_cartesian_rms_m"] = df["cartesian_rms_m"]
@@ -136,14 +139,14 @@ def per_trial_frame(rows: Iterable[dict[str, Any]]):
         if col in df:
             limited |= df[col].fillna(0).astype(float).to_numpy() != 0
     df["limited"] = limited
-    first = ["method", "scenario", "time_law", "protocol", "reward_source", "seed", "trial", "executions",
+    first = ["method", "task", "scenario", "time_law", "protocol", "reward_source", "seed", "trial", "executions",
              "executed_cartesian_rms_m", "greedy_cartesian_rms_m", "cartesian_rms_m", "limited", "terminated",
              "memory_restored"]
     cols = first + [c for c in df.columns if c not in first]
     df = df[cols]
     # scenarios, laws and methods keep the order of their first appearance (the run's configuration)
-    rank = {c: {v: i for i, v in enumerate(dict.fromkeys(df[c]))} for c in ("scenario", "time_law", "method")}
-    return df.sort_values(["scenario", "time_law", "method", "seed", "trial"], kind="stable",
+    rank = {c: {v: i for i, v in enumerate(dict.fromkeys(df[c]))} for c in ("task", "scenario", "time_law", "method")}
+    return df.sort_values(["task", "scenario", "time_law", "method", "seed", "trial"], kind="stable",
                           key=lambda col: col.map(rank[col.name]) if col.name in rank else col).reset_index(drop=True)
 
 
@@ -170,22 +173,29 @@ def _interval(scores: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray
     point = _iqm_axis0(scores)
     if scores.shape[0] < 2 or np.all(np.ptp(scores, axis=0) == 0):
         return point, point.copy(), point.copy()
-    import warnings
-
     from rliable import library as rly
 
-    # rliable 1.2's StratifiedBootstrap draws its resamples from NumPy's *global* generator whatever
-    # random_state says: seed it for reproducible intervals, and give the caller's state back.
+    with seeded_rliable(seed):
+        _, ci = rly.get_interval_estimates({"m": scores}, _iqm_axis0, reps=BOOTSTRAP_REPS,
+                                           random_state=np.random.RandomState(seed))
+    return point, ci["m"][0], ci["m"][1]
+
+
+@contextmanager
+def seeded_rliable(seed: int) -> Iterator[None]:
+    """A block of rliable bootstraps with reproducible resamples: rliable 1.2's StratifiedBootstrap
+    draws from NumPy's *global* generator whatever ``random_state`` says, so seed that and give the
+    caller's state back; arch's notice about its future default generator is silenced."""
+    import warnings
+
     state = np.random.get_state()
     try:
         np.random.seed(seed)
-        with warnings.catch_warnings():  # arch's notice about its future default generator
+        with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)
-            _, ci = rly.get_interval_estimates({"m": scores}, _iqm_axis0, reps=BOOTSTRAP_REPS,
-                                               random_state=np.random.RandomState(seed))
+            yield
     finally:
         np.random.set_state(state)
-    return point, ci["m"][0], ci["m"][1]
 
 
 def _p_beats(x: np.ndarray, y: np.ndarray) -> float:
@@ -202,18 +212,18 @@ def _scores(g, column: str) -> tuple[list[int], np.ndarray]:
 
 
 def summarise(df, reference: str | None = None, marks: Iterable[int] = (1, 5, 20)) -> list[dict[str, Any]]:
-    """One record per method, scenario and time law (see the module docstring for the definitions).
+    """One record per method, task, scenario and time law (see the module docstring for the definitions).
 
     Args:
         df: :func:`per_trial_frame` output.
-        reference: method label the ``p_beats_reference`` entries compare against (same scenario
+        reference: method label the ``p_beats_reference`` entries compare against (same task, scenario
             and time law); ``None`` for none.
         marks: trials to report (plus the last).
     """
     out = []
     groups = {k: g for k, g in df.groupby(list(_KEYS), sort=False)}
     for key, g in groups.items():
-        method, scenario, law = key
+        method, task, scenario, law = key
         seeds, executed = _scores(g, "executed_cartesian_rms_m")
         _, greedy = _scores(g, "greedy_cartesian_rms_m")
         _, execs = _scores(g, "executions")
@@ -235,7 +245,7 @@ def summarise(df, reference: str | None = None, marks: Iterable[int] = (1, 5, 20
         exec_median = np.median(execs, axis=0)
         ref = None
         if reference is not None and reference != method:
-            r = groups.get((reference, scenario, law))
+            r = groups.get((reference, task, scenario, law))
             if r is not None:
                 ref = _scores(r, "executed_cartesian_rms_m")[1]
         trials = {}
@@ -260,7 +270,7 @@ def summarise(df, reference: str | None = None, marks: Iterable[int] = (1, 5, 20
         tq = [float(last_rows[c].mean()) for c in ("torque_rms_nm_1", "torque_rms_nm_2") if c in last_rows]
         wall = float(g["wall_s_per_trial"].mean()) if "wall_s_per_trial" in g else None
         rec = {
-            "method": method, "scenario": scenario, "time_law": law,
+            "method": method, "task": task, "scenario": scenario, "time_law": law,
             "protocol": str(g["protocol"].iloc[0]), "reward_source": str(g["reward_source"].iloc[0]),
             "seeds": seeds, "n_seeds": len(seeds),
             "n_trials": n, "stochastic_acting": stochastic, "one_realisation": one, "curve": curve,
@@ -321,10 +331,14 @@ def table_parts(records: list[dict[str, Any]],
     trials = report_trials(n_max, marks)
     p_at = 20 if n_max >= 20 else n_max
     laws = {r["time_law"] for r in records}
+    tasks = {r.get("task", "circle") for r in records} != {"circle"}  # a task column unless all are the paper's circle
     reference = next((r["reference"] for r in records if r["reference"]), None)
     rows = []
     for r in records:
-        row = {"method": r["method"], "scenario": r["scenario"], "protocol": _protocol_label(r)}
+        row = {"method": r["method"]}
+        if tasks:
+            row["task"] = r["task"]
+        row.update(scenario=r["scenario"], protocol=_protocol_label(r))
         if len(laws) > 1:
             row["time law"] = r["time_law"]
         row["seeds"] = f"{r['n_seeds']}" + (" (one realisation)" if r["one_realisation"] else "")
@@ -349,7 +363,7 @@ def table_parts(records: list[dict[str, Any]],
         row["diverged"] = ", ".join(parts) or "no"
         row["s/trial"] = "" if r["wall_s_per_trial"] is None else f"{r['wall_s_per_trial']:.3g}"
         rows.append(row)
-    n_keys = 4 if len(laws) > 1 else 3
+    n_keys = 3 + (len(laws) > 1) + tasks
     align = ["left"] * n_keys + ["right"] * (len(rows[0]) - n_keys)
     legend = [
         "",
@@ -388,13 +402,18 @@ def plot_curves(df, records: list[dict[str, Any]], out: Path) -> list[str]:
     from matplotlib.ticker import MaxNLocator
 
     files = []
-    groups = list(dict.fromkeys((r["scenario"], r["time_law"]) for r in records))
-    multi_law = len({law for _, law in groups}) > 1
+    groups = list(dict.fromkeys((r["task"], r["scenario"], r["time_law"]) for r in records))
+    multi_law = len({law for _, _, law in groups}) > 1
+    tasks = {task for task, _, _ in groups} != {"circle"}  # name the task unless every row is the paper's circle
     replaying = any(r["executions_curve"] != list(range(1, r["n_trials"] + 1)) for r in records)
-    for (scenario, law), x_axis in [(g, x) for g in groups for x in (("trial", "executions") if replaying
-                                                                      else ("trial",))]:
+
+    def group_name(task: str, scenario: str, law: str) -> str:
+        return f"{f'{task}, ' if tasks else ''}{scenario}{f', {law} law' if multi_law else ''}"
+
+    for (task, scenario, law), x_axis in [(g, x) for g in groups for x in (("trial", "executions") if replaying
+                                                                            else ("trial",))]:
         fig, ax = plt.subplots(figsize=(8, 4.8))
-        for r in (r for r in records if (r["scenario"], r["time_law"]) == (scenario, law)):
+        for r in (r for r in records if (r["task"], r["scenario"], r["time_law"]) == (task, scenario, law)):
             t = np.arange(1, r["n_trials"] + 1) if x_axis == "trial" else np.asarray(r["executions_curve"])
             c = r["curve"]
             line, = ax.semilogy(t, 1e3 * np.asarray(c["iqm"]), label=r["method"])
@@ -406,11 +425,12 @@ def plot_curves(df, records: list[dict[str, Any]], out: Path) -> list[str]:
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_xlabel("trial" if x_axis == "trial" else "plant executions (median over seeds; replays included)")
         ax.set_ylabel("Cartesian RMS error (mm)")
-        ax.set_title(f"{scenario}{f', {law} law' if multi_law else ''}: executed trials, IQM over seeds, 95 % CI")
+        ax.set_title(f"{group_name(task, scenario, law)}: executed trials, IQM over seeds, 95 % CI")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7, ncol=2)
         fig.tight_layout()
-        name = (f"learning_curves_{scenario.replace('+', '_')}{f'_{law}' if multi_law else ''}"
+        stem = re.sub(r"[^A-Za-z0-9._-]+", "_", f"{f'{task}_' if tasks else ''}{scenario.replace('+', '_')}")
+        name = (f"learning_curves_{stem}{f'_{law}' if multi_law else ''}"
                 f"{'_vs_executions' if x_axis == 'executions' else ''}.png")
         fig.savefig(out / name, dpi=120)
         plt.close(fig)
@@ -418,18 +438,19 @@ def plot_curves(df, records: list[dict[str, Any]], out: Path) -> list[str]:
     methods = list(dict.fromkeys(r["method"] for r in records))
     fig, ax = plt.subplots(figsize=(max(7.0, 0.55 * len(methods) * len(groups)), 4.5))
     width = 0.8 / max(1, len(groups))
-    for k, (scenario, law) in enumerate(groups):
+    for k, (task, scenario, law) in enumerate(groups):
         vals: list[float] = []
         err: list[list[float]] = [[], []]
         for m in methods:
-            rec = next((r for r in records if (r["method"], r["scenario"], r["time_law"]) == (m, scenario, law)), None)
+            rec = next((r for r in records if (r["method"], r["task"], r["scenario"], r["time_law"])
+                        == (m, task, scenario, law)), None)
             c = rec["trials"][str(rec["n_trials"])] if rec else None
             v = 1e3 * c["iqm"] if c else np.nan
             vals.append(v)
             err[0].append(v - 1e3 * c["ci_low"] if c else 0.0)
             err[1].append(1e3 * c["ci_high"] - v if c else 0.0)
         ax.bar(np.arange(len(methods)) + (k - (len(groups) - 1) / 2) * width, vals, width, yerr=err, capsize=2,
-               label=f"{scenario}{f' ({law})' if multi_law else ''}")
+               label=group_name(task, scenario, law))
     ax.set_yscale("log")
     ax.set_xticks(np.arange(len(methods)))
     ax.set_xticklabels(methods, rotation=30, ha="right", fontsize=8)
@@ -446,7 +467,7 @@ def plot_curves(df, records: list[dict[str, Any]], out: Path) -> list[str]:
 
 def write_report(df, out: str | os.PathLike, config: dict[str, Any], reference: str | None = None,
                  marks: Iterable[int] = (1, 5, 20), plots: bool = True, title: str | None = None,
-                 legend: str = "") -> tuple[list[dict[str, Any]], str, list[str]]:
+                 legend: str = "", suite: list | None = None) -> tuple[list[dict[str, Any]], str, list[str]]:
     """Write ``per_trial.csv``, ``summary.json``, ``table.md``, ``config.json`` (and plots) to ``out``.
 
     Args:
@@ -458,6 +479,7 @@ def write_report(df, out: str | os.PathLike, config: dict[str, Any], reference: 
         plots: also draw the PNG figures (needs matplotlib).
         title: a heading for ``table.md``.
         legend: extra Markdown after the table (e.g. the method names).
+        suite: the task suite's table parts (:func:`dolc_gym.results.suite.write_suite`) for the HTML page.
 
     Returns:
         ``(records, table, files)``: the summary records, the table's Markdown and the files written.
@@ -474,7 +496,8 @@ def write_report(df, out: str | os.PathLike, config: dict[str, Any], reference: 
     write_json_atomic(out / "config.json", config)
     files = ["per_trial.csv", "summary.json", "table.md", "config.json"]
     files.append(write_html(records, config, out / "report.html", table_parts(records, marks), DEFINITIONS,
-                            title=title, legend=legend).name)
+                            title=title, legend=legend, suite=suite or []).name)
     if plots:
         files += plot_curves(df, records, out)
     return records, table, files
+

@@ -127,13 +127,15 @@ def _rgba(hex_colour: str, alpha: float) -> str:
 
 
 def curve_figures(records: list[dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
-    """The learning-curve figures as plotly figure dicts, one per scenario and time law: ``(title, fig)``."""
-    groups = list(dict.fromkeys((r["scenario"], r["time_law"]) for r in records))
-    multi_law = len({law for _, law in groups}) > 1
+    """The learning-curve figures as plotly figure dicts, one per task, scenario and time law: ``(title, fig)``."""
+    key = lambda r: (r.get("task", "circle"), r["scenario"], r["time_law"])  # noqa: E731
+    groups = list(dict.fromkeys(key(r) for r in records))
+    multi_law = len({law for _, _, law in groups}) > 1
+    tasks = {task for task, _, _ in groups} != {"circle"}
     figures = []
-    for scenario, law in groups:
+    for task, scenario, law in groups:
         data: list[dict[str, Any]] = []
-        group = [r for r in records if (r["scenario"], r["time_law"]) == (scenario, law)]
+        group = [r for r in records if key(r) == (task, scenario, law)]
         for k, r in enumerate(group):
             colour = COLOURS[k % len(COLOURS)]
             name = html.escape(r["method"], quote=False)  # plotly shows &lt; &gt; &amp; as text: never markup
@@ -159,7 +161,7 @@ def curve_figures(records: list[dict[str, Any]]) -> list[tuple[str, dict[str, An
                              "line": {"color": colour, "width": 1, "dash": "dot"},
                              "hovertemplate": "<b>%{fullData.name}</b><br>trial %{x}<br>greedy IQM %{y:.4g} mm"
                                               " (an evaluation, not executed)<extra></extra>"})
-        title = f"{scenario}{f', {law} law' if multi_law else ''}"
+        title = f"{f'{task}, ' if tasks else ''}{scenario}{f', {law} law' if multi_law else ''}"
         layout: dict[str, Any] = {
             "title": {"text": f"{html.escape(title, quote=False)}: executed trials, IQM over seeds, 95 % CI"},
             "xaxis": {"title": {"text": "trial"}, "rangemode": "tozero"},
@@ -200,7 +202,8 @@ def _provenance_html(prov: Any) -> str:
 
 def write_html(records: list[dict[str, Any]], config: dict[str, Any], out_path: str | os.PathLike,
                table: tuple[list[dict[str, str]], list[str], list[str]], definitions: dict[str, str],
-               title: str | None = None, legend: str = "") -> Path:
+               title: str | None = None, legend: str = "",
+               suite: list[tuple[str, list[dict[str, str]], list[str], list[str]]] | None = None) -> Path:
     """Write the report page to ``out_path`` (atomically) and return its path.
 
     Args:
@@ -212,6 +215,8 @@ def write_html(records: list[dict[str, Any]], config: dict[str, Any], out_path: 
         definitions: the definitions shown (as in summary.json).
         title: the page's heading (default: "dolc_gym report" and the run's name).
         legend: extra Markdown shown after the table (e.g. the method names).
+        suite: the task suite's tables ``(heading, rows, align, legend lines)``
+            (:func:`dolc_gym.results.suite.suite_parts`), shown in a "Task suite" section.
     """
     out_path = Path(out_path)
     if title is None:
@@ -219,6 +224,11 @@ def write_html(records: list[dict[str, Any]], config: dict[str, Any], out_path: 
     rows, align, legend_lines = table
     table_html = _table_html(rows, align) if rows else "<p>(no results)</p>"
     table_legend = "".join(f"<p>{_e(line)}</p>" for line in legend_lines if line.strip())
+    suite_html = "".join(f"<h3>{_e(h)}</h3>\n{_table_html(r, a)}\n<div class=\"legend\">"
+                         + "".join(f"<p>{_e(line)}</p>" for line in lg if line.strip()) + "</div>\n"
+                         for h, r, a, lg in (suite or []) if r)
+    if suite_html:
+        suite_html = f'<h2 id="suite">Task suite</h2>\n{suite_html}'
     config_json = json.dumps(to_jsonable({k: v for k, v in config.items() if k != "provenance"}), indent=2,
                              ensure_ascii=False)
     page = f"""<!DOCTYPE html>
@@ -231,12 +241,13 @@ def write_html(records: list[dict[str, Any]], config: dict[str, Any], out_path: 
 </head>
 <body>
 <h1>{_e(title)}</h1>
-<nav><a href="#table">Table</a><a href="#curves">Learning curves</a><a href="#definitions">Definitions</a>
+<nav><a href="#table">Table</a>{'<a href="#suite">Task suite</a>' if suite_html else ''}<a href="#curves">Learning curves</a><a href="#definitions">Definitions</a>
 <a href="#provenance-section">Provenance</a><a href="#configuration">Configuration</a></nav>
 <h2 id="table">Comparison</h2>
 {table_html}
 <div class="legend">{table_legend}</div>
 <div class="legend">{_markdown_lite(legend)}</div>
+{suite_html}
 <h2 id="curves">Learning curves</h2>
 <p class="legend">Interquartile mean over seeds of the trials as executed (solid) and its 95 % CI (band);
 dotted: the greedy evaluation (never executed) of methods that explore. Click a legend entry to hide a method, drag to zoom, double-click to reset.</p>
