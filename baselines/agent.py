@@ -41,7 +41,7 @@ import numpy as np
 from dolc_gym.io import to_jsonable, write_atomic
 
 __all__ = ["Agent", "FusedPlan", "CheckpointError", "TrialTiming", "Variant", "CONTROLLERS", "register", "controller",
-           "memory_state", "restore_memory", "trial_memory", "resample_memory", "follow_reference"]
+           "memory_state", "restore_memory", "trial_memory", "resample_memory", "follow_reference", "refuse_new_reference"]
 
 FORMAT_VERSION = 1
 _META_KEY = "__meta_json__"
@@ -96,6 +96,15 @@ def follow_reference(agent: "Agent", timing: TrialTiming, mismatch: str) -> None
     memory = getattr(agent, "memory", None)
     if memory is not None:
         agent.memory = resample_memory(memory, timing.steps_per_trial)
+
+
+def refuse_new_reference(agent: "Agent", info: dict[str, Any]) -> None:
+    """Raise ``ValueError`` if ``agent``, built for the reference of task ``agent.task_label``, is
+    asked to act in a trial of another (``info["task"]``, e.g. under ``reference_shift``)."""
+    built, now = getattr(agent, "task_label", None), info.get("task")
+    if built is not None and now is not None and now != built:
+        raise ValueError(f"{type(agent).__name__} is built from the reference of {built} and cannot follow a changed "
+                         f"one ({now}); build it for each reference")
 
 
 class TrialTiming:

@@ -21,7 +21,7 @@ import numpy as np
 from dolc_gym.control import design_dob, dirty_derivative_tf, discretise, feedback_torque
 from dolc_gym.physics import ArmParams, holding_torque, inverse_dynamics
 
-from .agent import Agent, register
+from .agent import Agent, refuse_new_reference, register
 
 __all__ = ["ZOH_RULES", "OracleFeedforward", "inverse_dynamics"]
 
@@ -84,6 +84,7 @@ class OracleFeedforward(Agent):
         self._q_filters, self._qpn_filters = design_dob(u.dob_config, u.sim_dt)
         ref = u.reference
         self._q_d, self._dq_d = ref["q_d"], ref["dq_d"]
+        self.task_label = u.task.label  # the reference it is built for
         self._tau_dyn_cache: dict[Any, np.ndarray] = {}
         self.feedforward_sim: np.ndarray | None = None  # per simulation step, (N, 2) N m
         self.feedforward: np.ndarray | None = None  # per agent step, (N / frame_skip, 2) N m
@@ -163,14 +164,10 @@ class OracleFeedforward(Agent):
         self.feedforward_sim = tau_ff
         self.feedforward = tau_ff.reshape(-1, self.frame_skip, 2).mean(axis=1)
 
-    def _check_timing(self, timing, mismatch):
-        """Built for one reference: a trial with another (``reference_shift``) is refused."""
-        raise ValueError(f"{type(self).__name__} is built from the reference of the env it was made for and "
-                         f"cannot follow a changed one ({mismatch}); rebuild it for each reference")
-
     # -- protocol -------------------------------------------------------------------------------
     def begin_trial(self, info: dict[str, Any]) -> None:
         """Recompute the feed-forward from the env's current ``realisation`` (call after ``reset``)."""
+        refuse_new_reference(self, info)
         super().begin_trial(info)
         assert self.timing is not None  # set by Agent.begin_trial
         u = self.env

@@ -9,7 +9,7 @@ import numpy as np
 from dolc_gym.control import DOBConfig
 from dolc_gym.sim import OBS_SLICES
 
-from .agent import Agent, FusedPlan, Variant, register
+from .agent import Agent, FusedPlan, Variant, refuse_new_reference, register
 
 __all__ = ["ZeroFeedforward", "NominalFeedforward"]
 
@@ -74,14 +74,12 @@ class NominalFeedforward(Agent):
         u = env.unwrapped
         kwargs.setdefault("nominal_inertia", u.dob_config.nominal_inertia)
         kwargs.setdefault("nominal_damping", u.dob_config.nominal_damping)
-        return cls(u.reference["ddq_d"][:-1:u.frame_skip], **kwargs)
-
-    def _check_timing(self, timing, mismatch):
-        """Built for one reference: a trial with another (``reference_shift``) is refused."""
-        raise ValueError(f"{type(self).__name__} is built from the reference of the env it was made for and "
-                         f"cannot follow a changed one ({mismatch}); rebuild it for each reference")
+        agent = cls(u.reference["ddq_d"][:-1:u.frame_skip], **kwargs)
+        agent.task_label = u.task.label  # the reference it is built for
+        return agent
 
     def begin_trial(self, info):
+        refuse_new_reference(self, info)
         super().begin_trial(info)
         if self.timing.steps_per_trial != len(self.ddq_d):
             raise ValueError(f"ddq_d has {len(self.ddq_d)} steps, the env's trial has {self.timing.steps_per_trial}")
