@@ -579,6 +579,10 @@ def main(argv: list[str] | None = None) -> int:
     except Interrupted as exc:
         print(f"\n{exc}: finished units are kept in {out / 'units'}; rerun with --resume", file=sys.stderr)
         return exc.status
+    except OSError as exc:  # disk full, a read-only folder while writing the report (issue 25 item 9)
+        print(f"dolc-bench: error: cannot write {exc.filename or 'a result file'}: {exc.strerror or exc}; the "
+              f"finished units are kept in {out / 'units'}; rerun with --resume", file=sys.stderr)
+        return 1
     finally:
         if lock is not None:
             lock.release()
