@@ -79,6 +79,50 @@ def closed_loop_error_tf(mn: float, bn: float, kp: float, kv: float) -> tuple[np
     return np.array([1.0]), np.array([mn, kv + mn, kv + kp])
 
 
+def riccati_gains(a: np.ndarray, b: np.ndarray, c: np.ndarray, w: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The backward Riccati pass of the norm-optimal update (:class:`NormOptimalILC`) for ``n`` steps:
+    per step ``j`` the gain ``g_j = 1 / (B^T Q_j B + w)`` and ``K_j = g_j B^T Q_j A`` with
+    ``Q_j = C^T C + P_{j+1}``, ``P_j = A^T Q_j A - A^T Q_j B K_j``, ``P_n = 0``; ``(g (n,), K (n, 2))``."""
+    p = np.zeros((2, 2))
+    cc = np.outer(c, c)
+    g, k = np.empty(n), np.empty((n, 2))
+    for j in range(n - 1, -1, -1):
+        q = cc + p
+        qb = q @ b
+        g[j] = 1.0 / (b @ qb + w)
+        k[j] = g[j] * (qb @ a)
+        p = a.T @ q @ a - np.outer(a.T @ qb, k[j])
+        p = 0.5 * (p + p.T)
+    return g, k
+
+
+def riccati_step(a: np.ndarray, b: np.ndarray, c: np.ndarray, g: np.ndarray, k: np.ndarray, e: np.ndarray,
+                 lin: np.ndarray) -> np.ndarray:
+    """``D = argmin ||e - G D||^2 + w ||D||^2 + 2 lin^T D`` for every row of ``e``, ``lin`` ``(R, n)``
+    (``G`` the lifted model of ``(A, B, C)``, ``(g, k)`` from :func:`riccati_gains` with that ``w``):
+    the solution of ``(G^T G + w I) D = G^T e - lin`` in ``O(n)`` by a backward pass for the
+    co-state and a forward pass through the model. Element-wise per row, so a row's numbers do not
+    depend on the others (batched = single arm, bit for bit)."""
+    rows, n = e.shape
+    p0, p1 = np.zeros(rows), np.zeros(rows)
+    beta = np.empty((rows, n))
+    (a00, a01), (a10, a11) = a
+    for j in range(n - 1, -1, -1):  # co-state: p_j = A^T q_j - K_j^T beta_j, q_j = C^T e_{j+1} + p_{j+1}
+        q0 = c[0] * e[:, j] + p0
+        q1 = c[1] * e[:, j] + p1
+        bt = b[0] * q0 + b[1] * q1 - lin[:, j]
+        beta[:, j] = bt
+        p0 = a00 * q0 + a10 * q1 - k[j, 0] * bt
+        p1 = a01 * q0 + a11 * q1 - k[j, 1] * bt
+    x = np.empty((rows, n))
+    s0, s1 = np.zeros(rows), np.zeros(rows)
+    for j in range(n):  # the optimal input and the model's state under it, from rest
+        xj = g[j] * beta[:, j] - (k[j, 0] * s0 + k[j, 1] * s1)
+        x[:, j] = xj
+        s0, s1 = a00 * s0 + a01 * s1 + b[0] * xj, a10 * s0 + a11 * s1 + b[1] * xj
+    return x
+
+
 class _TrialILC(Agent):
     """Shared machinery: per-trial memory ``(n, 2)`` (or ``(B, n, 2)``), error records, checkpoints."""
 
@@ -320,22 +364,26 @@ class NormOptimalILC(_TrialILC):
     (rad / N m)^2: default ``w_du = 1e-6`` against ``|H(0)|^2 = 9.8e-6`` (an error reduction of
     ~0.09 per trial at low frequency on the model), ``w_u = 0``.
 
-    ``G^T G + (w_du + w_u) I`` is Cholesky-factorised once per joint (``scipy.linalg.cho_factor``)
-    at the first trial (or the first after a load); ``n = 2000`` takes well under a second. Memory
-    grows as ``n^2`` (:meth:`lifted_bytes`: 160 MB at n = 2000, 16 GB at n = 20000, i.e. T = 20 s at
-    1 kHz); a trial needing more than ``max_lifted_bytes`` is refused at ``begin_trial``.
+    The update is solved without forming ``G``: ``(G^T G + w I) D = G^T e - w_u u`` is the
+    normal equation of a finite-horizon LQ problem on the joint's state-space model, solved by a
+    backward Riccati pass (:func:`riccati_gains`, once per trial length) and a co-state/forward pass
+    per trial (:func:`riccati_step`), in ``O(n)`` time and memory (the lifted Cholesky solve it
+    replaces agrees to ~1e-15 relative, a test shows). A trial of another length (a
+    ``reference_shift``) costs one more Riccati pass, ~0.1 s at n = 2000. :meth:`lifted_model`
+    builds the lifted ``G`` itself (``n^2`` memory, :meth:`lifted_bytes`: 160 MB at n = 2000), for
+    analysis and tests.
 
     Args:
         w_du: weight on the input change (> 0 unless ``w_u > 0``), (rad/N m)^2.
         w_u: weight on the input itself (>= 0), (rad/N m)^2.
         nominal_inertia, nominal_damping: ``Mn``, ``Bn`` of the observer (eq. 48).
         kp, kv: feedback gains (eq. 49).
-        max_lifted_bytes: memory limit of the lifted model (bytes, default 2 GiB: up to n = 7327
-            steps per trial); a resource setting, not part of :meth:`config`.
+        max_lifted_bytes: memory limit of :meth:`lifted_model` (bytes, default 2 GiB: up to n = 7327
+            steps per trial); a resource setting, not part of :meth:`config` (the update needs ``O(n)``).
     """
 
     key = "ilc_norm_opt"
-    label = "norm-optimal ILC (lifted, nominal model)"
+    label = "norm-optimal ILC (nominal model; Riccati solve of the lifted problem)"
 
     def __init__(self, w_du: float = 1e-6, w_u: float = 0.0, nominal_inertia: Any = None,
                  nominal_damping: Any = None, kp: Any = None, kv: Any = None,
@@ -361,9 +409,7 @@ class NormOptimalILC(_TrialILC):
         self.kv = np.array(real_pair(fb.kv if kv is None else kv, "kv", "non-negative and finite", NON_NEGATIVE))
         if np.any(self.kp + self.kv <= 0):
             raise ValueError("kp + kv must be positive per joint (the nominal closed loop must be stable)")
-        self._g: np.ndarray | None = None  # (2, n, n) lifted model
-        self._chol: list | None = None  # per joint cho_factor output
-        self._model_key: tuple[int, float] | None = None
+        self._models: dict[tuple[int, float], list] = {}  # (n, dt) -> per joint (A, B, C, gains, K)
 
     # -- model ----------------------------------------------------------------------------------
     @staticmethod
@@ -380,8 +426,13 @@ class NormOptimalILC(_TrialILC):
                 f"n = {n} steps per trial, above max_lifted_bytes = {self.max_lifted_bytes} bytes; use fewer steps "
                 "(a shorter period_s or a larger frame_skip) or raise max_lifted_bytes")
 
-    def _check_trial(self, timing: TrialTiming) -> None:
-        self._check_size(timing.steps_per_trial)
+    def joint_model(self, j: int, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A (2, 2), B (2,), C (2,))`` of joint ``j``'s ``H`` ZOH-discretised at step ``dt`` (s):
+        ``x' = A x + B u``, ``e = -C x`` (sign flipped, as the Markov parameters)."""
+        num, den = closed_loop_error_tf(self.mn[j], self.bn[j], self.kp[j], self.kv[j])
+        a, b, c, _ = signal.tf2ss(num, den)
+        ad, bd, cd, _, _ = signal.cont2discrete((a, b, c, np.zeros((1, 1))), dt, method="zoh")
+        return ad, bd[:, 0].copy(), cd[0].copy()
 
     def impulse_response(self, n: int, dt: float) -> np.ndarray:
         """Markov parameters ``h_1..h_n`` of the ZOH-discretised ``H`` per joint, ``(n, 2)`` rad/(N m).
@@ -391,17 +442,16 @@ class NormOptimalILC(_TrialILC):
         """
         h = np.empty((n, 2))
         for j in range(2):
-            num, den = closed_loop_error_tf(self.mn[j], self.bn[j], self.kp[j], self.kv[j])
-            a, b, c, _ = signal.tf2ss(num, den)
-            ad, bd, cd, _, _ = signal.cont2discrete((a, b, c, np.zeros((1, 1))), dt, method="zoh")
-            x = bd[:, 0].copy()
+            ad, bd, cd = self.joint_model(j, dt)
+            x = bd.copy()
             for m in range(n):
-                h[m, j] = cd[0] @ x
+                h[m, j] = cd @ x
                 x = ad @ x
         return h
 
     def lifted_model(self, n: int, dt: float) -> np.ndarray:
-        """Lifted ``G`` per joint, ``(2, n, n)``: lower-triangular Toeplitz, first column ``h_1..h_n``.
+        """Lifted ``G`` per joint, ``(2, n, n)``: lower-triangular Toeplitz, first column ``h_1..h_n``
+        (the update solves the same problem without it, :func:`riccati_gains`).
 
         Raises ``ValueError`` (naming the size and ``max_lifted_bytes``) before allocating too much.
         """
@@ -412,29 +462,24 @@ class NormOptimalILC(_TrialILC):
     def _prepare_trial(self) -> None:
         assert self.timing is not None  # set by Agent.begin_trial
         key = (self.timing.steps_per_trial, self.timing.control_dt_s)
-        if self._model_key != key:
-            g = self.lifted_model(*key)
+        if key not in self._models:
             w = self.w_du + self.w_u
-            chol = []
+            models = []
             for j in range(2):
-                m = g[j].T @ g[j]
-                m[np.diag_indices_from(m)] += w
-                chol.append(scipy.linalg.cho_factor(m, lower=False, check_finite=False))
-            self._g, self._chol, self._model_key = g, chol, key
+                a, b, c = self.joint_model(j, key[1])
+                models.append((a, b, c, *riccati_gains(a, b, c, w, key[0])))
+            if len(self._models) >= 64:  # a reference_shift draws a few dozen trial lengths
+                self._models.pop(next(iter(self._models)))
+            self._models[key] = models
 
     def _update(self, u, e, de):
+        assert self.timing is not None
+        models = self._models[(self.timing.steps_per_trial, self.timing.control_dt_s)]
         new = np.empty_like(u)
         n = u.shape[-2]
         for j in range(2):
             ej, uj = e[..., j].reshape(-1, n), u[..., j].reshape(-1, n)  # (B, n) rows, one per arm
-            gt = self._g[j].T
-            # one arm at a time (matrix-vector products, single right-hand sides): a batched product
-            # would sum in another order, and an arm's numbers must not depend on its batch
-            out = np.empty_like(uj)
-            for b in range(uj.shape[0]):
-                rhs = gt @ ej[b] - self.w_u * uj[b]
-                out[b] = uj[b] + scipy.linalg.cho_solve(self._chol[j], rhs, check_finite=False)
-            new[..., j] = out.reshape(u.shape[:-1])
+            new[..., j] = (uj + riccati_step(*models[j], ej, self.w_u * uj)).reshape(u.shape[:-1])
         return new
 
     def config(self) -> dict[str, Any]:

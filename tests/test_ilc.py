@@ -375,3 +375,23 @@ def test_batched_diverged_arm_keeps_its_memory():
         agent.end_trial(np.ones((2, 14)), {"trial_metrics": {"diverged": np.array(diverged)}})
     np.testing.assert_array_equal(agent.memory[0], 2.0)  # de = 1 twice, Gamma = 1
     np.testing.assert_array_equal(agent.memory[1], 1.0)  # second update discarded
+
+
+def test_riccati_solve_equals_the_lifted_normal_equation():
+    """The O(n) update solves (G^T G + w I) D = G^T e - w_u u, G the lifted model built from the
+    Markov parameters, to rounding; a row's numbers do not depend on the other rows."""
+    from baselines.ilc import riccati_gains, riccati_step
+
+    agent = NormOptimalILC(w_du=1e-6, w_u=3e-7)
+    n, dt = 300, 1e-3
+    g = agent.lifted_model(n, dt)
+    rng = np.random.default_rng(0)
+    e, u = 1e-3 * rng.standard_normal((3, n)), rng.standard_normal((3, n))
+    w = agent.w_du + agent.w_u
+    for j in range(2):
+        a, b, c = agent.joint_model(j, dt)
+        d = riccati_step(a, b, c, *riccati_gains(a, b, c, w, n), e, agent.w_u * u)
+        ref = np.linalg.solve(g[j].T @ g[j] + w * np.eye(n), g[j].T @ e.T - agent.w_u * u.T).T
+        np.testing.assert_allclose(d, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+        one = riccati_step(a, b, c, *riccati_gains(a, b, c, w, n), e[1:2], agent.w_u * u[1:2])
+        assert one[0].tobytes() == d[1].tobytes()

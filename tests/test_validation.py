@@ -348,27 +348,28 @@ def test_ilc_checkpoint_refuses_other_settings(tmp_path):
 # ------------------------------------------------------------------------------------------------
 
 def test_norm_optimal_ilc_refuses_huge_lifted_model_before_allocating():
-    """T = 20 s at 1 kHz would need ~15 GiB: ValueError naming the size and max_lifted_bytes, fast."""
+    """T = 20 s at 1 kHz: the lifted model would need ~15 GiB and is refused naming the size and
+    max_lifted_bytes, fast; the update itself needs O(n) (a Riccati solve) and accepts the trial."""
     agent = NormOptimalILC()
-    info = {"steps_per_trial": 20000, "control_dt_s": 1e-3, "period_s": 20.0, "reset_mode": "identical"}
     with pytest.raises(ValueError, match=r"max_lifted_bytes.*") as exc:
-        agent.begin_trial(info)
-    assert "16000000000 bytes" in str(exc.value) and "n = 20000" in str(exc.value)
-    assert agent.memory is None and agent.timing is None
-    with pytest.raises(ValueError, match="max_lifted_bytes"):
         agent.lifted_model(20000, 1e-3)
+    assert "16000000000 bytes" in str(exc.value) and "n = 20000" in str(exc.value)
     assert NormOptimalILC.lifted_bytes(2000) == 160_000_000
+    info = {"steps_per_trial": 20000, "control_dt_s": 1e-3, "period_s": 20.0, "reset_mode": "identical"}
+    agent.begin_trial(info)
+    assert agent.memory.shape == (20000, 2)
 
 
 def test_norm_optimal_ilc_max_lifted_bytes_setting():
-    """The limit is a constructor setting (validated); within it the learner runs as before."""
+    """The limit is a constructor setting (validated) of the lifted model only; the learner's numbers
+    do not depend on it."""
     env = gym.make(dolc_gym.ENV_ID, frame_skip=FS)
-    with pytest.raises(ValueError, match="max_lifted_bytes"):
-        run_trials(env, NormOptimalILC(max_lifted_bytes=10**6), 1)  # n = 200 needs 1.6 MB
     for bad in (True, 0, -1, 1.5e9, "2GiB"):
         with pytest.raises(ValueError, match="max_lifted_bytes"):
             NormOptimalILC(max_lifted_bytes=bad)
-    a = run_trials(env, NormOptimalILC(max_lifted_bytes=2 * 10**6), 2).column("cartesian_rms_m")
+    with pytest.raises(ValueError, match="max_lifted_bytes"):
+        NormOptimalILC(max_lifted_bytes=10**6).lifted_model(200, 1e-2)  # n = 200 needs 1.6 MB
+    a = run_trials(env, NormOptimalILC(max_lifted_bytes=10**6), 2).column("cartesian_rms_m")
     b = run_trials(env, NormOptimalILC(), 2).column("cartesian_rms_m")
     assert a.tobytes() == b.tobytes()
     assert "max_lifted_bytes" not in NormOptimalILC().config()
