@@ -191,6 +191,18 @@ def _run_dir(args: TrainArgs, cfg: dict[str, Any]) -> Path:
     return path
 
 
+def task_label_of(cfg: dict[str, Any]) -> str:
+    """The label of the task a resolved config trains on (name and parameters, :attr:`dolc_gym.task.Task.label`)."""
+    from dolc_gym.sim import SimSettings
+
+    kw = {k: v for k, v in env_kwargs_of(cfg).items() if k in _TASK_SETTINGS}
+    return SimSettings.build(**kw).task.label
+
+
+#: Env settings that make the task (the flat keywords are the circle's).
+_TASK_SETTINGS = ("task", "task_kwargs", "time_law", "period_s", "radius_m", "centre_m", "direction")
+
+
 def env_kwargs_of(cfg: dict[str, Any]) -> dict[str, Any]:
     """The env settings of a resolved config (``frame_skip`` explicit, default 10; the scenario)."""
     return {"frame_skip": DEFAULT_FRAME_SKIP, **cfg.get("env", {}), "scenario": cfg["scenario"]}
@@ -228,6 +240,12 @@ def make_native_env(args: TrainArgs, cfg: dict[str, Any], arms: int):
     if spec["agent"] != "ZeroFeedforward":
         raise ValueError(f"native_arms: the native adapter runs a pure residual over feedback + DOB, not over "
                          f"{spec['agent']}")
+    from dolc_gym.scenarios import make_scenario
+
+    if arms > 1 and make_scenario(cfg["scenario"]).shifts_task:
+        raise ValueError(f"native_arms={arms} with scenario {cfg['scenario']!r}: it draws a new reference per arm and "
+                         "trial, and the arms of a native batch share one reference; train with native_arms: 0 "
+                         "(SB3's make_vec_env: n_envs separate envs, each its own reference) or native_arms: 1")
     wrapper = dict(cfg.get("wrapper", {}))
     extra = sorted(k for k, v in wrapper.items() if k not in ("residual_scale_nm", "include_reference", "normalize_obs",
                                                                "reward_scale")
@@ -296,6 +314,9 @@ def train_run(args: TrainArgs) -> TrainResult:
         "seed": args.seed, "eval_seed": eval_seed(args.seed),
         "steps_per_trial": steps_per_trial, "control_dt_s": control_dt_s,
         "env_kwargs": env_kwargs_of(cfg), "hyperparams": cfg, "argv": sys.argv,
+        # the task(s) trained on (labels; under reference_shift the draws are about this task): what a held-out
+        # evaluation (dolc-bench --methods pretrained) reports as trained_on
+        "tasks": [task_label_of(cfg)],
     }
     write_yaml(run_dir / CONFIG_FILE, resolved)
     write_json(run_dir / VERSIONS_FILE, versions())
@@ -350,6 +371,7 @@ def train_run(args: TrainArgs) -> TrainResult:
         "greedy_cartesian_rms_mm": [round(1e3 * r["greedy_cartesian_rms_m"], 4) for r in rows
                                     if "greedy_cartesian_rms_m" in r],
         "diverged_trials": [r["trial"] for r in rows if r["diverged"]],
+        "tasks": resolved["tasks"],
         "deployed_policy": (f"snapshot of trial {snapshot_trial}" if snapshot is not None
                             else "none (residual_gate 0: the base alone)" if gate == 0.0 else "trained"),
     })
@@ -382,6 +404,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "module:Class (the hyperparameters of the built-in algorithm it subclasses, or --hyperparams)")
     p.add_argument("--scenario", default=None, help="scenario spec (default: the file's env_kwargs.scenario, nominal)")
     p.add_argument("--variant", default=None, help="variant entry of the hyperparameter file, e.g. hybrid")
+    p.add_argument("--task", default=None, metavar="NAME",
+                   help="task to train on (dolc_gym.task.TASKS: circle, figure8, rose, pick_place, joint_multisine); "
+                        "default the env's circle. Sets env.task")
+    p.add_argument("--task-kwargs", type=_json_object, default=None, metavar="JSON",
+                   help='the task\'s settings, e.g. \'{"petals": 5}\'. Sets env.task_kwargs')
     p.add_argument("--trials", type=int, default=None, help="training budget in trials (default: n_timesteps / T)")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--override", nargs="*", default=[], metavar="KEY=VALUE",
@@ -406,9 +433,33 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _json_object(text: str) -> dict[str, Any]:
+    import json
+
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"not JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"a JSON object of the task's settings, got {text!r}")
+    return value
+
+
+def _args_of(ns: argparse.Namespace) -> TrainArgs:
+    """Parsed flags -> :class:`TrainArgs` (``--task``/``--task-kwargs`` go to its ``env``)."""
+    kw = vars(ns)
+    task, task_kwargs = kw.pop("task", None), kw.pop("task_kwargs", None)
+    env: dict[str, Any] = {}
+    if task is not None:
+        env["task"] = task
+    if task_kwargs is not None:
+        env["task_kwargs"] = task_kwargs
+    return TrainArgs(**kw, env=env)
+
+
 def parse_args(argv: list[str] | None = None) -> TrainArgs:
     """CLI flags -> :class:`TrainArgs`."""
-    return TrainArgs(**vars(build_parser().parse_args(argv)))
+    return _args_of(build_parser().parse_args(argv))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -417,7 +468,7 @@ def main(argv: list[str] | None = None) -> None:
     A bad argument, hyperparameter or scenario ends the program with one line naming it (exit 2).
     """
     parser = build_parser()
-    args = TrainArgs(**vars(parser.parse_args(argv)))
+    args = _args_of(parser.parse_args(argv))
     try:
         resolve_config(args)
     except (ConfigError, ValueError) as exc:
