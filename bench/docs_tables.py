@@ -1,4 +1,5 @@
-"""Regenerate the result tables of README.md and train/README.md from the committed code (``make docs-tables``).
+"""Regenerate the result tables of README.md, train/README.md and docs/tasks.md from the committed code
+(``make docs-tables``).
 
 Each table in a README sits between two markers naming a block of :data:`BLOCKS`::
 
@@ -36,14 +37,17 @@ VOLATILE = ("s/trial",)
 @dataclass(frozen=True)
 class Block:
     """A README table: the command (``argv`` of the console script's ``main``; ``{out}`` is the results
-    folder), the ``table.md`` under it, and whether a test re-runs it (``cheap``: under a minute)."""
+    folder), the ``table.md`` under it (its ``nth`` table), and whether a test re-runs it (``cheap``:
+    under a minute). Blocks with the same tool and command share one run."""
 
     tool: str
     argv: tuple[str, ...]
     table: str = "table.md"
     cheap: bool = False
+    nth: int = 0
 
 
+_SUITE = ("--preset", "suite", "--results-dir", "{parent}", "--name", "{name}", "--overwrite", "--quiet")
 BLOCKS: dict[str, Block] = {
     "reproduce": Block("reproduce", ("--out", "{out}", "--no-plots", "--quiet"), cheap=True),
     "reproduce-long": Block("reproduce", ("--out", "{out}", "--long", "--no-plots", "--quiet"), "long/table.md",
@@ -55,23 +59,33 @@ BLOCKS: dict[str, Block] = {
                             "--no-plots", "--quiet")),
     "race-long": Block("bench", ("--preset", "race_long", "--results-dir", "{parent}", "--name", "{name}",
                                  "--overwrite", "--no-plots", "--quiet")),
+    "tasks": Block("tasks", ("--out", "{root}/docs/figures", "--table", "{out}/table.md")),
+    **{name: Block("bench", _SUITE, "suite.md", nth=k) for k, name in enumerate(("suite", "suite-aggregate",
+                                                                                 "suite-improvement"))},
 }
-FILES = ("README.md", "train/README.md")
+FILES = ("README.md", "train/README.md", "docs/tasks.md")
+_RUNS: dict[tuple[str, tuple[str, ...], str], Path] = {}  # (tool, argv, results) -> folder: blocks of one run share it
 
 
 def run_block(name: str, results: Path) -> list[str]:
-    """Run block ``name`` into ``results/docs-<name>`` and return its table's lines."""
+    """Run block ``name`` into ``results/docs-<name>`` (or reuse the run of an earlier block with the
+    same command) and return its table's lines."""
     block = BLOCKS[name]
-    out = results / f"docs-{name}"
-    argv = [a.format(out=out, parent=results, name=out.name) for a in block.argv]
-    if block.tool == "reproduce":
-        from .reproduce import main as tool
-    else:
-        from .cli import main as tool
-    status = tool(argv)
-    if status != 0:
-        raise RuntimeError(f"block {name}: {block.tool} {' '.join(argv)} exited with {status}")
-    return table_of((out / block.table).read_text())
+    key = (block.tool, block.argv, str(results))
+    if key not in _RUNS:
+        out = results / f"docs-{name}"
+        argv = [a.format(out=out, parent=results, name=out.name, root=ROOT) for a in block.argv]
+        if block.tool == "reproduce":
+            from .reproduce import main as tool
+        elif block.tool == "tasks":
+            from .task_figures import main as tool
+        else:
+            from .cli import main as tool
+        status = tool(argv)
+        if status != 0:
+            raise RuntimeError(f"block {name}: {block.tool} {' '.join(argv)} exited with {status}")
+        _RUNS[key] = out
+    return table_of((_RUNS[key] / block.table).read_text(), block.nth)
 
 
 def reuse_block(name: str, folder: Path, allow_code_change: bool = False) -> list[str]:
@@ -89,14 +103,16 @@ def reuse_block(name: str, folder: Path, allow_code_change: bool = False) -> lis
         if not allow_code_change:
             raise SystemExit(f"{msg}: re-run the block, or pass --allow-code-change and say so beside the table")
         print(f"warning: {msg}", file=sys.stderr)
-    return table_of((folder / BLOCKS[name].table).read_text())
+    return table_of((folder / BLOCKS[name].table).read_text(), BLOCKS[name].nth)
 
 
-def table_of(markdown: str) -> list[str]:
-    """The first Markdown table of ``markdown`` (its lines)."""
+def table_of(markdown: str, nth: int = 0) -> list[str]:
+    """The ``nth`` (default: first) Markdown table of ``markdown`` (its lines)."""
     lines = markdown.splitlines()
-    start = next(i for i, ln in enumerate(lines) if ln.startswith("|"))
-    end = next((i for i in range(start, len(lines)) if not lines[i].startswith("|")), len(lines))
+    end = 0
+    for _ in range(nth + 1):
+        start = next(i for i in range(end, len(lines)) if lines[i].startswith("|"))
+        end = next((i for i in range(start, len(lines)) if not lines[i].startswith("|")), len(lines))
     return lines[start:end]
 
 
