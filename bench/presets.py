@@ -38,6 +38,13 @@ PRESETS: dict[str, dict[str, Any]] = {
                  "tasks": "circle,figure8,rose,pick_place,joint_multisine",
                  "scenarios": "nominal,payload+coulomb,reference_shift", "seeds": 3, "trials": 20,
                  "name": "suite_rl"},
+    # Held-out tasks (issue 21 item 3): a frozen residual (--pretrained RUN_DIR, trained on other tasks) at trial 1
+    # on every task beside the learners starting from an empty memory there (docs/heldout.md).
+    "heldout": {"doc": "a frozen residual (--pretrained RUN_DIR) on every task vs the learners from an empty memory; "
+                       "nominal, 5 seeds, 5 trials (docs/heldout.md)",
+                "methods": "fb_dob,rlc,ilc_pd_q,ilc_norm_opt,pretrained",
+                "tasks": "circle,figure8,rose,pick_place,joint_multisine", "scenarios": "nominal", "seeds": 5,
+                "trials": 5, "name": "heldout"},
     "race_long": {"doc": "the race on nominal, payload+coulomb and nonrepeating+sensor_noise, 100 trials, 1 seed "
                          "(51 min on 2 cores)",
                   "methods": "fb_dob,rlc,rlc@100Hz,rlc_filtered,rlc_filtered@100Hz,ilc_pd_q,ilc_norm_opt,"
