@@ -135,8 +135,9 @@ class ReferenceShift(Disturbance):
     Each field the task declares in ``shift_fields`` (:mod:`dolc_gym.task`) is drawn about the
     env's task: a ``"size"`` field times ``U(1 - size_spread, 1 + size_spread)``, a ``"centre"``
     field (x, y) plus ``U(-centre_m, centre_m)`` per axis (m), a ``"period"`` field times
-    ``U(1 - period_spread, 1 + period_spread)``, the resulting period rounded to whole control
-    steps (the trial length follows it). A draw whose path leaves the workspace margins is drawn
+    ``U(1 - period_spread, 1 + period_spread)``, the resulting period rounded to a whole number of
+    ``period_step_s`` (default 10 ms, a whole number of control steps at every rate of the
+    benchmark, so methods at different rates meet the same references; the trial length follows). A draw whose path leaves the workspace margins is drawn
     again (at most :data:`MAX_REDRAWS` times). Drawn first in a trial, from the env's generator, so
     every method meets the same reference sequence for the same seed.
     """
@@ -145,13 +146,22 @@ class ReferenceShift(Disturbance):
     size_spread: float = 0.2
     centre_m: float = 0.05
     period_spread: float = 0.2
+    period_step_s: float = 0.01
 
     def __post_init__(self) -> None:
         for f in ("size_spread", "period_spread"):
             real(getattr(self, f), f, "a fraction in [0, 1) (float)", lambda x: 0.0 <= x < 1.0)
         real(self.centre_m, "centre_m", "a non-negative finite shift in m (float)", NON_NEGATIVE)
+        real(self.period_step_s, "period_step_s", "a positive finite time in s (float)", POSITIVE)
 
-    def shift(self, task: Any, rng: np.random.Generator, quantum_s: float, params: ArmParams) -> tuple[Any, dict]:
+    def check_control_step(self, control_dt_s: float) -> None:
+        """Raise ``ValueError`` unless ``period_step_s`` is a whole number of control steps (s)."""
+        k = round(self.period_step_s / control_dt_s)
+        if k < 1 or abs(k * control_dt_s - self.period_step_s) > 1e-9 * self.period_step_s:
+            raise ValueError(f"reference_shift period_step_s {self.period_step_s:g} s must be a whole number of control "
+                             f"steps ({control_dt_s:g} s: sim_dt x frame_skip)")
+
+    def shift(self, task: Any, rng: np.random.Generator, params: ArmParams) -> tuple[Any, dict]:
         """A task drawn about ``task`` (see the class docstring) and the values drawn."""
         for _ in range(MAX_REDRAWS):
             changes: dict[str, Any] = {}
@@ -164,7 +174,7 @@ class ReferenceShift(Disturbance):
                     changes[f] = (float(v[0] + d[0]), float(v[1] + d[1]))
                 elif kind == "period":
                     x = float(v) * rng.uniform(1.0 - self.period_spread, 1.0 + self.period_spread)
-                    changes[f] = max(1, round(x / quantum_s)) * quantum_s
+                    changes[f] = max(1, round(x / self.period_step_s)) * self.period_step_s
             try:
                 new = task.replace(**changes)
                 new.check_reachable(params)
@@ -399,13 +409,13 @@ class Scenario:
         """Whether a component draws a new reference every trial (``reference_shift``)."""
         return any(isinstance(c, ReferenceShift) for c in self.components)
 
-    def shift_task(self, task: Any, rng: np.random.Generator, quantum_s: float,
+    def shift_task(self, task: Any, rng: np.random.Generator,
                    params: ArmParams | None = None) -> tuple[Any, dict[str, Any]]:
         """This trial's task drawn about ``task`` and the values drawn (``task`` itself without a
-        ``reference_shift``); periods are whole multiples of ``quantum_s`` (s)."""
+        ``reference_shift``)."""
         for c in self.components:
             if isinstance(c, ReferenceShift):
-                return c.shift(task, rng, quantum_s, params if params is not None else ArmParams())
+                return c.shift(task, rng, params if params is not None else ArmParams())
         return task, {}
 
     def check_rate(self, sim_dt_s: float) -> None:

@@ -291,6 +291,9 @@ class SimSettings:
         check_choice(reward_source, "reward_source", REWARD_SOURCES)
         check_choice(protocol, "protocol", PROTOCOLS)
         task.check_reachable(params)
+        for c in scen.components:
+            if hasattr(c, "check_control_step"):  # reference_shift: its periods whole control steps
+                c.check_control_step(sim_dt * frame_skip)
         return cls(
             task=task, params=params, dob=dob, gains=gains, scenario=scen, sim_dt=float(sim_dt), n_steps=int(n),
             frame_skip=int(frame_skip), rk4_substeps=int(rk4_substeps), reset_mode=reset_mode,
@@ -476,7 +479,7 @@ class BatchSim:
         st = self.settings
         base = self.base_params[b]
         if st.scenario.shifts_task:  # a new reference first: the other components draw for its length
-            task, drawn = st.scenario.shift_task(self.base_task, rng, st.control_dt, base)
+            task, drawn = st.scenario.shift_task(self.base_task, rng, base)
             if task != st.task:
                 self._set_task(task)
                 st = self.settings

@@ -64,15 +64,15 @@ def test_the_papers_law_improves_over_trials_on_every_task(name):
     assert rms[-1] < 0.5 * rms[0], rms
 
 
-def _shift_sequence(agent_name, seed, n=5):
-    env = dolc_gym.make_env(scenario="reference_shift")
+def _shift_sequence(agent_name, seed, n=5, frame_skip=1):
+    env = dolc_gym.make_env(scenario="reference_shift", frame_skip=frame_skip)
     agent = controller(agent_name).build(env)
     draws = []
     obs, info = env.reset(seed=seed)
     for k in range(n):
         if k:
             obs, info = env.reset()
-        draws.append((info["drawn"]["reference_shift"], info["steps_per_trial"], info["period_s"]))
+        draws.append((info["drawn"]["reference_shift"], info["steps_per_trial"] * frame_skip, info["period_s"]))
         agent.begin_trial(info)
         done = False
         while not done:
@@ -94,6 +94,10 @@ def test_reference_shift_gives_every_method_the_same_references():
         assert 0.8 * base.radius_m <= drawn["radius_m"] <= 1.2 * base.radius_m
         assert all(abs(c - c0) <= 0.05 for c, c0 in zip(drawn["centre_m"], base.centre_m))
     assert len({s for _, s, _ in a}) > 1  # the length does change
+    # the same references at the RL rate (periods in whole 10 ms steps)
+    assert _shift_sequence("fb_dob", 3, frame_skip=10) == a
+    with pytest.raises(ValueError, match="period_step_s"):
+        SimSettings.build(scenario="reference_shift", frame_skip=20)
 
 
 def test_resample_memory_interpolates_a_periodic_memory_over_the_phase():
