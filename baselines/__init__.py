@@ -5,6 +5,7 @@ Importing the package registers the controllers in :data:`CONTROLLERS` (one impo
 
 from .agent import CONTROLLERS, Agent, CheckpointError, Variant, controller, register
 from .ilc import DTypeILC, NormOptimalILC, PDTypeILC
+from .ilc_constrained import ConstrainedILC
 from .oracle import OracleFeedforward
 from .rlc import RepetitiveLearningController
 from .runner import TrialLog, run_trials, run_trials_vector
@@ -24,6 +25,7 @@ __all__ = [
     "DTypeILC",
     "PDTypeILC",
     "NormOptimalILC",
+    "ConstrainedILC",
     "run_trials",
     "run_trials_vector",
     "TrialLog",
