@@ -1,5 +1,5 @@
 """Constrained norm-optimal ILC (issue 22, item 3): the norm-optimal update as a QP whose feed-forward
-torque and its rate are bounded, solved by OSQP on the sparse lifted model, warm-started across trials.
+torque and its rate are bounded, solved by OSQP on a piecewise-linear basis, warm-started across trials.
 
 The update of :class:`baselines.ilc.NormOptimalILC` (same model, weights and sample convention)::
 
@@ -13,20 +13,30 @@ arm applies is the one the model is told it applied: no clip acts behind the lea
 plain norm-optimal ILC keeps integrating the error of samples where the env clips, winding up its
 memory there).
 
-Solution. ``G`` is never formed: the QP is posed on the model's states (``D = u_{k+1} - u_k`` and
-the states ``x_1..x_n`` of the joint's 2-state model, ``x_{i+1} = A x_i + B D_i``, ``x_0 = 0``,
-``(G D)_i = C x_{i+1}``), a sparse banded problem of ``3n`` variables and ``4n - 1`` constraints
-whose KKT matrix OSQP factors once per trial length (the matrices do not change between trials;
-only the linear cost and the bounds do). Each solve is warm-started from the previous trial's
-solution of the same arm and joint, and polished (OSQP's active-set refinement) to the exact
-solution of the identified active set. When the unconstrained update (the Riccati solve of
+Solution. When the unconstrained update (the Riccati solve of
 :class:`~baselines.ilc.NormOptimalILC`, ``O(n)``) already satisfies every bound, it is the QP's
-solution (a convex problem whose unconstrained minimiser is feasible) and is returned without
-calling OSQP (``qp_always=True`` calls OSQP anyway; it then agrees with the Riccati update to the
-solver's tolerance, tests/test_ilc_frontier.py). The returned memory is made to satisfy the bounds
-exactly (a forward pass clipping each sample to the box and to the rate window of its
-predecessor: a no-op on a solution within the bounds, a correction of the solver's residual,
-~1e-9 N m, otherwise).
+solution (a convex problem whose unconstrained minimiser is feasible) and is returned as it is:
+where no bound is active this learner *is* ``ilc_norm_opt``, bit for bit. Otherwise the QP is
+solved by OSQP over a piecewise-linear feed-forward ``u_{k+1} = Phi v`` with knots every
+``knot_steps`` samples (default 4: 4 ms at 1 kHz, far above the update's learning bandwidth of a
+few Hz; :meth:`ConstrainedILC.basis`). Linear interpolation makes the bounds exact on every sample:
+``|v| <= u_max`` bounds the torque, a knot difference ``|v_{k+1} - v_k| <= du_max dt (spacing)`` its
+rate. The condensed Hessian ``Phi^T (G^T G + w I) Phi`` is well conditioned (the eigenvalues of
+``G^T G + w I`` lie in ``[w, |H(0)|^2 + w]``, a ratio of ~11 at the defaults), so OSQP converges in
+100-250 iterations with the clip binding (1-4 thousand with a binding rate bound of 100 N m/s); it is set up (and factored) once per trial length, only the linear cost and
+the bounds change between trials, and each solve is warm-started from the previous trial's solution
+of the same arm and joint, then polished (OSQP's active-set refinement) when a bound is active.
+(A full-resolution QP on the model's states, ``3n`` sparse variables, was tried first: OSQP needs
+10^4 iterations there, and the dense full-resolution one seconds per factorisation.) The returned
+memory is made to satisfy the bounds exactly (a forward pass clipping each sample to the box and to
+the rate window of its predecessor: a no-op on a solution within the bounds, a correction of the
+solver's residual otherwise). ``qp_always=True`` calls OSQP even where the Riccati update is
+feasible; its solution is then the unconstrained optimum over the basis, within 1e-3 (relative) of
+the full-resolution update (tests/test_ilc_frontier.py).
+
+Cost: at n = 2000 the first constrained update of a trial length takes ~1 s (forming ``G Phi`` and
+the factorisation), later ones ~0.15-0.4 s for both joints (the Riccati pass included; ~1-2 s with a binding rate bound); ``n x n``
+memory for forming ``G Phi``, refused above :attr:`~baselines.ilc.NormOptimalILC.max_lifted_bytes`.
 
 The bound ``u_max_nm`` is the env's action clip: :meth:`from_env` reads it from the action space
 (the benchmark builds this learner with its env); without an env it is a constructor setting
