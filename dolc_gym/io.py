@@ -56,7 +56,10 @@ def json_bytes(data: Any) -> bytes:
 def write_atomic(path: str | os.PathLike, data: str | bytes | Callable[[Path], Any]) -> Path:
     """Write ``data`` (text, bytes, or a function writing to the path it is given) to ``path`` atomically.
 
-    The temporary sibling is removed on any failure (disk full, interrupt), and the error re-raised.
+    The temporary sibling is removed on any failure (disk full, interrupt), and the error re-raised; an
+    ``OSError`` of the write (disk full, read-only folder) is re-raised naming ``path``, not the
+    temporary file (same errno, same ``OSError`` subclass), e.g. ``[Errno 28] No space left on device:
+    'results/x/table.md'``.
     """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
@@ -68,8 +71,13 @@ def write_atomic(path: str | os.PathLike, data: str | bytes | Callable[[Path], A
         else:
             data(tmp)
         os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
+    except BaseException as exc:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass  # (e.g. a read-only folder, where the temporary file could not be made either)
+        if isinstance(exc, OSError) and exc.errno is not None and exc.filename in (None, str(tmp), tmp):
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc
         raise
     return path
 

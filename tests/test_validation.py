@@ -677,3 +677,32 @@ def test_sensor_noise_of_a_thousand_radians_is_refused_naming_q_std_rad():
         gym.make(dolc_gym.ENV_ID, scenario="sensor_noise", scenario_params={"sensor_noise": {"q_std_rad": 1e3}})
     with pytest.raises(ValueError, match="q_std_rad"):
         make_scenario("sensor_noise", {"sensor_noise": {"q_std_rad": 0.5}})
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda c: c.update(trials="x"), r"config\.yaml: trials must be a positive integer \(training trials\), got 'x'"),
+    (lambda c: c.update(trials=True), r"config\.yaml: trials must be a positive integer .*, got True \(bool\)"),
+    (lambda c: c.update(trials=0), r"config\.yaml: trials must be a positive integer .*, got 0"),
+    (lambda c: c.pop("trials"), r"config\.yaml: trials must be a positive integer .*, got None \(missing\)"),
+    (lambda c: c.update(control_dt_s="x"), r"config\.yaml: control_dt_s must be a positive finite number of seconds"),
+    (lambda c: c.update(control_dt_s=math.nan), r"config\.yaml: control_dt_s must be .*, got nan"),
+    (lambda c: c.update(control_dt_s=[0.01]), r"config\.yaml: control_dt_s must be .*, got \[0\.01\] \(list\)"),
+    (lambda c: c.update(seed=1.5), r"config\.yaml: seed must be a non-negative integer, got 1\.5 \(float\)")])
+def test_bad_scalars_of_a_run_config_are_one_line_naming_the_field(tmp_path, capsys, edit, match):
+    """Issue 25 item 9: python -m train.evaluate --compare replays the run's training trials: a bad trials,
+    control_dt_s or seed in config.yaml is one line naming the field (exit 2), before anything runs."""
+    pytest.importorskip("stable_baselines3")
+    import yaml
+
+    from train import evaluate as evaluate_mod
+
+    d = tmp_path / "run"
+    d.mkdir()
+    cfg = {"seed": 1, "eval_seed": 10_001, "env_kwargs": {"frame_skip": 10}, "trials": 1, "control_dt_s": 0.01}
+    edit(cfg)
+    (d / "config.yaml").write_text(yaml.safe_dump(cfg))
+    with pytest.raises(SystemExit) as exc:
+        evaluate_mod.main([str(d), "--trials", "1", "--compare", "--no-progress"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert re.search(match, err) and len(err.strip().splitlines()) == 1, err

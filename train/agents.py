@@ -40,7 +40,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -49,6 +49,7 @@ import yaml
 
 from baselines.agent import Agent, CheckpointError
 from baselines.rlc import RepetitiveLearningController
+from dolc_gym._checks import POSITIVE, real
 from dolc_gym.io import write_atomic
 
 from .algos import ALGOS, is_class_path, policy_class, policy_classes
@@ -445,11 +446,10 @@ class ResidualPolicyAgent(Agent):
         if timing is not None and rows is not None and rows != timing["steps_per_trial"]:
             raise CheckpointError(f"{path}: {base_file} holds a memory of {rows} steps, {AGENT_FILE} "
                                   f"env_timing.steps_per_trial is {timing['steps_per_trial']}")
-        gate = cfg.get("residual_gate", 1.0)
-        if isinstance(gate, bool) or not (isinstance(gate, (int, float)) and 0.0 <= gate <= 1.0):
-            raise CheckpointError(f"{where}: field 'residual_gate' must be a number in [0, 1], got {gate!r}")
+        gate = _real_field(cfg.get("residual_gate", 1.0), "residual_gate", where, "a number in [0, 1]",
+                           lambda x: 0.0 <= x <= 1.0)
         return cls(policy, base_agent, scale, include_reference, normalize_obs, freeze_base=freeze_base, algo=algo,
-                   env_timing=timing, residual_gate=float(gate))
+                   env_timing=timing, residual_gate=gate)
 
 
 # -- loading helpers ------------------------------------------------------------------------------
@@ -506,16 +506,22 @@ def _field(cfg: dict[str, Any], key: str, typ: type, where: Any, choices: tuple[
     return value
 
 
+def _real_field(value: Any, key: str, where: Any, accepts: str, ok: Callable[[float], bool]) -> float:
+    """A real-number field of a checkpoint file through the project's validator (:func:`dolc_gym._checks.real`),
+    else ``CheckpointError`` naming the file and the field."""
+    try:
+        return real(value, key, accepts, ok)
+    except ValueError as exc:
+        raise CheckpointError(f"{where}: field {exc}") from None
+
+
 def _checked_timing(timing: Any, where: Any) -> dict[str, Any]:
     """``{"frame_skip", "sim_dt_s", "control_dt_s", "steps_per_trial"}``, consistent, else ``CheckpointError``."""
     if not isinstance(timing, dict):
         raise CheckpointError(f"{where}: must be a mapping, got {timing!r}")
     out = {"frame_skip": _field(timing, "frame_skip", int, where), "steps_per_trial": _field(timing, "steps_per_trial", int, where)}
     for key in ("sim_dt_s", "control_dt_s"):
-        v = timing.get(key)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-            raise CheckpointError(f"{where}: field {key!r} must be a positive number, got {v!r}")
-        out[key] = float(v)
+        out[key] = _real_field(timing.get(key), key, where, "a positive finite number of seconds", POSITIVE)
     if out["frame_skip"] < 1 or out["steps_per_trial"] < 1:
         raise CheckpointError(f"{where}: frame_skip and steps_per_trial must be >= 1, got {out}")
     if not math.isclose(out["frame_skip"] * out["sim_dt_s"], out["control_dt_s"], rel_tol=1e-9):

@@ -89,15 +89,37 @@ def load_run_config(run_dir: str | Path) -> dict[str, Any]:
     return cfg
 
 
+def run_setting(cfg: dict[str, Any], key: str, run_dir: Any, accepts: str, kind: str = "integer",
+                ok: Any = None) -> Any:
+    """The scalar ``config.yaml`` ``key`` checked by the project's validator (:mod:`dolc_gym._checks`: an
+    ``"integer"`` or a ``"real"`` with ``ok``), else ``CheckpointError`` naming the file and the field."""
+    from baselines.agent import CheckpointError
+    from dolc_gym._checks import FINITE, integer, real
+
+    where = Path(run_dir) / "config.yaml"
+    if key not in cfg:
+        raise CheckpointError(f"{where}: {key} must be {accepts}, got None (missing)")
+    try:
+        if kind == "integer":
+            return integer(cfg[key], key, accepts, ok or (lambda n: True))
+        return real(cfg[key], key, accepts, ok or FINITE)
+    except ValueError as exc:
+        raise CheckpointError(f"{where}: {exc}") from None
+
+
 def run_seed(cfg: dict[str, Any], key: str, run_dir: Any) -> int:
     """``config.yaml``'s ``seed`` or ``eval_seed``, a non-negative integer, else ``CheckpointError`` naming it."""
-    from baselines.agent import CheckpointError
+    return run_setting(cfg, key, run_dir, "a non-negative integer", ok=lambda n: n >= 0)
 
-    v = cfg.get(key)
-    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-        raise CheckpointError(f"{Path(run_dir) / 'config.yaml'}: {key} must be a non-negative integer, got {v!r}"
-                              + (" (missing)" if key not in cfg else ""))
-    return v
+
+def compare_settings(cfg: dict[str, Any], run_dir: Any) -> tuple[int, int, float]:
+    """``(seed, trials, control_dt_s)`` of ``config.yaml``, which :func:`compare_baselines` replays, each
+    checked (``CheckpointError`` naming the field)."""
+    from dolc_gym._checks import POSITIVE
+
+    return (run_seed(cfg, "seed", run_dir),
+            run_setting(cfg, "trials", run_dir, "a positive integer (training trials)", ok=lambda n: n >= 1),
+            run_setting(cfg, "control_dt_s", run_dir, "a positive finite number of seconds", "real", POSITIVE))
 
 
 def make_eval_env(run_cfg: dict[str, Any]) -> gym.Env:
@@ -136,6 +158,8 @@ def evaluate(run_dir: str | Path, n_trials: int = 10, seed: int | None = None, f
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir)
     seed = run_seed(cfg, "eval_seed", run_dir) if seed is None else int(seed)
+    if compare:
+        compare_settings(cfg, run_dir)  # before the policy's evaluation, not after it
     env = make_eval_env(cfg)
     agent = ResidualPolicyAgent.load(run_dir, freeze_base=freeze_base, trust_pickle=trust_pickle, env=env)
     log = run_trials(env, agent, n_trials, seed=seed, record_series=record_series, progress=progress,
@@ -166,7 +190,7 @@ def compare_baselines(run_dir: str | Path, n_trials: int, seed: int, freeze_base
     """
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir)
-    run_seed(cfg, "seed", run_dir)
+    train_seed, train_trials, _ = compare_settings(cfg, run_dir)
     base = cfg.get("base")
     is_rlc = base == "rlc" or (isinstance(base, dict) and base.get("agent") == "RepetitiveLearningController")
     rlc_kwargs = dict((base.get("kwargs") or {}) if isinstance(base, dict) and is_rlc else {})
@@ -177,7 +201,7 @@ def compare_baselines(run_dir: str | Path, n_trials: int, seed: int, freeze_base
     # one plant per seeded sequence: the same trials for every learner, none re-seeded (docs/protocol.md)
     for name, kw in variants.items():
         rlc = RepetitiveLearningController(**kw)
-        logs[f"{name}_train"] = run_trials(make_eval_env(cfg), rlc, cfg["trials"], seed=cfg["seed"],
+        logs[f"{name}_train"] = run_trials(make_eval_env(cfg), rlc, train_trials, seed=train_seed,
                                            progress=progress, desc=f"{name} train")
         logs[f"{name}_eval"] = run_trials(make_eval_env(cfg), FrozenLearner(rlc) if freeze_base else rlc, n_trials,
                                           seed=seed, progress=progress, desc=f"{name} eval")
@@ -198,7 +222,7 @@ def write_comparison(run_dir: Path, cfg: dict[str, Any], logs: dict[str, TrialLo
 
     out = run_dir / "compare"
     out.mkdir(exist_ok=True)
-    rate = "@" + rate_label(1.0 / float(cfg["control_dt_s"]))
+    rate = "@" + rate_label(1.0 / compare_settings(cfg, run_dir)[2])
     label = _base_label(cfg.get("base"))
     policy = f"{cfg['algo']}_residual({label}){rate}"
     train, held = f"{cfg['scenario']}, training trials", f"{cfg['scenario']}, held-out"
