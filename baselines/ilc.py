@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 from scipy import signal
 
 from dolc_gym._checks import NON_NEGATIVE, POSITIVE, real_pair
@@ -82,17 +83,30 @@ def closed_loop_error_tf(mn: float, bn: float, kp: float, kv: float) -> tuple[np
 def riccati_gains(a: np.ndarray, b: np.ndarray, c: np.ndarray, w: float, n: int) -> tuple[np.ndarray, np.ndarray]:
     """The backward Riccati pass of the norm-optimal update (:class:`NormOptimalILC`) for ``n`` steps:
     per step ``j`` the gain ``g_j = 1 / (B^T Q_j B + w)`` and ``K_j = g_j B^T Q_j A`` with
-    ``Q_j = C^T C + P_{j+1}``, ``P_j = A^T Q_j A - A^T Q_j B K_j``, ``P_n = 0``; ``(g (n,), K (n, 2))``."""
-    p = np.zeros((2, 2))
-    cc = np.outer(c, c)
+    ``Q_j = C^T C + P_{j+1}``, ``P_j = A^T Q_j A - A^T Q_j B K_j``, ``P_n = 0``; ``(g (n,), K (n, 2))``
+    (compiled, scalar operations in a fixed order)."""
+    return _riccati_gains(np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64),
+                          np.ascontiguousarray(c, dtype=np.float64), float(w), int(n))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _riccati_gains(a, b, c, w, n):  # pragma: no cover - compiled
     g, k = np.empty(n), np.empty((n, 2))
+    a00, a01, a10, a11 = a[0, 0], a[0, 1], a[1, 0], a[1, 1]
+    p00 = p01 = p11 = 0.0  # P, symmetric
     for j in range(n - 1, -1, -1):
-        q = cc + p
-        qb = q @ b
-        g[j] = 1.0 / (b @ qb + w)
-        k[j] = g[j] * (qb @ a)
-        p = a.T @ q @ a - np.outer(a.T @ qb, k[j])
-        p = 0.5 * (p + p.T)
+        q00, q01, q11 = c[0] * c[0] + p00, c[0] * c[1] + p01, c[1] * c[1] + p11
+        qb0, qb1 = q00 * b[0] + q01 * b[1], q01 * b[0] + q11 * b[1]  # Q B
+        gj = 1.0 / ((b[0] * qb0 + b[1] * qb1) + w)
+        k0, k1 = gj * (qb0 * a00 + qb1 * a10), gj * (qb0 * a01 + qb1 * a11)  # g B^T Q A
+        g[j], k[j, 0], k[j, 1] = gj, k0, k1
+        # A^T Q A - (A^T Q B) K
+        qa00, qa01 = q00 * a00 + q01 * a10, q00 * a01 + q01 * a11
+        qa10, qa11 = q01 * a00 + q11 * a10, q01 * a01 + q11 * a11
+        atqb0, atqb1 = a00 * qb0 + a10 * qb1, a01 * qb0 + a11 * qb1
+        p00 = (a00 * qa00 + a10 * qa10) - atqb0 * k0
+        p11 = (a01 * qa01 + a11 * qa11) - atqb1 * k1
+        p01 = 0.5 * (((a00 * qa01 + a10 * qa11) - atqb0 * k1) + ((a01 * qa00 + a11 * qa10) - atqb1 * k0))
     return g, k
 
 
@@ -101,25 +115,38 @@ def riccati_step(a: np.ndarray, b: np.ndarray, c: np.ndarray, g: np.ndarray, k: 
     """``D = argmin ||e - G D||^2 + w ||D||^2 + 2 lin^T D`` for every row of ``e``, ``lin`` ``(R, n)``
     (``G`` the lifted model of ``(A, B, C)``, ``(g, k)`` from :func:`riccati_gains` with that ``w``):
     the solution of ``(G^T G + w I) D = G^T e - lin`` in ``O(n)`` by a backward pass for the
-    co-state and a forward pass through the model. Element-wise per row, so a row's numbers do not
-    depend on the others (batched = single arm, bit for bit)."""
+    co-state and a forward pass through the model (compiled; IEEE operations in a fixed order, no
+    contraction). Row by row, so a row's numbers do not depend on the others (batched = single
+    arm, bit for bit)."""
+    e = np.ascontiguousarray(e, dtype=np.float64)
+    lin = np.ascontiguousarray(lin, dtype=np.float64)
+    return _riccati_rows(np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64),
+                         np.ascontiguousarray(c, dtype=np.float64), np.ascontiguousarray(g), np.ascontiguousarray(k),
+                         e, lin)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _riccati_rows(a, b, c, g, k, e, lin):  # pragma: no cover - compiled
     rows, n = e.shape
-    p0, p1 = np.zeros(rows), np.zeros(rows)
-    beta = np.empty((rows, n))
-    (a00, a01), (a10, a11) = a
-    for j in range(n - 1, -1, -1):  # co-state: p_j = A^T q_j - K_j^T beta_j, q_j = C^T e_{j+1} + p_{j+1}
-        q0 = c[0] * e[:, j] + p0
-        q1 = c[1] * e[:, j] + p1
-        bt = b[0] * q0 + b[1] * q1 - lin[:, j]
-        beta[:, j] = bt
-        p0 = a00 * q0 + a10 * q1 - k[j, 0] * bt
-        p1 = a01 * q0 + a11 * q1 - k[j, 1] * bt
     x = np.empty((rows, n))
-    s0, s1 = np.zeros(rows), np.zeros(rows)
-    for j in range(n):  # the optimal input and the model's state under it, from rest
-        xj = g[j] * beta[:, j] - (k[j, 0] * s0 + k[j, 1] * s1)
-        x[:, j] = xj
-        s0, s1 = a00 * s0 + a01 * s1 + b[0] * xj, a10 * s0 + a11 * s1 + b[1] * xj
+    beta = np.empty(n)
+    a00, a01, a10, a11 = a[0, 0], a[0, 1], a[1, 0], a[1, 1]
+    for r in range(rows):
+        p0 = 0.0
+        p1 = 0.0
+        for j in range(n - 1, -1, -1):  # co-state: p_j = A^T q_j - K_j^T beta_j, q_j = C^T e_{j+1} + p_{j+1}
+            q0 = c[0] * e[r, j] + p0
+            q1 = c[1] * e[r, j] + p1
+            bt = (b[0] * q0 + b[1] * q1) - lin[r, j]
+            beta[j] = bt
+            p0 = (a00 * q0 + a10 * q1) - k[j, 0] * bt
+            p1 = (a01 * q0 + a11 * q1) - k[j, 1] * bt
+        s0 = 0.0
+        s1 = 0.0
+        for j in range(n):  # the optimal input and the model's state under it, from rest
+            xj = g[j] * beta[j] - (k[j, 0] * s0 + k[j, 1] * s1)
+            x[r, j] = xj
+            s0, s1 = (a00 * s0 + a01 * s1) + b[0] * xj, (a10 * s0 + a11 * s1) + b[1] * xj
     return x
 
 
