@@ -118,3 +118,81 @@ def test_checkpoint_round_trip(tmp_path):
     run_trials(env, agent, 2, seed=0)
     back = ConstrainedILC.load(agent.save(tmp_path / "c.npz"))
     assert back.memory.tobytes() == agent.memory.tobytes() and back.u_max.tolist() == [20.0, 20.0]
+
+
+# ---------------------------------------------------------------- model-free gradient ILC (ilc_gradient)
+from baselines import RepetitiveLearningController  # noqa: E402
+from baselines.ilc_gradient import GradientILC  # noqa: E402
+
+
+def test_gradient_ilc_every_experiment_is_an_execution():
+    """Nominal and adjoint trials alternate; each is a real trial of the env, counted on its ledger;
+    the memory changes only after an adjoint trial."""
+    env, agent = _env(), GradientILC()
+    memories, phases = [], []
+    for k in range(4):
+        phases.append(agent.phase)
+        log = run_trials(env, agent, 1, seed=0 if k == 0 else None)
+        assert log.metrics[0]["executions"] == k + 1 == env.unwrapped.ledger.executions
+        memories.append(agent.memory.copy())
+    assert phases == ["nominal", "adjoint", "nominal", "adjoint"]
+    assert not memories[0].any() and memories[2].tobytes() == memories[1].tobytes()
+    assert np.abs(memories[1]).max() > 1.0 and memories[3].tobytes() != memories[2].tobytes()
+
+
+def test_gradient_ilc_measures_the_adjoint():
+    """The update direction from the time-reversed experiment is G^T e of the nominal joint model
+    (computed here from the lifted model, which the learner never sees) to within a few percent."""
+    env, agent = _env(), GradientILC()
+    rec = record_trial(env, agent, seed=0)  # nominal trial: u = 0
+    record_trial(env, agent)  # adjoint trial
+    e = rec.observations[1:, 0:2]
+    g = NormOptimalILC().lifted_model(2000, 1e-3)
+    for j in range(2):
+        model = g[j].T @ e[:, j]
+        step = agent.memory[:, j]
+        cos = model @ step / (np.linalg.norm(model) * np.linalg.norm(step))
+        assert cos > 0.99, cos
+    # rho, the measured largest gain, is near |H(0)|^2 = 1 / (Kv + Kp)^2 of the nominal loop
+    from dolc_gym.control import FeedbackGains
+
+    fb = FeedbackGains()
+    np.testing.assert_allclose(agent.rho, 1.0 / (np.asarray(fb.kp) + np.asarray(fb.kv)) ** 2, rtol=0.15)
+
+
+@pytest.mark.parametrize("scenario", ["nominal", "payload+coulomb"])
+def test_gradient_ilc_beats_the_papers_law_by_execution(scenario):
+    """Counting its adjoint trials, ilc_gradient's executed RMS is below rlc's at every execution from 3
+    on (measured on nominal: 2.40, 2.87, 1.04, 1.08, 0.69, 0.65, 0.51, 0.46 mm at executions 3-10 against
+    rlc's 6.95, 5.65, 4.70, 3.97, 3.39, 2.92, 2.53, 2.21 mm)."""
+    grad = run_trials(_env(scenario=scenario), GradientILC(), 12, seed=0).column("cartesian_rms_m")
+    rlc = run_trials(_env(scenario=scenario), RepetitiveLearningController(), 12, seed=0).column("cartesian_rms_m")
+    assert np.all(grad[2:] < rlc[2:]), (grad, rlc)
+    assert grad[-1] < 0.5e-3
+
+
+def test_gradient_ilc_batched_equals_single_arms():
+    venv = gym.make_vec(dolc_gym.ENV_ID, num_envs=2, vectorization_mode="vector_entry_point",
+                        autoreset_mode="disabled", protocol="hardware")
+    from baselines import run_trials_vector
+
+    joint = GradientILC()
+    logs = run_trials_vector(venv, joint, 4, seed=0)
+    for b in range(2):
+        single = GradientILC()
+        one = run_trials(_env(), single, 4, seed=b)
+        assert np.array_equal(single.memory, joint.memory[b])
+        assert [m["cartesian_rms_m"] for m in one.metrics] == [m["cartesian_rms_m"] for m in logs[b].metrics]
+
+
+def test_gradient_ilc_checkpoint_mid_iteration(tmp_path):
+    """Saved between the nominal and the adjoint trial, the learner resumes the iteration."""
+    env_a, env_b = _env(), _env()
+    straight = GradientILC()
+    run_trials(env_a, straight, 3, seed=0)
+    first = GradientILC()
+    run_trials(env_b, first, 1, seed=0)
+    resumed = GradientILC.load(first.save(tmp_path / "g.npz"))
+    assert resumed.phase == "adjoint"
+    run_trials(env_b, resumed, 2, seed=None)
+    assert resumed.memory.tobytes() == straight.memory.tobytes()
