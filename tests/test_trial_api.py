@@ -13,7 +13,7 @@ import dolc_gym  # noqa: F401  (registers the env)
 from baselines import CONTROLLERS, run_trials
 from baselines.recorded import RecordedTrial, record_trial, replay
 
-LEARNERS = ["rlc", "ilc_d", "ilc_pd_q", "ilc_norm_opt"]
+LEARNERS = ["rlc", "ilc_d", "ilc_pd_q", "ilc_norm_opt", "ilc_constrained", "ilc_gradient"]
 
 
 def _env(**kw):
@@ -75,3 +75,16 @@ def test_loading_refuses_other_files(tmp_path):
         RecordedTrial.load(bad)
     with pytest.raises(ValueError, match="n \\+ 1 samples"):
         RecordedTrial({}, np.zeros((3, 14)), np.zeros((3, 2)))
+
+
+def test_constrained_ilc_from_a_recording_where_its_qp_binds():
+    """ilc_constrained with the clip binding (20 N m): its OSQP path, warm-started, replays bit for bit."""
+    pytest.importorskip("osqp")
+    cls = CONTROLLERS["ilc_constrained"]
+    arm = _env(action_limit_nm=20.0)
+    arm_agent, offline = cls.build(arm), cls(u_max_nm=20.0)
+    for k in range(3):
+        rec = record_trial(arm, arm_agent, seed=0 if k == 0 else None)
+        assert replay(offline, rec).tobytes() == rec.actions.tobytes()
+        assert offline.memory.tobytes() == arm_agent.memory.tobytes()
+    assert arm_agent.last_solve["qp_solves"] >= 1 and np.abs(offline.memory).max() == 20.0
