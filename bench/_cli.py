@@ -17,7 +17,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
-from .executor import Item, Outcome, backend_problem, install_signal_handlers
+from .executor import Item, Outcome, backend_problem, install_signal_handlers, raise_if_signalled
 
 __all__ = ["UsageError", "Parser", "make_parser", "version_text", "execution_workers", "Progress", "UnitProgress",
            "Interrupted", "interruptible"]
@@ -129,6 +129,7 @@ def interruptible() -> Iterator[None]:
     restore = install_signal_handlers()
     try:
         yield
+        raise_if_signalled()  # a signal whose exception was swallowed (numba's cache-load ctypes callback)
     except KeyboardInterrupt:
         raise Interrupted(130) from None
     except SystemExit as exc:

@@ -31,7 +31,8 @@ from typing import Any, Callable
 
 from .work import Item, Outcome, execute_item, pinned_threads
 
-__all__ = ["Item", "Outcome", "backend_problem", "run_items", "execute_item", "pinned_threads", "install_signal_handlers"]
+__all__ = ["Item", "Outcome", "backend_problem", "run_items", "execute_item", "pinned_threads", "install_signal_handlers",
+           "raise_if_signalled"]
 
 #: Attempts of an item whose worker process died before giving up on it.
 MAX_ATTEMPTS = 2
@@ -78,17 +79,71 @@ def _worker_init(parent: int, started: Any = None) -> None:
     numba.set_num_threads(1)  # torch is pinned where it is used (bench/rl.py), not imported here
 
 
+#: The signals the handlers of :func:`install_signal_handlers` received (cleared at each install). An
+#: exception a handler raises can be swallowed where it lands (inside a ctypes callback, e.g. numba
+#: loading its kernel cache, it is printed and ignored); the record is not: :func:`raise_if_signalled`.
+_RECEIVED: list[int] = []
+
+
 def install_signal_handlers() -> Callable[[], None]:
-    """SIGTERM -> ``SystemExit(143)`` in the main thread; returns a function that restores the old handler."""
+    """SIGTERM -> ``SystemExit(143)`` (and SIGINT -> ``KeyboardInterrupt``, unless SIGINT is ignored or
+    handled by someone else) in the main thread, each signal also recorded for :func:`raise_if_signalled`;
+    returns a function that restores the old handlers."""
     if threading.current_thread() is not threading.main_thread():
         return lambda: None
-    old = signal.getsignal(signal.SIGTERM)
+    _RECEIVED.clear()
+    old_term, old_int = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
 
     def on_term(signum, frame):
+        _RECEIVED.append(signum)
         raise SystemExit(143)
 
+    def on_int(signum, frame):
+        _RECEIVED.append(signum)
+        raise KeyboardInterrupt
+
+    old_hook = sys.unraisablehook
+
+    def unraisable(info: Any) -> None:
+        """A handler's exception that a ctypes callback swallowed: not printed; the signal is sent again in a
+        moment (when control is likely back in Python), and :func:`raise_if_signalled` raises it anyway."""
+        if not (_RECEIVED and info.exc_type in (SystemExit, KeyboardInterrupt)):
+            old_hook(info)
+            return
+        sig, handler = (signal.SIGTERM, on_term) if info.exc_type is SystemExit else (signal.SIGINT, on_int)
+
+        def again() -> None:
+            if signal.getsignal(sig) is handler:  # (not once the handlers are restored)
+                os.kill(os.getpid(), sig)
+
+        timer = threading.Timer(0.1, again)
+        timer.daemon = True
+        timer.start()
+
     signal.signal(signal.SIGTERM, on_term)
-    return lambda: signal.signal(signal.SIGTERM, old)
+    if old_int is signal.default_int_handler:
+        signal.signal(signal.SIGINT, on_int)
+    sys.unraisablehook = unraisable
+
+    def restore() -> None:
+        _RECEIVED.clear()  # (raised by now, where it counted)
+        signal.signal(signal.SIGTERM, old_term)
+        if old_int is signal.default_int_handler:
+            signal.signal(signal.SIGINT, old_int)
+        if sys.unraisablehook is unraisable:
+            sys.unraisablehook = old_hook
+
+    return restore
+
+
+def raise_if_signalled() -> None:
+    """Raise (again) for a SIGTERM (``SystemExit(143)``) or SIGINT (``KeyboardInterrupt``) the handlers of
+    :func:`install_signal_handlers` received, in case the handler's exception was swallowed where it
+    landed (a signal during the kernel compile / cache load, inside numba's ctypes callback)."""
+    if _RECEIVED:
+        if signal.SIGTERM in _RECEIVED:
+            raise SystemExit(143)
+        raise KeyboardInterrupt
 
 
 def _stop_pool(pool: cf.ProcessPoolExecutor) -> dict[int, int | None]:
@@ -147,6 +202,7 @@ def run_items(items: list[Any], cfg: dict[str, Any], workers: int, on_done: Call
     an :class:`Outcome` and never raise.
     """
     fn = fn or execute_item
+    raise_if_signalled()  # a signal swallowed during the kernel compile that precedes this call
     if backend == "ray":
         from .ray_backend import run_items_ray
 
@@ -157,6 +213,7 @@ def run_items(items: list[Any], cfg: dict[str, Any], workers: int, on_done: Call
     if workers <= 1 or len(items) <= 1:
         for item in items:
             on_done(item, fn(item, cfg))
+            raise_if_signalled()
         return
     # one thread per worker, inherited by the spawned workers before they import anything; set only
     # while the pools live, so this process's own numba/BLAS settings are left as they were
@@ -199,6 +256,7 @@ def _run_pool(items: list[Any], cfg: dict[str, Any], workers: int, on_done: Call
                     outcome = Outcome("failed", error=traceback.format_exc())
                 pending.remove(item)
                 on_done(item, outcome)
+                raise_if_signalled()
         finally:
             exits = _stop_pool(pool)
         if broken:

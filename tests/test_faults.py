@@ -600,18 +600,18 @@ class _Touch:
 
 
 # -- the Ray backend under SIGTERM (issue 25 item 6) -------------------------------------------------------
-@pytest.mark.slow  # timing: a SIGTERM during a cold kernel compile is swallowed by numba's ctypes callback
-def test_sigterm_with_the_ray_backend_exits_143_saying_how_to_resume(tmp_path):
-    """``kill PID`` of a run on a local Ray: exit 143 with the resume line, not Ray's handler (exit 134 and a
-    stack dump)."""
-    pytest.importorskip("ray")
-    proc, err = spawn_bench([*LONG, "--workers", "2", "--backend", "ray"], tmp_path, "ray")
-    wait_for(lambda: (tmp_path / "ray" / "units").is_dir(), timeout=120, what="the run to start", proc=proc, err=err)
-    time.sleep(12)  # a local Ray up (~4 s) and its tasks running
+@pytest.mark.slow  # a local Ray and the kernel load: about 25 s with a warm numba cache, minutes without
+def test_sigterm_with_the_ray_backend_exits_143_saying_how_to_resume(tmp_path, ray_run):
+    """``kill PID`` of a run on a local Ray once its tasks compute: exit 143 with the resume line, not Ray's
+    handler (exit 134 and a stack dump), and no process of that Ray is left."""
+    env, tag = ray_run
+    proc, err = spawn_bench([*LONG, "--workers", "2", "--backend", "ray"], tmp_path, "ray", env=env)
+    wait_for(lambda: len(_ray_tasks_running(tag)) >= 2, timeout=180, what="two Ray tasks running", proc=proc, err=err)
     os.kill(proc.pid, signal.SIGTERM)
     assert proc.wait(timeout=60) == 143, err.read_text()
     text = err.read_text()
     assert "terminated" in text and "--resume" in text and "Traceback" not in text
+    assert still_alive(_ray_session(tag), timeout=10) == []
 
 
 def test_a_unit_that_cannot_be_stored_is_recorded_and_the_others_finish(tmp_path, capsys):
@@ -628,3 +628,189 @@ def test_a_unit_that_cannot_be_stored_is_recorded_and_the_others_finish(tmp_path
     assert stored == sorted(UNITS[1:])
     (fail,) = (out / "failures").iterdir()
     assert "cannot store the unit" in fail.read_text()
+
+
+# -- a signal while the kernels compile / load (issue 25 item 6) ----------------------------------------
+#: ``sitecustomize.py`` of the main process: before the real kernel compile, a C function (libc's qsort)
+#: calls back into Python, as numba's cache load does; the callback writes ``in_callback`` and sleeps, and a
+#: signal that lands there raises inside the callback, where ctypes prints and drops the exception.
+COMPILE_HOOK = r'''
+import os, sys
+if os.environ.get("DOLC_TEST_CALLBACK") and sys.argv[:1] == ["-m"]:
+    import ctypes, time
+    import dolc_gym.warmup as _warmup
+
+    _compile = _warmup.compile_kernels
+
+    def compile_kernels(*args, **kwargs):
+        flag = os.path.join(os.environ["DOLC_TEST_CALLBACK"], "in_callback")
+
+        def compare(a, b):
+            if not os.path.exists(flag):
+                open(flag, "w").close()
+                time.sleep(5)
+            return 0
+
+        arr = (ctypes.c_int * 2)(2, 1)
+        ctypes.CDLL(None).qsort(arr, 2, ctypes.sizeof(ctypes.c_int),
+                                ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p)(compare))
+        return _compile(*args, **kwargs)
+
+    _warmup.compile_kernels = compile_kernels
+'''
+
+
+@pytest.mark.parametrize("sig, status, word", [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")],
+                         ids=["SIGTERM", "SIGINT"])
+def test_a_signal_during_the_kernel_compile_still_ends_the_run(tmp_path, sig, status, word):
+    """Issue 25 item 6: a SIGTERM / SIGINT that lands in a ctypes callback of the kernel compile (numba's cache
+    load), where the handler's exception is swallowed, still ends the run with 143 / 130 and the resume line,
+    before any unit runs; nothing of the swallowed exception is printed."""
+    d = tmp_path / "hook"
+    d.mkdir()
+    (d / "sitecustomize.py").write_text(COMPILE_HOOK)
+    env = {**os.environ, "DOLC_TEST_CALLBACK": str(d),
+           "PYTHONPATH": os.pathsep.join([str(d), str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    proc, err = spawn_bench([*LONG, "--workers", "2"], tmp_path, "cb", env=env)
+    wait_for(lambda: (d / "in_callback").exists(), what="the compile's callback", proc=proc, err=err)
+    os.kill(proc.pid, sig)
+    assert proc.wait(timeout=60) == status, err.read_text()
+    text = err.read_text()
+    assert word in text and "--resume" in text and "Traceback" not in text and "Exception ignored" not in text
+    assert not list((tmp_path / "cb" / "units").glob("*.json"))
+
+
+# -- the Ray backend: nothing of a killed driver's local Ray lives on (issue 25 item 6) -----------------------
+def _ray_session(tag: str) -> dict[int, str]:
+    """Live processes whose environment has ``DOLC_TEST_RAY=<tag>`` (the run, and its local Ray)."""
+    mark = f"DOLC_TEST_RAY={tag}".encode()
+    out = {}
+    for pid, (state, _, cmd) in _procs().items():
+        if state == "Z" or pid == os.getpid():
+            continue
+        try:
+            if mark in Path(f"/proc/{pid}/environ").read_bytes().split(b"\0"):
+                out[pid] = cmd
+        except OSError:
+            continue
+    return out
+
+
+@pytest.fixture
+def ray_run(tmp_path):
+    """``(env, tag)`` of a dolc-bench run whose every process (its local Ray's too) carries a unique tag; after
+    the test, any process of that run still alive is SIGKILLed (only those: they carry the tag)."""
+    pytest.importorskip("ray")
+    if not Path("/proc/self/environ").exists():
+        pytest.skip("needs /proc")
+    import uuid
+
+    tag = uuid.uuid4().hex
+    env = {**os.environ, "DOLC_TEST_RAY": tag,
+           "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    yield env, tag
+    for pid in _ray_session(tag):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+
+
+def _ray_tasks_running(tag: str) -> list[int]:
+    return [p for p, cmd in _ray_session(tag).items() if cmd.startswith("ray::_task")]
+
+
+@pytest.mark.slow  # a local Ray and the kernel load: about 25 s with a warm numba cache, minutes without
+def test_sigkill_of_a_ray_driver_leaves_no_ray_process_alive(tmp_path, ray_run):
+    """SIGKILL of a run on a local Ray while its tasks compute: within 10 s no process of that Ray is left
+    (raylet, GCS, dashboard and runtime-env agents, the busy workers); they used to live on for about a
+    minute (the workers until their unit ended)."""
+    env, tag = ray_run
+    proc, err = spawn_bench([*LONG, "--workers", "2", "--backend", "ray"], tmp_path, "rk", env=env)
+    wait_for(lambda: len(_ray_tasks_running(tag)) >= 2, timeout=180, what="two Ray tasks running", proc=proc, err=err)
+    session = _ray_session(tag)
+    assert len(session) >= 4, session  # the driver, the raylet, the GCS, the tasks' workers, ...
+    proc.send_signal(signal.SIGKILL)
+    assert proc.wait(timeout=10) == -signal.SIGKILL
+    assert still_alive(session, timeout=10) == [], {p: session[p] for p in still_alive(session, timeout=0)}
+    assert _ray_session(tag) == {}, _ray_session(tag)  # nor anything started meanwhile
+
+
+# -- a full disk while the report is written (issue 25 item 9) ------------------------------------------------
+REPORT = ("per_trial.csv", "summary.json", "table.md", "report.html")
+
+
+@pytest.mark.parametrize("victim", ["per_trial.csv", "summary.json", "report.html"])
+def test_a_full_disk_while_writing_the_report_is_one_line_and_resume_finishes_it(tmp_path, reference, monkeypatch,
+                                                                                 capsys, victim):
+    """The report file ``victim`` cannot be written (its temporary file is /dev/full: a real ENOSPC from the
+    kernel): one line naming the file and the error, exit 1, no traceback, no stray temporary file, the units
+    kept as they were; a --resume once there is room writes the whole report, as an uninterrupted run's."""
+    import types
+
+    import dolc_gym.io
+
+    shutil.copytree(reference, tmp_path / "r")
+    out = tmp_path / "r"
+    for name in REPORT:
+        (out / name).unlink(missing_ok=True)
+    units = {f.name: f.read_bytes() for f in (out / "units").iterdir()}
+    monkeypatch.setattr(dolc_gym.io, "uuid", types.SimpleNamespace(uuid4=lambda: types.SimpleNamespace(hex="0" * 32)))
+    (out / f".{victim}.{os.getpid()}.{'0' * 12}.tmp").symlink_to("/dev/full")
+    capsys.readouterr()
+    assert main([*TINY, "--workers", "1", "--resume", "--results-dir", str(tmp_path), "--name", "r"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert str(out / victim) in err and "No space left on device" in err and "--resume" in err
+    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
+    assert {f.name: f.read_bytes() for f in (out / "units").iterdir()} == units
+    monkeypatch.undo()
+    assert run(tmp_path, "r", "--resume") == 0
+    assert (out / "per_trial.csv").read_bytes() == (reference / "per_trial.csv").read_bytes()
+    assert all((out / name).is_file() for name in REPORT)
+
+
+def _permissions_enforced(tmp_path: Path) -> bool:
+    """Whether this process is refused a write into a folder of mode 0o555 (not as root, which ignores it)."""
+    d = tmp_path / "ro-probe"
+    d.mkdir()
+    d.chmod(0o555)
+    try:
+        (d / "x").write_text("x")
+    except PermissionError:
+        return True
+    finally:
+        d.chmod(0o755)
+    return False
+
+
+def test_a_read_only_units_folder_fails_each_unit_alone_and_keeps_the_report(tmp_path, reference, capsys):
+    """Issue 25 item 9: a read-only ``units/`` (mode 0o555) on --resume with two units to compute: each of them
+    fails alone (recorded under failures/ with one line naming the unit file and the error), the stored units
+    stay, the report is written from them, exit 1, no traceback and no stray temporary file."""
+    if not _permissions_enforced(tmp_path):  # root (os.geteuid() == 0) with CAP_DAC_OVERRIDE ignores them
+        pytest.skip(f"file permissions are not enforced for this user (euid {os.geteuid()})")
+    shutil.copytree(reference, tmp_path / "r")
+    out = tmp_path / "r"
+    units = out / "units"
+    for name in UNITS[2:]:  # rlc's two units: to compute again
+        (units / name).unlink()
+    kept = {f.name: f.read_bytes() for f in units.iterdir()}
+    units.chmod(0o555)
+    try:
+        capsys.readouterr()
+        assert run(tmp_path, "r", "--resume") == 1
+        err = capsys.readouterr().err
+    finally:
+        units.chmod(0o755)
+    assert "2 unit(s) FAILED" in err and "Traceback" not in err, err
+    assert {f.name: f.read_bytes() for f in units.iterdir()} == kept
+    fails = sorted((out / "failures").iterdir())
+    assert [f.name for f in fails] == [Path(n).with_suffix(".txt").name for n in UNITS[2:]]
+    for f, name in zip(fails, UNITS[2:]):
+        text = f.read_text().strip()
+        assert len(text.splitlines()) == 1 and str(units / name) in text and "Permission denied" in text, text
+        assert ".tmp" not in text, text  # the unit file is named, not the temporary file it never became
+    table = (out / "table.md").read_text()
+    assert "| fb_dob@100Hz " in table and "| rlc@100Hz " not in table and "Failed units" in table
+    assert not [p for p in out.rglob("*.tmp")]
