@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from .agent import FusedPlan, register
+from .agent import FusedPlan, follow_reference, register
 from .ilc import _TrialILC
 
 __all__ = ["GradientILC"]
@@ -92,6 +92,13 @@ class GradientILC(_TrialILC):
         self._applied: np.ndarray | None = None
 
     # -- trial protocol -------------------------------------------------------------------------
+    def _check_timing(self, timing, mismatch):
+        """A new reference (``reference_shift``): the memory is resampled and the iteration starts anew,
+        since an adjoint trial measures ``G^T e`` only on the reference of its nominal trial (under a
+        reference redrawn every trial no pair completes, and the memory stays as it is)."""
+        follow_reference(self, timing, mismatch)
+        self.phase, self._e_nominal = "nominal", None
+
     def _prepare_trial(self) -> None:
         assert self.memory is not None
         batch = self.memory.shape[:-2]
