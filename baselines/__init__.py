@@ -6,6 +6,7 @@ Importing the package registers the controllers in :data:`CONTROLLERS` (one impo
 from .agent import CONTROLLERS, Agent, CheckpointError, Variant, controller, register
 from .ilc import DTypeILC, NormOptimalILC, PDTypeILC
 from .ilc_constrained import ConstrainedILC
+from .ilc_datadriven import DataDrivenILC
 from .ilc_gradient import GradientILC
 from .oracle import OracleFeedforward
 from .rlc import RepetitiveLearningController
@@ -27,6 +28,7 @@ __all__ = [
     "PDTypeILC",
     "NormOptimalILC",
     "ConstrainedILC",
+    "DataDrivenILC",
     "GradientILC",
     "run_trials",
     "run_trials_vector",

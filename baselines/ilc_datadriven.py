@@ -1,0 +1,338 @@
+"""Data-driven ILC (issue 22, item 1): the trial-to-trial map learnt from the learner's own executions,
+then a Levenberg-Marquardt (regularised Gauss-Newton) norm-optimal update on it.
+
+No model is given. Between two consecutive executions ``k-1, k`` of the same reference the change of
+the feed-forward ``du = u_k - u_{k-1}`` (commanded, exactly known) and the change of the measured
+tracking error ``dE = e_k - e_{k-1}`` (samples ``1..n``) are related by the closed loop's trial-to-trial
+map, ``dE = G du`` to first order (the repeating part of the error cancels). The learner identifies
+``G`` as a MIMO ARX model (2 inputs, 2 outputs, the joint coupling included) on the agent-step grid::
+
+    dE(t) = sum_{k=1..na} A_k dE(t-k) + sum_{k=0..nb-1} B_k du(t-k)        (A_k, B_k 2 x 2)
+
+(``dE(t)`` the error change of sample ``t + 1``, ``du(t)`` the input change held over step ``t``: the
+one-sample delay of the plant is built in), by least squares on the normal equations of *every* pair
+of consecutive executions so far (zero initial conditions: each trial starts from the same rest
+state). The regressors of each output share one Gram matrix, ``(2 na + 2 nb)^2`` numbers per arm.
+The lifted map is the block lower-triangular Toeplitz ``G`` of the model's impulse response
+``h_0..h_{n-1}`` (``n x 2 x 2``), never formed: it is applied with FFTs.
+
+Update (from execution 2 on): ``u_{k+1} = u_k + D``, ``D = argmin ||e_k + G D||^2 + w ||D||^2``, i.e.
+``(G^T G + w I) D = -G^T e_k``, solved by conjugate gradients with ``G``, ``G^T`` as FFT
+convolutions (length ``2^ceil(log2 2n)``). The regularisation is set from the data, as a
+Levenberg-Marquardt trust region: ``w = mu * g_max``, ``g_max`` the identified model's peak squared
+gain (the largest singular value of ``H(e^{jw})`` over frequency, so ``mu`` is dimensionless) and
+``mu`` adapted by the ratio ``rho`` of the measured error decrease to the decrease the model predicted
+for the last update: ``rho > 3/4`` -> ``mu / 4`` (not below ``mu_min``), ``rho < 1/4`` -> ``mu * 4``
+(not above ``mu_max``). One setting for every scenario and task.
+
+The first update (after execution 1, before any pair exists) is model-free: a P-type step with a
+one-sample lead, ``u_2(i) = u_1(i) + first_gain e_1(i + 1)`` (``first_gain`` N m per rad; 30 by
+default, a tenth of a stiff position loop, small enough for any stable arm), which is also the
+identification experiment: execution 2 is an ordinary trial, counted on the ledger like every
+other; no other experiment is run.
+
+Cost per trial (n = 2000 steps, 2 joints, one core): the regression update ``O(n p^2)`` with
+``p = 2 na + 2 nb`` (~1 ms), the ``p x p`` solve, the impulse response ``O(n na)`` (compiled), FFTs of
+the 4 impulse responses and ~20-60 CG iterations of 8 FFTs of length 4096: a few ms to ~20 ms in
+total (the test suite prints it), ``O(n log n)`` memory.
+
+Reads only the measured errors (``obs[0:2]``) of its own trials and the reset info's timing: no
+nominal model, no gains, no plant parameters, no env (``needs_env = False``), so it runs unchanged
+under the hardware protocol and on a plant whose parameters differ from Table 1.
+
+A trial that diverges keeps the memory (and the learner's state) and repeats it; with a vector env
+(``(B, n, 2)`` memory) each arm has its own model and ``mu``, computed row by row so a batch equals
+single arms bit for bit. A changed reference (``reference_shift``: another trial length) keeps the
+model (it does not depend on the length) and drops the pending pair.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from .agent import register
+from .ilc import _TrialILC
+
+__all__ = ["DataDrivenILC"]
+
+
+def _number(name: str, value: Any, low: float, high: float = math.inf) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or not (math.isfinite(value) and low < value < high):
+        raise ValueError(f"{name} must be a number in ({low:g}, {high:g}), got {value!r}")
+    return float(value)
+
+
+def _order(name: str, value: Any, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= 16:
+        raise ValueError(f"{name} must be an integer in [{low}, 16], got {value!r}")
+    return int(value)
+
+
+def regressors(de: np.ndarray, du: np.ndarray, na: int, nb: int) -> np.ndarray:
+    """ARX regressor matrix ``(n, 2 na + 2 nb)`` of one pair: columns ``dE_0(t-1..t-na)``,
+    ``dE_1(t-1..t-na)``, ``du_0(t..t-nb+1)``, ``du_1(t..t-nb+1)``, zero before the trial's start."""
+    n = de.shape[0]
+    cols = []
+    for sig, lags in ((de, range(1, na + 1)), (du, range(nb))):
+        for j in range(2):
+            for k in lags:
+                c = np.zeros(n)
+                c[k:] = sig[:n - k, j]
+                cols.append(c)
+    return np.stack(cols, axis=1)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _impulse(theta, na, nb, n):  # pragma: no cover - compiled
+    """Impulse response ``h (n, 2, 2)`` (``h[t, i, j]``: output ``i`` at row ``t`` to a unit ``du_j(0)``)."""
+    h = np.zeros((n, 2, 2))
+    for j in range(2):
+        for t in range(n):
+            for i in range(2):
+                acc = 0.0
+                for k in range(1, na + 1):
+                    if t - k >= 0:
+                        acc += theta[k - 1, i] * h[t - k, 0, j] + theta[na + k - 1, i] * h[t - k, 1, j]
+                if t < nb:
+                    acc += theta[2 * na + j * nb + t, i]
+                h[t, i, j] = acc
+    return h
+
+
+class _Lifted:
+    """The lifted block-Toeplitz map of an impulse response ``h (m, 2, 2)`` on ``n`` rows, by FFT."""
+
+    def __init__(self, h: np.ndarray, n: int) -> None:
+        self.n = n
+        self.nfft = 1 << max(1, math.ceil(math.log2(2 * n)))
+        self.hf = np.fft.rfft(h[:n], self.nfft, axis=0)  # (f, 2, 2)
+
+    def peak_gain(self) -> float:
+        """The largest squared singular value of ``H(e^{jw})`` over the FFT grid."""
+        return float(np.max(np.linalg.svd(self.hf, compute_uv=False)[:, 0] ** 2))
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        xf = np.fft.rfft(x, self.nfft, axis=0)  # (f, 2)
+        return np.fft.irfft(np.einsum("fij,fj->fi", self.hf, xf), self.nfft, axis=0)[:self.n]
+
+    def adjoint(self, y: np.ndarray) -> np.ndarray:
+        yf = np.fft.rfft(y, self.nfft, axis=0)
+        return np.fft.irfft(np.einsum("fij,fi->fj", np.conj(self.hf), yf), self.nfft, axis=0)[:self.n]
+
+    def solve(self, e: np.ndarray, w: float, tol: float = 1e-10, max_iter: int = 200) -> tuple[np.ndarray, int]:
+        """``D`` with ``(G^T G + w I) D = -G^T e`` by conjugate gradients preconditioned with the
+        circulant ``(H^H H + w I)^{-1}`` on the FFT grid; ``(D (n, 2), iterations)``."""
+        hh = np.einsum("fki,fkj->fij", np.conj(self.hf), self.hf) + w * np.eye(2)
+        pinv = np.linalg.inv(hh)  # (f, 2, 2), Hermitian positive definite
+
+        def precondition(r: np.ndarray) -> np.ndarray:
+            rf = np.fft.rfft(r, self.nfft, axis=0)
+            return np.fft.irfft(np.einsum("fij,fj->fi", pinv, rf), self.nfft, axis=0)[:self.n]
+
+        b = -self.adjoint(e)
+        x = np.zeros_like(b)
+        r = b.copy()
+        z = precondition(r)
+        p = z.copy()
+        rz = float(np.sum(r * z))
+        stop = tol * tol * float(np.sum(b * b))
+        it = 0
+        while it < max_iter and float(np.sum(r * r)) > stop:
+            ap = self.adjoint(self.apply(p)) + w * p
+            alpha = rz / float(np.sum(p * ap))
+            x += alpha * p
+            r -= alpha * ap
+            z = precondition(r)
+            rz_new = float(np.sum(r * z))
+            p = z + (rz_new / rz) * p
+            rz = rz_new
+            it += 1
+        return x, it
+
+
+@register
+class DataDrivenILC(_TrialILC):
+    """Data-driven norm-optimal ILC: ARX model of the trial-to-trial map from its own executions (module
+    docstring), Levenberg-Marquardt update on it.
+
+    Args:
+        na, nb: ARX orders (output lags ``1..na``, input lags ``0..nb-1``), per output with both joints.
+        first_gain: gain of the model-free first update, ``u_2 = u_1 + first_gain e_1(i + 1)`` (N m / rad).
+        mu0: initial Levenberg-Marquardt weight, relative to the model's peak squared gain.
+        mu_min, mu_max: bounds of the adapted weight.
+        ridge: relative ridge of the least-squares identification (on the column-scaled Gram matrix).
+
+    Attributes:
+        mu: per arm the current relative weight (``w = mu * g_max``), ``(...,)``.
+        last_update: per arm (the last arm for a batch) the quantities of the last update (iterations,
+            ``w``, ``rho``, predicted error, wall time).
+    """
+
+    key = "ilc_datadriven"
+    label = "data-driven ILC (ARX trial-to-trial map from its own executions; LM norm-optimal update)"
+
+    def __init__(self, na: int = 4, nb: int = 4, first_gain: float = 30.0, mu0: float = 1e-2,
+                 mu_min: float = 1e-4, mu_max: float = 1e2, ridge: float = 1e-9) -> None:
+        super().__init__()
+        self.na, self.nb = _order("na", na, 1), _order("nb", nb, 1)
+        self.first_gain = _number("first_gain", first_gain, 0.0)
+        self.mu_min = _number("mu_min", mu_min, 0.0)
+        self.mu_max = _number("mu_max", mu_max, self.mu_min)
+        self.mu0 = _number("mu0", mu0, 0.0)
+        if not self.mu_min <= self.mu0 <= self.mu_max:
+            raise ValueError(f"mu0 must lie in [mu_min, mu_max] = [{mu_min}, {mu_max}], got {mu0!r}")
+        self.ridge = _number("ridge", ridge, 0.0, 1.0)
+        p = self.n_params
+        self.gram: np.ndarray | None = None  # (..., p, p) sum of Phi^T Phi over the pairs
+        self.cross: np.ndarray | None = None  # (..., p, 2) sum of Phi^T dE
+        self.pairs: np.ndarray | None = None  # (...,) pairs accumulated
+        self.mu: np.ndarray | None = None  # (...,)
+        self.predicted: np.ndarray | None = None  # (...,) ||e_k + G D||^2 predicted for the next trial, -1 none
+        self.e_prev: np.ndarray | None = None  # (..., n, 2) errors of the last trial
+        self.u_prev: np.ndarray | None = None  # (..., n, 2) the feed-forward of the last trial
+        self.last_update: dict[str, Any] = {}
+        self._p = p
+        self._diverged: Any = False
+
+    @property
+    def n_params(self) -> int:
+        return 2 * self.na + 2 * self.nb
+
+    # -- model ----------------------------------------------------------------------------------
+    def theta(self, gram: np.ndarray, cross: np.ndarray) -> np.ndarray:
+        """ARX parameters ``(p, 2)`` (column ``i``: output ``i``) from one arm's normal equations."""
+        d = np.sqrt(np.diag(gram))
+        d = np.where(d > 0, d, 1.0)
+        scaled = gram / np.outer(d, d) + self.ridge * np.eye(self._p)
+        return np.linalg.solve(scaled, cross / d[:, None]) / d[:, None]
+
+    def impulse_response(self, theta: np.ndarray, n: int) -> np.ndarray:
+        """``h (n, 2, 2)`` of the ARX model ``theta`` (row ``t``: sample ``t + 1`` after a pulse at step 0)."""
+        return _impulse(np.ascontiguousarray(theta, dtype=np.float64), self.na, self.nb, int(n))
+
+    # -- trial protocol -------------------------------------------------------------------------
+    def _prepare_trial(self) -> None:
+        assert self.memory is not None
+        batch = self.memory.shape[:-2]
+        if self.mu is None or self.mu.shape != batch:
+            p = self._p
+            self.gram, self.cross = np.zeros((*batch, p, p)), np.zeros((*batch, p, 2))
+            self.pairs = np.zeros(batch, dtype=np.int64)
+            self.mu = np.full(batch, self.mu0)
+            self.predicted = np.full(batch, -1.0)
+            self.e_prev = self.u_prev = None
+        if self.e_prev is not None and self.e_prev.shape != self.memory.shape:
+            self.e_prev = self.u_prev = None  # a new trial length: the model stays, the pending pair goes
+            self.predicted = np.full(batch, -1.0)
+
+    def end_trial(self, obs: np.ndarray, info: dict[str, Any]) -> None:
+        metrics = info.get("trial_metrics") or {}
+        self._diverged = metrics.get("diverged", info.get("diverged", False))
+        super().end_trial(obs, info)
+
+    def _update(self, u, e, de):
+        assert self.gram is not None and self.cross is not None and self.mu is not None
+        assert self.pairs is not None and self.predicted is not None
+        batch, n = u.shape[:-2], u.shape[-2]
+        rows = int(np.prod(batch, dtype=np.int64))
+        diverged = np.broadcast_to(np.asarray(self._diverged, dtype=bool), batch).reshape(rows)
+        uf, ef = u.reshape(rows, n, 2), e.reshape(rows, n, 2)
+        gram, cross = self.gram.reshape(rows, self._p, self._p), self.cross.reshape(rows, self._p, 2)
+        pairs, mu, pred = self.pairs.reshape(rows), self.mu.reshape(rows), self.predicted.reshape(rows)
+        have_prev = self.e_prev is not None
+        e_prev = self.e_prev.reshape(rows, n, 2) if have_prev else np.zeros((rows, n, 2))
+        u_prev = self.u_prev.reshape(rows, n, 2) if have_prev else np.zeros((rows, n, 2))
+        new = uf.copy()
+        for r in range(rows):
+            if diverged[r]:
+                continue  # the base class keeps this arm's memory; its state stays as it was
+            new[r] = self._update_arm(r, uf[r], ef[r], e_prev[r] if have_prev else None, u_prev[r], gram, cross,
+                                      pairs, mu, pred)
+            e_prev[r], u_prev[r] = ef[r], uf[r]
+        self.e_prev, self.u_prev = e_prev.reshape(u.shape).copy(), u_prev.reshape(u.shape).copy()
+        return new.reshape(u.shape)
+
+    def _update_arm(self, r, u, e, e_prev, u_prev, gram, cross, pairs, mu, pred) -> np.ndarray:
+        import time
+
+        t0 = time.perf_counter()
+        err = float(np.sum(e * e))
+        rho = math.nan
+        if e_prev is not None:
+            du, dE = u - u_prev, e - e_prev
+            if np.any(du != 0.0):
+                phi = regressors(dE, du, self.na, self.nb)
+                gram[r] += phi.T @ phi
+                cross[r] += phi.T @ dE
+                pairs[r] += 1
+            if pred[r] >= 0.0:  # the ratio test of the last model-based update
+                before = float(np.sum(e_prev * e_prev))
+                expected = before - pred[r]
+                rho = (before - err) / expected if expected > 0 else 0.0
+                if rho > 0.75:
+                    mu[r] = max(mu[r] / 4.0, self.mu_min)
+                elif rho < 0.25:
+                    mu[r] = min(mu[r] * 4.0, self.mu_max)
+        if pairs[r] == 0:  # no pair yet: the model-free first step (also the identification experiment)
+            pred[r] = -1.0
+            out = u.copy()
+            out[:-1] += self.first_gain * e[1:]  # u(i) += g e(sample i + 1); e row i is sample i + 1
+            out[-1] += self.first_gain * e[-1]
+            self.last_update = {"model": False, "wall_s": time.perf_counter() - t0}
+            return out
+        theta = self.theta(gram[r], cross[r])
+        lifted = _Lifted(self.impulse_response(theta, u.shape[0]), u.shape[0])
+        w = float(mu[r]) * lifted.peak_gain()
+        step, iters = lifted.solve(e, w)
+        res = e + lifted.apply(step)
+        pred[r] = float(np.sum(res * res))
+        self.last_update = {"model": True, "cg_iterations": iters, "w": w, "mu": float(mu[r]), "rho": rho,
+                            "predicted_rms": math.sqrt(pred[r] / e.size), "wall_s": time.perf_counter() - t0}
+        return u + step
+
+    # -- state ----------------------------------------------------------------------------------
+    def config(self) -> dict[str, Any]:
+        return {"na": self.na, "nb": self.nb, "first_gain": self.first_gain, "mu0": self.mu0,
+                "mu_min": self.mu_min, "mu_max": self.mu_max, "ridge": self.ridge}
+
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        for k in ("gram", "cross", "pairs", "mu", "predicted", "e_prev", "u_prev"):
+            v = getattr(self, k)
+            if v is not None:
+                state[k] = v.copy()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        keys = ("gram", "cross", "pairs", "mu", "predicted")
+        present = [k for k in keys if state.get(k) is not None]
+        if present and (len(present) != len(keys) or self.memory is None):
+            raise ValueError(f"a data-driven ILC state needs all of {keys} and a memory")
+        if not present:
+            self.gram = self.cross = self.pairs = self.mu = self.predicted = self.e_prev = self.u_prev = None
+            return
+        batch, p = self.memory.shape[:-2], self._p
+        shapes = {"gram": (*batch, p, p), "cross": (*batch, p, 2), "pairs": batch, "mu": batch, "predicted": batch}
+        for k in keys:
+            if np.shape(state[k]) != shapes[k]:
+                raise ValueError(f"{k} has shape {np.shape(state[k])}, expected {shapes[k]}")
+        for k in ("e_prev", "u_prev"):
+            if (state.get(k) is None) != (state.get("e_prev") is None) or \
+                    (state.get(k) is not None and np.shape(state[k]) != self.memory.shape):
+                raise ValueError("e_prev and u_prev must both be present, of the memory's shape, or both absent")
+        mu = np.asarray(state["mu"], dtype=np.float64)
+        if not np.all((mu >= self.mu_min) & (mu <= self.mu_max)):
+            raise ValueError("mu out of [mu_min, mu_max]")
+        self.gram = np.array(state["gram"], dtype=np.float64)
+        self.cross = np.array(state["cross"], dtype=np.float64)
+        self.pairs = np.array(state["pairs"], dtype=np.int64)
+        self.mu = mu.copy()
+        self.predicted = np.array(state["predicted"], dtype=np.float64)
+        self.e_prev = None if state.get("e_prev") is None else np.array(state["e_prev"], dtype=np.float64)
+        self.u_prev = None if state.get("u_prev") is None else np.array(state["u_prev"], dtype=np.float64)
