@@ -17,7 +17,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
-from .executor import Item, Outcome, backend_problem, install_signal_handlers, raise_if_signalled
+from .executor import Item, Outcome, backend_problem
+from .signals import install_signal_handlers, raise_if_signalled
 
 __all__ = ["UsageError", "Parser", "make_parser", "version_text", "execution_workers", "Progress", "UnitProgress",
            "Interrupted", "interruptible"]
@@ -124,7 +125,7 @@ class Interrupted(Exception):
 
 @contextmanager
 def interruptible() -> Iterator[None]:
-    """The block under :func:`bench.executor.install_signal_handlers` (SIGTERM -> ``SystemExit(143)``,
+    """The block under :func:`bench.signals.install_signal_handlers` (SIGTERM -> ``SystemExit(143)``,
     restored after); a SIGINT or SIGTERM leaves it as :class:`Interrupted` (status 130 or 143)."""
     restore = install_signal_handlers()
     try:

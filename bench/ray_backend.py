@@ -37,7 +37,7 @@ import uuid
 from pathlib import Path
 from typing import Any, Callable
 
-from .executor import raise_if_signalled
+from .signals import raise_if_signalled
 from .work import Outcome, execute_item
 
 __all__ = ["run_items_ray", "THREAD_ENV", "BackendError"]

@@ -351,6 +351,10 @@ def _lowpass(bandwidth_hz: float, fs: float) -> tuple[np.ndarray, float]:
     return sos, gain
 
 
+#: Largest measurement-noise standard deviation ``sensor_noise`` accepts (rad).
+MAX_SENSOR_NOISE_RAD = 0.1
+
+
 @dataclass(frozen=True)
 class SensorNoise(Disturbance):
     """Gaussian noise of ``q_std_rad`` (rad) on measured ``q``; velocity estimated from it.
@@ -366,7 +370,9 @@ class SensorNoise(Disturbance):
     velocity_cutoff_hz: float = 200.0
 
     def __post_init__(self) -> None:
-        real(self.q_std_rad, "q_std_rad", "a non-negative finite angle in rad (float)", NON_NEGATIVE)
+        # at most a tenth of the benchmark's 1 rad joint-error stop (a 12-bit encoder's noise is ~4e-4 rad)
+        real(self.q_std_rad, "q_std_rad", f"a non-negative angle of at most {MAX_SENSOR_NOISE_RAD:g} rad (float)",
+             lambda x: 0.0 <= x <= MAX_SENSOR_NOISE_RAD)
         real(self.velocity_cutoff_hz, "velocity_cutoff_hz", "a positive finite frequency in Hz (float)", POSITIVE)
 
     def check_rate(self, sim_dt_s: float) -> None:

@@ -668,15 +668,15 @@ def test_address_of_no_cluster_is_one_line(tmp_path, capsys):
     assert status == 2 and "cannot connect to a Ray cluster" in err and len(err.strip().splitlines()) == 1
 
 
-@pytest.mark.xfail(strict=True, reason="bound added in scenarios.py by the task-suite work")
 def test_sensor_noise_of_a_thousand_radians_is_refused_naming_q_std_rad():
     """Issue 25 item 10: a measurement-noise std of 1e3 rad (hundreds of turns: the measured angle carries no
-    information) is refused at construction, naming q_std_rad; proposed bound: q_std_rad <= 0.1 rad, a tenth
+    information) is refused at construction, naming q_std_rad; the bound: q_std_rad <= 0.1 rad, a tenth
     of the benchmark's 1 rad joint-error stop and some 200 times the quantisation noise of a 12-bit encoder."""
     with pytest.raises(ValueError, match="q_std_rad"):
         gym.make(dolc_gym.ENV_ID, scenario="sensor_noise", scenario_params={"sensor_noise": {"q_std_rad": 1e3}})
     with pytest.raises(ValueError, match="q_std_rad"):
         make_scenario("sensor_noise", {"sensor_noise": {"q_std_rad": 0.5}})
+    assert make_scenario("sensor_noise", {"sensor_noise": {"q_std_rad": 0.1}}).components[0].q_std_rad == 0.1
 
 
 @pytest.mark.parametrize("edit, match", [
