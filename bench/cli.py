@@ -278,6 +278,9 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
         except (OSError, ValueError) as exc:
             raise UsageError(f"--pretrained {args.pretrained}: {exc}") from None
         pretrained = str(run_dir.resolve())
+        from .rl import trained_on
+
+        args.pretrained_seen = trained_on(load_run_config(run_dir))
     trials = args.trials if args.trials is not None else 20
     if trials < 1:
         raise UsageError("--trials must be >= 1")
@@ -567,9 +570,11 @@ def main(argv: list[str] | None = None) -> int:
         with interruptible():
             lock = FolderLock(out).acquire()
             prepare_folder(out, args.resume, args.overwrite)
+            legend = "Methods:\n" + method_legend(cfg["methods"], cfg["method_specs"])
+            if cfg["pretrained"]:
+                legend += f"\n\n`pretrained` ({cfg['pretrained']}) was trained on: {args.pretrained_seen}"
             status, summary = execute(cfg, out, resume=args.resume, allow_version_change=args.allow_version_change,
-                                      plots=not args.no_plots, quiet=args.quiet,
-                                      legend="Methods:\n" + method_legend(cfg["methods"], cfg["method_specs"]))
+                                      plots=not args.no_plots, quiet=args.quiet, legend=legend)
     except FolderError as exc:
         print(f"dolc-bench: error: {exc}", file=sys.stderr)
         return 2

@@ -148,6 +148,7 @@ def test_a_residual_trained_on_the_circle_is_evaluated_on_held_out_tasks(tmp_pat
     assert len(pre) == 4 and np.isfinite(pre["cartesian_rms_m"]).all() and (pre["cartesian_rms_m"] < 0.2).all()
     assert (pre["trained_on"] == "circle|nominal").all()
     assert df.loc[~df.index.isin(pre.index), "trained_on"].isna().all()
+    assert "was trained on: circle|nominal" in (tmp_path / "heldout" / "table.md").read_text()
     # frozen and deterministic on a repeating task: every trial the same
     for _, g in pre.groupby("task"):
         assert g["cartesian_rms_m"].nunique() == 1
