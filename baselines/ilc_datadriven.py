@@ -26,10 +26,17 @@ for the last update: ``rho > 3/4`` -> ``mu / 4`` (not below ``mu_min``), ``rho <
 (not above ``mu_max``). One setting for every scenario and task.
 
 The first update (after execution 1, before any pair exists) is model-free: a P-type step with a
-one-sample lead, ``u_2(i) = u_1(i) + first_gain e_1(i + 1)`` (``first_gain`` N m per rad; 30 by
-default, a tenth of a stiff position loop, small enough for any stable arm), which is also the
-identification experiment: execution 2 is an ordinary trial, counted on the ledger like every
-other; no other experiment is run.
+one-sample lead, ``u_2(i) = u_1(i) + first_gain e_1(i + 1)`` (``first_gain`` N m per rad, 100 by
+default: a third of the default position loop's stiffness, a single step, so it cannot build up into
+an instability whatever the arm), which is also the identification experiment: execution 2 is an
+ordinary trial, counted on the ledger like every other; no other experiment is run. Every later
+execution is an update trial whose pair with its predecessor adds to the data (the last ``pairs``
+pairs are kept).
+
+A trial whose error is larger than its base point's is rejected as in Levenberg-Marquardt: the next
+update starts again from the base point (the better memory and its error), with the larger ``mu``;
+the rejected trial still adds its pair to the data. An identified model that is unstable (a pole
+modulus >= 1) is not used; the last stable one is (before any, the model-free step again).
 
 Cost per trial (n = 2000 steps, 2 joints, one core): the regression update ``O(n p^2)`` with
 ``p = 2 na + 2 nb`` (~1 ms), the ``p x p`` solve, the impulse response ``O(n na)`` (compiled), FFTs of
@@ -49,6 +56,7 @@ model (it does not depend on the length) and drops the pending pair.
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -88,20 +96,30 @@ def regressors(de: np.ndarray, du: np.ndarray, na: int, nb: int) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _impulse(theta, na, nb, n):  # pragma: no cover - compiled
-    """Impulse response ``h (n, 2, 2)`` (``h[t, i, j]``: output ``i`` at row ``t`` to a unit ``du_j(0)``)."""
-    h = np.zeros((n, 2, 2))
-    for j in range(2):
-        for t in range(n):
-            for i in range(2):
-                acc = 0.0
-                for k in range(1, na + 1):
-                    if t - k >= 0:
-                        acc += theta[k - 1, i] * h[t - k, 0, j] + theta[na + k - 1, i] * h[t - k, 1, j]
-                if t < nb:
-                    acc += theta[2 * na + j * nb + t, i]
-                h[t, i, j] = acc
-    return h
+def _simulate(theta, na, nb, u):  # pragma: no cover - compiled
+    """The ARX model ``theta`` driven by ``u (n, 2)`` from rest: ``y (n, 2)`` (no noise)."""
+    n = u.shape[0]
+    y = np.zeros((n, 2))
+    for t in range(n):
+        for i in range(2):
+            acc = 0.0
+            for k in range(1, na + 1):
+                if t - k >= 0:
+                    acc += theta[k - 1, i] * y[t - k, 0] + theta[na + k - 1, i] * y[t - k, 1]
+            for k in range(nb):
+                if t - k >= 0:
+                    acc += theta[2 * na + k, i] * u[t - k, 0] + theta[2 * na + nb + k, i] * u[t - k, 1]
+            y[t, i] = acc
+    return y
+
+
+def spectral_radius(theta: np.ndarray, na: int) -> float:
+    """Largest pole modulus of the ARX model's autoregressive part (companion matrix, ``2 na`` states)."""
+    comp = np.zeros((2 * na, 2 * na))
+    for k in range(na):
+        comp[0:2, 2 * k:2 * k + 2] = np.stack([theta[k], theta[na + k]], axis=1)  # A_k[i, j]
+    comp[2:, :-2] = np.eye(2 * na - 2)
+    return float(np.max(np.abs(np.linalg.eigvals(comp))))
 
 
 class _Lifted:
@@ -165,19 +183,23 @@ class DataDrivenILC(_TrialILC):
         first_gain: gain of the model-free first update, ``u_2 = u_1 + first_gain e_1(i + 1)`` (N m / rad).
         mu0: initial Levenberg-Marquardt weight, relative to the model's peak squared gain.
         mu_min, mu_max: bounds of the adapted weight.
-        ridge: relative ridge of the least-squares identification (on the column-scaled Gram matrix).
+        pairs: how many of the latest (du, dE) pairs the identification uses.
+        iv_passes: instrumental-variable refinements of the least-squares ARX fit (0: plain LS).
+        ridge: relative ridge of the identification (on the column-scaled normal equations).
 
     Attributes:
         mu: per arm the current relative weight (``w = mu * g_max``), ``(...,)``.
-        last_update: per arm (the last arm for a batch) the quantities of the last update (iterations,
-            ``w``, ``rho``, predicted error, wall time).
+        theta: per arm the ARX parameters ``(..., p, 2)`` (``p = 2 na + 2 nb``), zeros before a model.
+        last_update: the quantities of the last update of the last arm (iterations, ``w``, ``rho``,
+            predicted RMS error, wall time).
     """
 
     key = "ilc_datadriven"
     label = "data-driven ILC (ARX trial-to-trial map from its own executions; LM norm-optimal update)"
 
-    def __init__(self, na: int = 4, nb: int = 4, first_gain: float = 30.0, mu0: float = 1e-2,
-                 mu_min: float = 1e-4, mu_max: float = 1e2, ridge: float = 1e-9) -> None:
+    def __init__(self, na: int = 2, nb: int = 2, first_gain: float = 100.0, mu0: float = 1e-2,
+                 mu_min: float = 1e-4, mu_max: float = 1e2, pairs: int = 8, iv_passes: int = 2,
+                 ridge: float = 1e-9) -> None:
         super().__init__()
         self.na, self.nb = _order("na", na, 1), _order("nb", nb, 1)
         self.first_gain = _number("first_gain", first_gain, 0.0)
@@ -186,49 +208,90 @@ class DataDrivenILC(_TrialILC):
         self.mu0 = _number("mu0", mu0, 0.0)
         if not self.mu_min <= self.mu0 <= self.mu_max:
             raise ValueError(f"mu0 must lie in [mu_min, mu_max] = [{mu_min}, {mu_max}], got {mu0!r}")
+        self.n_pairs = _order("pairs", pairs, 1)
+        if isinstance(iv_passes, bool) or not isinstance(iv_passes, (int, np.integer)) or not 0 <= iv_passes <= 10:
+            raise ValueError(f"iv_passes must be an integer in [0, 10], got {iv_passes!r}")
+        self.iv_passes = int(iv_passes)
         self.ridge = _number("ridge", ridge, 0.0, 1.0)
-        p = self.n_params
-        self.gram: np.ndarray | None = None  # (..., p, p) sum of Phi^T Phi over the pairs
-        self.cross: np.ndarray | None = None  # (..., p, 2) sum of Phi^T dE
-        self.pairs: np.ndarray | None = None  # (...,) pairs accumulated
+        self._p = 2 * self.na + 2 * self.nb
+        self.du_pairs: np.ndarray | None = None  # (..., K, n, 2) input changes of the stored pairs (N m)
+        self.de_pairs: np.ndarray | None = None  # (..., K, n, 2) error changes (rad)
+        self.stored: np.ndarray | None = None  # (...,) pairs stored (<= K); slot of the next = pairs_seen % K
+        self.pairs_seen: np.ndarray | None = None  # (...,) pairs formed so far
+        self.theta: np.ndarray | None = None  # (..., p, 2)
+        self.gain_ref: np.ndarray | None = None  # (..., 2) ||dE||^2 / ||du||^2 of the best-excited pair
+        self.du_ref: np.ndarray | None = None  # (..., 2) ||du||^2 of that pair
         self.mu: np.ndarray | None = None  # (...,)
         self.predicted: np.ndarray | None = None  # (...,) ||e_k + G D||^2 predicted for the next trial, -1 none
         self.e_prev: np.ndarray | None = None  # (..., n, 2) errors of the last trial
         self.u_prev: np.ndarray | None = None  # (..., n, 2) the feed-forward of the last trial
         self.last_update: dict[str, Any] = {}
-        self._p = p
         self._diverged: Any = False
-
-    @property
-    def n_params(self) -> int:
-        return 2 * self.na + 2 * self.nb
+        self._new_reference = False
 
     # -- model ----------------------------------------------------------------------------------
-    def theta(self, gram: np.ndarray, cross: np.ndarray) -> np.ndarray:
-        """ARX parameters ``(p, 2)`` (column ``i``: output ``i``) from one arm's normal equations."""
-        d = np.sqrt(np.diag(gram))
+    def _solve(self, lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        d = np.sqrt(np.abs(np.diag(lhs)))
         d = np.where(d > 0, d, 1.0)
-        scaled = gram / np.outer(d, d) + self.ridge * np.eye(self._p)
-        return np.linalg.solve(scaled, cross / d[:, None]) / d[:, None]
+        scaled = lhs / np.outer(d, d) + self.ridge * np.eye(self._p)
+        return np.linalg.solve(scaled, rhs / d[:, None]) / d[:, None]
+
+    def identify(self, du: np.ndarray, de: np.ndarray) -> tuple[np.ndarray, float]:
+        """ARX parameters ``(p, 2)`` (column ``i``: output ``i``) and their spectral radius from pairs
+        ``du, de (P, n, 2)``: least squares, then ``iv_passes`` instrumental-variable passes (the
+        instruments are the regressors of the model's own noise-free output, which removes the bias
+        of the noisy lagged errors); a pass is kept only if its model is stable."""
+        phis = [regressors(de[q], du[q], self.na, self.nb) for q in range(du.shape[0])]
+        theta = self._solve(sum(f.T @ f for f in phis), sum(f.T @ de[q] for q, f in enumerate(phis)))
+        radius = spectral_radius(theta, self.na)
+        for _ in range(self.iv_passes):
+            if not radius < 1.0:
+                break
+            zs = [regressors(_simulate(np.ascontiguousarray(theta), self.na, self.nb, np.ascontiguousarray(du[q])),
+                             du[q], self.na, self.nb) for q in range(du.shape[0])]
+            cand = self._solve(sum(z.T @ f for z, f in zip(zs, phis)), sum(z.T @ de[q] for q, z in enumerate(zs)))
+            r = spectral_radius(cand, self.na)
+            if not (np.all(np.isfinite(cand)) and r < 1.0):
+                break
+            theta, radius = cand, r
+        return theta, radius
 
     def impulse_response(self, theta: np.ndarray, n: int) -> np.ndarray:
-        """``h (n, 2, 2)`` of the ARX model ``theta`` (row ``t``: sample ``t + 1`` after a pulse at step 0)."""
-        return _impulse(np.ascontiguousarray(theta, dtype=np.float64), self.na, self.nb, int(n))
+        """``h (n, 2, 2)`` of the ARX model ``theta``: ``h[t, i, j]`` the change of error ``i`` at sample
+        ``t + 1`` after a unit change of input ``j`` over step 0."""
+        h = np.empty((int(n), 2, 2))
+        for j in range(2):
+            pulse = np.zeros((int(n), 2))
+            pulse[0, j] = 1.0
+            h[:, :, j] = _simulate(np.ascontiguousarray(theta, dtype=np.float64), self.na, self.nb, pulse)
+        return h
 
     # -- trial protocol -------------------------------------------------------------------------
+    def _check_timing(self, timing, mismatch: str) -> None:
+        super()._check_timing(timing, mismatch)  # resamples the memory for a new reference, or refuses
+        self._new_reference = True
+
     def _prepare_trial(self) -> None:
         assert self.memory is not None
-        batch = self.memory.shape[:-2]
+        batch, n = self.memory.shape[:-2], self.memory.shape[-2]
         if self.mu is None or self.mu.shape != batch:
-            p = self._p
-            self.gram, self.cross = np.zeros((*batch, p, p)), np.zeros((*batch, p, 2))
-            self.pairs = np.zeros(batch, dtype=np.int64)
+            self.stored = np.zeros(batch, dtype=np.int64)
+            self.pairs_seen = np.zeros(batch, dtype=np.int64)
+            self.theta = np.zeros((*batch, self._p, 2))
+            self.gain_ref, self.du_ref = np.zeros((*batch, 2)), np.zeros((*batch, 2))
             self.mu = np.full(batch, self.mu0)
             self.predicted = np.full(batch, -1.0)
+            self.e_prev = self.u_prev = self.du_pairs = self.de_pairs = None
+        if self._new_reference or (self.e_prev is not None and self.e_prev.shape != self.memory.shape):
+            # another reference: the error change between the trials is not the input's; the model stays
             self.e_prev = self.u_prev = None
-        if self.e_prev is not None and self.e_prev.shape != self.memory.shape:
-            self.e_prev = self.u_prev = None  # a new trial length: the model stays, the pending pair goes
             self.predicted = np.full(batch, -1.0)
+        self._new_reference = False
+        if self.du_pairs is None or self.du_pairs.shape[-2] != n:
+            self.du_pairs = np.zeros((*batch, self.n_pairs, n, 2))
+            self.de_pairs = np.zeros((*batch, self.n_pairs, n, 2))
+            assert self.stored is not None
+            self.stored[...] = 0
 
     def end_trial(self, obs: np.ndarray, info: dict[str, Any]) -> None:
         metrics = info.get("trial_metrics") or {}
@@ -236,40 +299,48 @@ class DataDrivenILC(_TrialILC):
         super().end_trial(obs, info)
 
     def _update(self, u, e, de):
-        assert self.gram is not None and self.cross is not None and self.mu is not None
-        assert self.pairs is not None and self.predicted is not None
+        assert self.du_pairs is not None and self.de_pairs is not None and self.theta is not None
+        assert self.mu is not None and self.predicted is not None and self.stored is not None
+        assert self.pairs_seen is not None and self.gain_ref is not None and self.du_ref is not None
         batch, n = u.shape[:-2], u.shape[-2]
         rows = int(np.prod(batch, dtype=np.int64))
         diverged = np.broadcast_to(np.asarray(self._diverged, dtype=bool), batch).reshape(rows)
         uf, ef = u.reshape(rows, n, 2), e.reshape(rows, n, 2)
-        gram, cross = self.gram.reshape(rows, self._p, self._p), self.cross.reshape(rows, self._p, 2)
-        pairs, mu, pred = self.pairs.reshape(rows), self.mu.reshape(rows), self.predicted.reshape(rows)
         have_prev = self.e_prev is not None
         e_prev = self.e_prev.reshape(rows, n, 2) if have_prev else np.zeros((rows, n, 2))
         u_prev = self.u_prev.reshape(rows, n, 2) if have_prev else np.zeros((rows, n, 2))
+        k = self.n_pairs
+        state = (self.du_pairs.reshape(rows, k, n, 2), self.de_pairs.reshape(rows, k, n, 2),
+                 self.stored.reshape(rows), self.pairs_seen.reshape(rows), self.theta.reshape(rows, self._p, 2),
+                 self.gain_ref.reshape(rows, 2), self.du_ref.reshape(rows, 2), self.mu.reshape(rows),
+                 self.predicted.reshape(rows))
         new = uf.copy()
         for r in range(rows):
             if diverged[r]:
                 continue  # the base class keeps this arm's memory; its state stays as it was
-            new[r] = self._update_arm(r, uf[r], ef[r], e_prev[r] if have_prev else None, u_prev[r], gram, cross,
-                                      pairs, mu, pred)
-            e_prev[r], u_prev[r] = ef[r], uf[r]
+            new[r], accepted = self._update_arm(r, uf[r], ef[r], (e_prev[r], u_prev[r]) if have_prev else None, *state)
+            if accepted:  # a rejected trial leaves the base point (the better trial) as it was
+                e_prev[r], u_prev[r] = ef[r], uf[r]
         self.e_prev, self.u_prev = e_prev.reshape(u.shape).copy(), u_prev.reshape(u.shape).copy()
         return new.reshape(u.shape)
 
-    def _update_arm(self, r, u, e, e_prev, u_prev, gram, cross, pairs, mu, pred) -> np.ndarray:
-        import time
-
+    def _update_arm(self, r, u, e, prev, du_pairs, de_pairs, stored, seen, theta, gain_ref, du_ref, mu,
+                    pred) -> tuple[np.ndarray, bool]:
         t0 = time.perf_counter()
         err = float(np.sum(e * e))
-        rho = math.nan
-        if e_prev is not None:
+        rho, accepted = math.nan, True
+        if prev is not None:
+            e_prev, u_prev = prev
             du, dE = u - u_prev, e - e_prev
             if np.any(du != 0.0):
-                phi = regressors(dE, du, self.na, self.nb)
-                gram[r] += phi.T @ phi
-                cross[r] += phi.T @ dE
-                pairs[r] += 1
+                slot = int(seen[r] % self.n_pairs)
+                du_pairs[r, slot], de_pairs[r, slot] = du, dE
+                seen[r] += 1
+                stored[r] = min(stored[r] + 1, self.n_pairs)
+                uu = np.sum(du * du, axis=0)
+                better = uu > du_ref[r]  # the measured gain of the best-excited pair sets the scale of w
+                gain_ref[r] = np.where(better, np.sum(dE * dE, axis=0) / np.where(better, uu, 1.0), gain_ref[r])
+                du_ref[r] = np.maximum(du_ref[r], uu)
             if pred[r] >= 0.0:  # the ratio test of the last model-based update
                 before = float(np.sum(e_prev * e_prev))
                 expected = before - pred[r]
@@ -278,31 +349,42 @@ class DataDrivenILC(_TrialILC):
                     mu[r] = max(mu[r] / 4.0, self.mu_min)
                 elif rho < 0.25:
                     mu[r] = min(mu[r] * 4.0, self.mu_max)
-        if pairs[r] == 0:  # no pair yet: the model-free first step (also the identification experiment)
+            if err > float(np.sum(e_prev * e_prev)):  # worse than the base point: step from there again
+                u, e, accepted = u_prev, e_prev, False
+        radius = math.nan
+        if stored[r] > 0:
+            cand, radius = self.identify(du_pairs[r, :stored[r]], de_pairs[r, :stored[r]])
+            if radius < 1.0 and np.all(np.isfinite(cand)):
+                theta[r] = cand  # an unstable fit is not used: the last stable model stays
+        if not np.any(theta[r] != 0.0):  # no (stable) model yet: the model-free step
             pred[r] = -1.0
             out = u.copy()
             out[:-1] += self.first_gain * e[1:]  # u(i) += g e(sample i + 1); e row i is sample i + 1
             out[-1] += self.first_gain * e[-1]
-            self.last_update = {"model": False, "wall_s": time.perf_counter() - t0}
-            return out
-        theta = self.theta(gram[r], cross[r])
-        lifted = _Lifted(self.impulse_response(theta, u.shape[0]), u.shape[0])
-        w = float(mu[r]) * lifted.peak_gain()
+            self.last_update = {"model": False, "radius": radius, "accepted": accepted,
+                                "wall_s": time.perf_counter() - t0}
+            return out, accepted
+        lifted = _Lifted(self.impulse_response(theta[r], u.shape[0]), u.shape[0])
+        w = float(mu[r]) * float(np.max(gain_ref[r]))
         step, iters = lifted.solve(e, w)
         res = e + lifted.apply(step)
         pred[r] = float(np.sum(res * res))
-        self.last_update = {"model": True, "cg_iterations": iters, "w": w, "mu": float(mu[r]), "rho": rho,
+        self.last_update = {"model": True, "pairs": int(stored[r]), "radius": radius, "cg_iterations": iters, "w": w,
+                            "mu": float(mu[r]), "rho": rho, "accepted": accepted,
                             "predicted_rms": math.sqrt(pred[r] / e.size), "wall_s": time.perf_counter() - t0}
-        return u + step
+        return u + step, accepted
 
     # -- state ----------------------------------------------------------------------------------
+    _STATE = ("du_pairs", "de_pairs", "stored", "pairs_seen", "theta", "gain_ref", "du_ref", "mu", "predicted")
+
     def config(self) -> dict[str, Any]:
         return {"na": self.na, "nb": self.nb, "first_gain": self.first_gain, "mu0": self.mu0,
-                "mu_min": self.mu_min, "mu_max": self.mu_max, "ridge": self.ridge}
+                "mu_min": self.mu_min, "mu_max": self.mu_max, "pairs": self.n_pairs, "iv_passes": self.iv_passes,
+                "ridge": self.ridge}
 
     def state_dict(self) -> dict[str, Any]:
         state = super().state_dict()
-        for k in ("gram", "cross", "pairs", "mu", "predicted", "e_prev", "u_prev"):
+        for k in (*self._STATE, "e_prev", "u_prev"):
             v = getattr(self, k)
             if v is not None:
                 state[k] = v.copy()
@@ -310,29 +392,31 @@ class DataDrivenILC(_TrialILC):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         super().load_state_dict(state)
-        keys = ("gram", "cross", "pairs", "mu", "predicted")
-        present = [k for k in keys if state.get(k) is not None]
-        if present and (len(present) != len(keys) or self.memory is None):
-            raise ValueError(f"a data-driven ILC state needs all of {keys} and a memory")
+        present = [k for k in self._STATE if state.get(k) is not None]
+        for k in (*self._STATE, "e_prev", "u_prev"):
+            setattr(self, k, None)
         if not present:
-            self.gram = self.cross = self.pairs = self.mu = self.predicted = self.e_prev = self.u_prev = None
             return
-        batch, p = self.memory.shape[:-2], self._p
-        shapes = {"gram": (*batch, p, p), "cross": (*batch, p, 2), "pairs": batch, "mu": batch, "predicted": batch}
-        for k in keys:
+        if len(present) != len(self._STATE) or self.memory is None:
+            raise ValueError(f"a data-driven ILC state needs all of {self._STATE} and a memory")
+        batch, (n, p, kk) = self.memory.shape[:-2], (self.memory.shape[-2], self._p, self.n_pairs)
+        shapes = {"du_pairs": (*batch, kk, n, 2), "de_pairs": (*batch, kk, n, 2), "stored": batch,
+                  "pairs_seen": batch, "theta": (*batch, p, 2), "gain_ref": (*batch, 2), "du_ref": (*batch, 2), "mu": batch, "predicted": batch}
+        for k in self._STATE:
             if np.shape(state[k]) != shapes[k]:
                 raise ValueError(f"{k} has shape {np.shape(state[k])}, expected {shapes[k]}")
-        for k in ("e_prev", "u_prev"):
-            if (state.get(k) is None) != (state.get("e_prev") is None) or \
-                    (state.get(k) is not None and np.shape(state[k]) != self.memory.shape):
-                raise ValueError("e_prev and u_prev must both be present, of the memory's shape, or both absent")
+            if not np.all(np.isfinite(np.asarray(state[k], dtype=np.float64))):
+                raise ValueError(f"{k} has non-finite values")
+        if (state.get("e_prev") is None) != (state.get("u_prev") is None) or any(
+                state.get(k) is not None and np.shape(state[k]) != self.memory.shape for k in ("e_prev", "u_prev")):
+            raise ValueError("e_prev and u_prev must both be present, of the memory's shape, or both absent")
         mu = np.asarray(state["mu"], dtype=np.float64)
-        if not np.all((mu >= self.mu_min) & (mu <= self.mu_max)):
-            raise ValueError("mu out of [mu_min, mu_max]")
-        self.gram = np.array(state["gram"], dtype=np.float64)
-        self.cross = np.array(state["cross"], dtype=np.float64)
-        self.pairs = np.array(state["pairs"], dtype=np.int64)
-        self.mu = mu.copy()
-        self.predicted = np.array(state["predicted"], dtype=np.float64)
-        self.e_prev = None if state.get("e_prev") is None else np.array(state["e_prev"], dtype=np.float64)
-        self.u_prev = None if state.get("u_prev") is None else np.array(state["u_prev"], dtype=np.float64)
+        stored = np.asarray(state["stored"])
+        if not np.all((mu >= self.mu_min) & (mu <= self.mu_max)) or not np.all((stored >= 0) & (stored <= kk)):
+            raise ValueError(f"mu must lie in [mu_min, mu_max] and stored in [0, {kk}]")
+        for k in self._STATE:
+            dtype = np.int64 if k in ("stored", "pairs_seen") else np.float64
+            setattr(self, k, np.array(state[k], dtype=dtype))
+        for k in ("e_prev", "u_prev"):
+            if state.get(k) is not None:
+                setattr(self, k, np.array(state[k], dtype=np.float64))
