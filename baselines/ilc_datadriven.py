@@ -10,18 +10,22 @@ map, ``dE = G du`` to first order (the repeating part of the error cancels). The
     dE(t) = sum_{k=1..na} A_k dE(t-k) + sum_{k=0..nb-1} B_k du(t-k)        (A_k, B_k 2 x 2)
 
 (``dE(t)`` the error change of sample ``t + 1``, ``du(t)`` the input change held over step ``t``: the
-one-sample delay of the plant is built in), by least squares on the normal equations of *every* pair
-of consecutive executions so far (zero initial conditions: each trial starts from the same rest
-state). The regressors of each output share one Gram matrix, ``(2 na + 2 nb)^2`` numbers per arm.
+one-sample delay of the plant is built in; default ``na = nb = 2``, the order of a joint's
+observer-compensated loop), by least squares on the normal equations of the last ``pairs`` (8) pairs
+of consecutive executions (zero initial conditions: each trial starts from the same rest state).
+Measurement noise biases this equation-error fit (``sensor_noise``: the model's high-frequency gain
+comes out far too large, so the first model-based steps under-correct at 5-20 Hz); instrumental
+variables and an output-error refinement were tried and did not help (module's notes below).
 The lifted map is the block lower-triangular Toeplitz ``G`` of the model's impulse response
 ``h_0..h_{n-1}`` (``n x 2 x 2``), never formed: it is applied with FFTs.
 
 Update (from execution 2 on): ``u_{k+1} = u_k + D``, ``D = argmin ||e_k + G D||^2 + w ||D||^2``, i.e.
 ``(G^T G + w I) D = -G^T e_k``, solved by conjugate gradients with ``G``, ``G^T`` as FFT
 convolutions (length ``2^ceil(log2 2n)``). The regularisation is set from the data, as a
-Levenberg-Marquardt trust region: ``w = mu * g_max``, ``g_max`` the identified model's peak squared
-gain (the largest singular value of ``H(e^{jw})`` over frequency, so ``mu`` is dimensionless) and
-``mu`` adapted by the ratio ``rho`` of the measured error decrease to the decrease the model predicted
+Levenberg-Marquardt trust region: ``w = mu * g_ref``, ``g_ref`` the measured gain
+``||dE||^2 / ||du||^2`` of the best-excited pair (per joint, the larger; so ``mu`` is dimensionless and
+no model error can inflate it) and ``mu`` (start ``mu0 = 0.01``) adapted by the ratio ``rho`` of the
+measured error decrease to the decrease the model predicted
 for the last update: ``rho > 3/4`` -> ``mu / 4`` (not below ``mu_min``), ``rho < 1/4`` -> ``mu * 4``
 (not above ``mu_max``). One setting for every scenario and task.
 
@@ -33,15 +37,23 @@ ordinary trial, counted on the ledger like every other; no other experiment is r
 execution is an update trial whose pair with its predecessor adds to the data (the last ``pairs``
 pairs are kept).
 
+Under a reference that changes every trial (``reference_shift``) no pair is ever formed (the error
+change would hold the reference's change): the learner makes its probe once and then keeps the
+(phase-resampled) memory until two consecutive trials share a reference; a model learnt before
+carries over to the new reference (the update is computed on the last trial's error and resampled
+with the memory, as for ``ilc_norm_opt``).
+
 A trial whose error is larger than its base point's is rejected as in Levenberg-Marquardt: the next
 update starts again from the base point (the better memory and its error), with the larger ``mu``;
 the rejected trial still adds its pair to the data. An identified model that is unstable (a pole
 modulus >= 1) is not used; the last stable one is (before any, the model-free step again).
 
-Cost per trial (n = 2000 steps, 2 joints, one core): the regression update ``O(n p^2)`` with
-``p = 2 na + 2 nb`` (~1 ms), the ``p x p`` solve, the impulse response ``O(n na)`` (compiled), FFTs of
-the 4 impulse responses and ~20-60 CG iterations of 8 FFTs of length 4096: a few ms to ~20 ms in
-total (the test suite prints it), ``O(n log n)`` memory.
+Cost per trial (n = 2000 steps, one core, measured ~10 ms per arm, tests/test_ilc_datadriven.py
+prints it): the regressors and normal equations of the stored pairs ``O(K n p^2)`` (``K <= pairs``,
+``p = 2 na + 2 nb = 8``), the impulse
+response ``O(n p)`` (compiled), and ~10-20 preconditioned CG iterations of 10 FFTs of length 4096;
+``O(K n)`` memory. A lifted dense solve of the same problem (``4000 x 4000`` Cholesky) would take
+~1 s.
 
 Reads only the measured errors (``obs[0:2]``) of its own trials and the reset info's timing: no
 nominal model, no gains, no plant parameters, no env (``needs_env = False``), so it runs unchanged
@@ -130,10 +142,6 @@ class _Lifted:
         self.nfft = 1 << max(1, math.ceil(math.log2(2 * n)))
         self.hf = np.fft.rfft(h[:n], self.nfft, axis=0)  # (f, 2, 2)
 
-    def peak_gain(self) -> float:
-        """The largest squared singular value of ``H(e^{jw})`` over the FFT grid."""
-        return float(np.max(np.linalg.svd(self.hf, compute_uv=False)[:, 0] ** 2))
-
     def apply(self, x: np.ndarray) -> np.ndarray:
         xf = np.fft.rfft(x, self.nfft, axis=0)  # (f, 2)
         return np.fft.irfft(np.einsum("fij,fj->fi", self.hf, xf), self.nfft, axis=0)[:self.n]
@@ -184,7 +192,6 @@ class DataDrivenILC(_TrialILC):
         mu0: initial Levenberg-Marquardt weight, relative to the model's peak squared gain.
         mu_min, mu_max: bounds of the adapted weight.
         pairs: how many of the latest (du, dE) pairs the identification uses.
-        iv_passes: instrumental-variable refinements of the least-squares ARX fit (0: plain LS).
         ridge: relative ridge of the identification (on the column-scaled normal equations).
 
     Attributes:
@@ -198,7 +205,7 @@ class DataDrivenILC(_TrialILC):
     label = "data-driven ILC (ARX trial-to-trial map from its own executions; LM norm-optimal update)"
 
     def __init__(self, na: int = 2, nb: int = 2, first_gain: float = 100.0, mu0: float = 1e-2,
-                 mu_min: float = 1e-4, mu_max: float = 1e2, pairs: int = 8, iv_passes: int = 2,
+                 mu_min: float = 1e-4, mu_max: float = 1e2, pairs: int = 8,
                  ridge: float = 1e-9) -> None:
         super().__init__()
         self.na, self.nb = _order("na", na, 1), _order("nb", nb, 1)
@@ -209,9 +216,6 @@ class DataDrivenILC(_TrialILC):
         if not self.mu_min <= self.mu0 <= self.mu_max:
             raise ValueError(f"mu0 must lie in [mu_min, mu_max] = [{mu_min}, {mu_max}], got {mu0!r}")
         self.n_pairs = _order("pairs", pairs, 1)
-        if isinstance(iv_passes, bool) or not isinstance(iv_passes, (int, np.integer)) or not 0 <= iv_passes <= 10:
-            raise ValueError(f"iv_passes must be an integer in [0, 10], got {iv_passes!r}")
-        self.iv_passes = int(iv_passes)
         self.ridge = _number("ridge", ridge, 0.0, 1.0)
         self._p = 2 * self.na + 2 * self.nb
         self.du_pairs: np.ndarray | None = None  # (..., K, n, 2) input changes of the stored pairs (N m)
@@ -237,24 +241,11 @@ class DataDrivenILC(_TrialILC):
         return np.linalg.solve(scaled, rhs / d[:, None]) / d[:, None]
 
     def identify(self, du: np.ndarray, de: np.ndarray) -> tuple[np.ndarray, float]:
-        """ARX parameters ``(p, 2)`` (column ``i``: output ``i``) and their spectral radius from pairs
-        ``du, de (P, n, 2)``: least squares, then ``iv_passes`` instrumental-variable passes (the
-        instruments are the regressors of the model's own noise-free output, which removes the bias
-        of the noisy lagged errors); a pass is kept only if its model is stable."""
+        """ARX parameters ``(p, 2)`` (column ``i``: output ``i``) by least squares from pairs
+        ``du, de (P, n, 2)``, and their spectral radius."""
         phis = [regressors(de[q], du[q], self.na, self.nb) for q in range(du.shape[0])]
         theta = self._solve(sum(f.T @ f for f in phis), sum(f.T @ de[q] for q, f in enumerate(phis)))
-        radius = spectral_radius(theta, self.na)
-        for _ in range(self.iv_passes):
-            if not radius < 1.0:
-                break
-            zs = [regressors(_simulate(np.ascontiguousarray(theta), self.na, self.nb, np.ascontiguousarray(du[q])),
-                             du[q], self.na, self.nb) for q in range(du.shape[0])]
-            cand = self._solve(sum(z.T @ f for z, f in zip(zs, phis)), sum(z.T @ de[q] for q, z in enumerate(zs)))
-            r = spectral_radius(cand, self.na)
-            if not (np.all(np.isfinite(cand)) and r < 1.0):
-                break
-            theta, radius = cand, r
-        return theta, radius
+        return theta, spectral_radius(theta, self.na)
 
     def impulse_response(self, theta: np.ndarray, n: int) -> np.ndarray:
         """``h (n, 2, 2)`` of the ARX model ``theta``: ``h[t, i, j]`` the change of error ``i`` at sample
@@ -356,9 +347,16 @@ class DataDrivenILC(_TrialILC):
             cand, radius = self.identify(du_pairs[r, :stored[r]], de_pairs[r, :stored[r]])
             if radius < 1.0 and np.all(np.isfinite(cand)):
                 theta[r] = cand  # an unstable fit is not used: the last stable model stays
-        if not np.any(theta[r] != 0.0):  # no (stable) model yet: the model-free step
+        if not np.any(theta[r] != 0.0):  # no (stable) model yet
             pred[r] = -1.0
             out = u.copy()
+            if prev is None and np.any(u != 0.0):
+                # a new reference and the probe already made: a P-type step on yet another reference
+                # would only accumulate; keep the memory until two trials share a reference
+                self.last_update = {"model": False, "radius": radius, "accepted": accepted, "kept": True,
+                                    "wall_s": time.perf_counter() - t0}
+                return out, accepted
+            # the model-free step (the first update, or again after an unstable fit)
             out[:-1] += self.first_gain * e[1:]  # u(i) += g e(sample i + 1); e row i is sample i + 1
             out[-1] += self.first_gain * e[-1]
             self.last_update = {"model": False, "radius": radius, "accepted": accepted,
@@ -379,7 +377,7 @@ class DataDrivenILC(_TrialILC):
 
     def config(self) -> dict[str, Any]:
         return {"na": self.na, "nb": self.nb, "first_gain": self.first_gain, "mu0": self.mu0,
-                "mu_min": self.mu_min, "mu_max": self.mu_max, "pairs": self.n_pairs, "iv_passes": self.iv_passes,
+                "mu_min": self.mu_min, "mu_max": self.mu_max, "pairs": self.n_pairs,
                 "ridge": self.ridge}
 
     def state_dict(self) -> dict[str, Any]:

@@ -175,14 +175,23 @@ def test_replayed_from_a_recorded_trial_equals_the_env_run():
     assert actions.tobytes() == rec.actions.tobytes() and twin.memory.tobytes() == agent.memory.tobytes()
 
 
-def test_new_reference_keeps_the_model_and_drops_the_pair():
+def test_new_reference_forms_no_pair_and_keeps_the_probe():
     """reference_shift: every trial has another reference (and length); a pair across two references
-    would mix the reference change into the map, so none is formed, and the memory follows the phase."""
+    would mix the reference change into the map, so none is formed: after its one probe the learner
+    keeps the memory, which only follows the phase (resampled to each new length)."""
+    from baselines.agent import resample_memory
+
     env = dolc_gym.make_env(scenario="reference_shift", protocol="hardware")
     agent = DataDrivenILC()
-    log = run_trials(env, agent, 4, seed=0)
-    assert int(agent.pairs_seen) == 0 and not agent.last_update["model"]
-    assert np.all(np.isfinite(agent.memory)) and log.column("cartesian_rms_m").max() < 0.05
+    run_trials(env, agent, 2, seed=0)
+    lengths, memory = [], agent.memory.copy()
+    for _ in range(3):
+        run_trials(env, agent, 1, seed=None)
+        lengths.append(agent.memory.shape[0])
+        assert agent.last_update["kept"] and not agent.last_update["model"]
+        np.testing.assert_array_equal(agent.memory, resample_memory(memory, agent.memory.shape[0]))
+        memory = agent.memory.copy()
+    assert int(agent.pairs_seen) == 0 and len(set(lengths)) > 1 and np.abs(memory).max() > 1.0
 
 
 def test_cost_per_trial(capsys):
