@@ -15,7 +15,7 @@ observer-compensated loop), by least squares on the normal equations of the last
 of consecutive executions (zero initial conditions: each trial starts from the same rest state).
 Measurement noise biases this equation-error fit (``sensor_noise``: the model's high-frequency gain
 comes out far too large, so the first model-based steps under-correct at 5-20 Hz); instrumental
-variables and an output-error refinement were tried and did not help (module's notes below).
+variables (no measurable change) and an output-error Gauss-Newton refinement (worse) were tried.
 The lifted map is the block lower-triangular Toeplitz ``G`` of the model's impulse response
 ``h_0..h_{n-1}`` (``n x 2 x 2``), never formed: it is applied with FFTs.
 
@@ -63,6 +63,20 @@ A trial that diverges keeps the memory (and the learner's state) and repeats it;
 (``(B, n, 2)`` memory) each arm has its own model and ``mu``, computed row by row so a batch equals
 single arms bit for bit. A changed reference (``reference_shift``: another trial length) keeps the
 model (it does not depend on the length) and drops the pending pair.
+
+Measured (hardware protocol, default circle, executions counted; mean over seeds 0-9, B = 10 batch;
+mm at executions 1, 2, 3, 4, 5, 6, 20; ``ilc_norm_opt``, given the nominal model, in brackets):
+
+* ``nominal``: 16.66, 13.28, 0.214, 0.0101, 0.0017, 0.00034, 7.7e-6 (16.66, 1.45, 0.196, 0.074,
+  0.042, 0.027, 0.0018): 1 mm at execution 3, 0.05 mm at 4 (norm-optimal: 3 and 5).
+* ``payload+coulomb``: 16.64, 13.28, 0.326, 0.0200, 0.0038, 0.0017, 8.1e-5 (16.64, 1.44, 0.196,
+  0.073, 0.042, 0.027, 0.0029); worst seed 0.40 mm at 3, 0.0055 mm at 5.
+* one seed, other scenarios, at executions 3, 5, 20: ``param_shift`` 0.48, 0.12, 0.047 (0.23, 0.12,
+  0.045); ``nonrepeating`` 0.38, 0.12, 0.10 (0.23, 0.12, 0.14); ``sensor_noise`` 2.1, 0.27, 0.042
+  (0.21, 0.06, 0.042: the noise bias above); ``reference_shift`` 20.8, 18.7, 14.7 (8.3, 7.2, 1.7:
+  no pair is ever formed; fb_dob alone 25.9, 21.2, 18.2). Tasks ``rose``, ``figure8``,
+  ``pick_place``, ``joint_multisine``: 0.12, 0.066, 0.093, 0.070 mm at execution 3, below 2e-3 mm
+  at 5.
 """
 
 from __future__ import annotations
