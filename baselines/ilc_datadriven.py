@@ -75,7 +75,7 @@ mm at executions 1, 2, 3, 4, 5, 6, 20; ``ilc_norm_opt``, given the nominal model
   0.045); ``nonrepeating`` 0.38, 0.12, 0.10 (0.23, 0.12, 0.14); ``sensor_noise`` 2.1, 0.27, 0.042
   (0.21, 0.06, 0.042: the noise bias above); ``reference_shift`` 20.8, 18.7, 14.7 (8.3, 7.2, 1.7:
   no pair is ever formed; fb_dob alone 25.9, 21.2, 18.2). Tasks ``rose``, ``figure8``,
-  ``pick_place``, ``joint_multisine``: 0.12, 0.066, 0.093, 0.070 mm at execution 3, below 2e-3 mm
+  ``pick_place``, ``joint_multisine``: 0.11, 0.056, 0.093, 0.070 mm at execution 3, below 2e-3 mm
   at 5.
 """
 

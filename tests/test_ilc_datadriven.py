@@ -81,7 +81,7 @@ def test_learns_a_loop_unlike_the_nominal_model(loop):
     """The arm perturbed by 30 % *and* its observer's nominal inertia and feedback gains moved by 30 %
     (the loop the nominal model describes is no longer the plant's): norm-optimal ILC on the default
     nominal model slows down (measured: 0.97 / 2.66 mm at execution 5), the data-driven learner,
-    unchanged, does not (0.0018 / 0.0057 mm) and is below it from execution 3 on."""
+    unchanged, does not (0.0011 / 0.0059 mm) and is below it from execution 3 on."""
     dd = _rms_mm(run_trials(_env(params=_scaled(1.3, 0.7), **loop), DataDrivenILC(), 6, seed=0))
     no = _rms_mm(run_trials(_env(params=_scaled(1.3, 0.7), **loop), NormOptimalILC(), 6, seed=0))
     assert np.all(dd[2:] < no[2:]) and dd[4] < 0.05 and no[4] > 0.5, (dd, no)
