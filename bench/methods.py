@@ -244,7 +244,7 @@ METHODS: dict[str, Method] = {**_BUILTIN, **{m.name: m for m in _plugin_methods(
 
 #: The default comparison: every non-RL method, the paper's law at the RL rate, one online SB3 residual.
 DEFAULT_METHODS = ("fb_only", "fb_dob", "rlc", "rlc@100Hz", "rlc_filtered", "ilc_d", "ilc_pd_q", "ilc_norm_opt",
-                   "oracle", "ppo_residual")
+                   "ilc_gradient", "ilc_constrained", "ilc_datadriven", "oracle", "ppo_residual")
 
 
 def method(name: str) -> Method:

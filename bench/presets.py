@@ -29,13 +29,13 @@ PRESETS: dict[str, dict[str, Any]] = {
     # every trial, for the learning controllers and ILC (docs/tasks.md); suite_rl adds the strongest RL methods.
     "suite": {"doc": "every task x nominal, payload+coulomb, reference_shift; the non-RL methods; 10 seeds, "
                      "20 trials (docs/tasks.md)",
-              "methods": "fb_dob,rlc,rlc_filtered,ilc_d,ilc_pd_q,ilc_norm_opt,ilc_gradient,ilc_constrained",
+              "methods": "fb_dob,rlc,rlc_filtered,ilc_d,ilc_pd_q,ilc_norm_opt,ilc_gradient,ilc_constrained,ilc_datadriven",
               "tasks": "circle,figure8,rose,pick_place,joint_multisine",
               "scenarios": "nominal,payload+coulomb,reference_shift", "seeds": 10, "trials": 20, "name": "suite"},
     "suite_rl": {"doc": "the suite with the online PPO residual and the SAC hybrid beside the non-RL methods; "
                         "3 seeds (docs/tasks.md)",
                  "methods": "fb_dob,rlc,rlc_filtered,ilc_d,ilc_pd_q,ilc_norm_opt,ilc_gradient,ilc_constrained,"
-                            "ppo_residual,sac_hybrid",
+                            "ilc_datadriven,ppo_residual,sac_hybrid",
                  "tasks": "circle,figure8,rose,pick_place,joint_multisine",
                  "scenarios": "nominal,payload+coulomb,reference_shift", "seeds": 3, "trials": 20,
                  "name": "suite_rl"},
