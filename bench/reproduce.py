@@ -53,7 +53,8 @@ LONG_MARKS = (1, 20, 50, 100, 200, 300)
 def _cfg(methods: tuple[str, ...], law: str, reset_mode: str, trials: int, seed: int, limits: str,
          workers: int, name: str, protocol: str = DEFAULT_PROTOCOL) -> dict[str, Any]:
     return {"methods": [f"{m}@1kHz" for m in methods], "method_specs": {f"{m}@1kHz": m for m in methods},
-            "scenarios": ["nominal"], "seeds": [seed], "trials": trials, "time_law": law, "reset_mode": reset_mode,
+            "scenarios": ["nominal"], "tasks": {"circle": {}}, "tracks": ["nominal"], "seeds": [seed],
+            "trials": trials, "time_law": law, "reset_mode": reset_mode,
             "frame_skip": 1, "limits": limits, "protocol": protocol, "reward_source": "measured",
             "env_kwargs": {"time_law": law, "reset_mode": reset_mode, **LIMITS[limits], "protocol": protocol,
                            "reward_source": "measured"},

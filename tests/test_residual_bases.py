@@ -34,6 +34,9 @@ BASES = {
     "ilc_pd_q": {"agent": "PDTypeILC", "kwargs": {"lead": 1}},
     "ilc_d": {"agent": "DTypeILC", "kwargs": {}},
     "ilc_norm_opt": {"agent": "NormOptimalILC", "kwargs": {}},
+    "ilc_gradient": {"agent": "GradientILC", "kwargs": {}},
+    "ilc_constrained": {"agent": "ConstrainedILC", "kwargs": {}},
+    "ilc_datadriven": {"agent": "DataDrivenILC", "kwargs": {}},
     "oracle": {"agent": "OracleFeedforward", "kwargs": {}},
     "nominal_ff": {"agent": "NominalFeedforward", "kwargs": {}},
 }
