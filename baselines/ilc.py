@@ -194,15 +194,21 @@ class _TrialILC(Agent):
         self._e[..., j - 1, :] = o[..., OBS_SLICES["e"]]
         self._de[..., j - 1, :] = o[..., OBS_SLICES["de"]]
 
+    def _trial_input(self) -> np.ndarray | None:
+        """The feed-forward this trial applies, ``(n, 2)`` or ``(B, n, 2)`` N m: the memory (subclasses
+        may add a probe)."""
+        return self.memory
+
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        """The stored feed-forward ``u_k(i)`` (N m) at the current step; records the observation."""
+        """The trial's feed-forward ``u_k(i)`` (N m) at the current step; records the observation."""
         i = self.step_index
-        if self._e is None or self.memory is None or i >= self.memory.shape[-2]:
+        u = self._trial_input()
+        if self._e is None or u is None or i >= u.shape[-2]:
             raise RuntimeError("act() called outside a trial or past its end; call begin_trial() first")
         if i >= 1:
             self._record(i, obs)
         self.step_index = i + 1
-        return self.memory[..., i, :].copy()
+        return u[..., i, :].copy()
 
     def fused_plan(self) -> FusedPlan | None:
         """Vector envs: the memory as the compiled loop's (read-only) table, with the error log."""

@@ -115,16 +115,9 @@ class GradientILC(_TrialILC):
         self._scale = scale[..., None, :]
         self._applied = self.memory + self._scale * self._e_nominal[..., ::-1, :]
 
-    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        """The feed-forward of this trial at the current step (N m): the memory, or the memory plus the
-        probe in an adjoint trial; records the observation."""
-        i = self.step_index
-        if self._e is None or self._applied is None or i >= self._applied.shape[-2]:
-            raise RuntimeError("act() called outside a trial or past its end; call begin_trial() first")
-        if i >= 1:
-            self._record(i, obs)
-        self.step_index = i + 1
-        return self._applied[..., i, :].copy()
+    def _trial_input(self) -> np.ndarray | None:
+        """The memory, or the memory plus the probe in an adjoint trial (N m)."""
+        return self._applied
 
     def fused_plan(self) -> FusedPlan | None:
         if self.memory is None or self.memory.ndim != 3 or self._applied is None:

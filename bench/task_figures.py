@@ -23,29 +23,12 @@ __all__ = ["task_rows", "main"]
 def _run(name: str, trials: int) -> tuple[dict, dict, list[float]]:
     import dolc_gym
     from baselines import controller
+    from baselines.runner import run_trials
 
     env = dolc_gym.make_env(task=name, record=True)
-    agent = controller("rlc").build(env)
-    first = last = None
-    rms = []
-    obs, info = env.reset(seed=0)
-    for k in range(trials):
-        if k:
-            obs, info = env.reset()
-        agent.begin_trial(info)
-        done = False
-        while not done:
-            obs, _, term, trunc, info = env.step(agent.act(obs, info))
-            done = term or trunc
-        agent.end_trial(obs, info)
-        rms.append(float(info["trial_metrics"]["cartesian_rms_m"]))
-        series = env.unwrapped.trial_series()
-        if k == 0:
-            first = series
-        last = series
+    log = run_trials(env, controller("rlc").build(env), trials, seed=0, record_series=True)
     env.close()
-    assert first is not None and last is not None
-    return first, last, rms
+    return log.series[0], log.series[-1], [float(m["cartesian_rms_m"]) for m in log.metrics]
 
 
 def _figure(name: str, label: str, first: dict, last: dict, trials: int, out: Path) -> str:
