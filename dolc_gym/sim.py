@@ -31,8 +31,8 @@ from .control import DOBConfig, FeedbackGains, design_dob, dirty_derivative_tf, 
 from .metrics import metrics_from_sums, trial_metrics
 from .physics import ArmParams, _fk, _holding_terms
 from .protocol import PROTOCOLS, REWARD_SOURCES
-from .scenarios import Realisation, Scenario, TrialContext, make_scenario
-from .task import CircleTask, Task, make_task
+from .scenarios import Realisation, ReferenceShift, Scenario, TrialContext, make_scenario
+from .task import TASKS, CircleTask, Task, make_task
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
@@ -188,7 +188,7 @@ def _build_task(task: Any, task_kwargs: dict[str, Any] | None, flat: dict[str, A
         if not isinstance(task, str):
             raise SettingTypeError(f"task must be a task name or a Task, got {task!r} ({type(task).__name__})")
         kwargs = dict(task_kwargs or {})
-        fields = {f.name for f in dataclasses.fields(make_task(task))} if task in _task_names() else set()
+        fields = {f.name for f in dataclasses.fields(TASKS[task])} if task in TASKS else set()
         for key, value in flat.items():
             if key in fields and key not in kwargs and (task == "circle" or not _equal(value, _FLAT_TASK_DEFAULTS[key])):
                 kwargs[key] = value
@@ -198,12 +198,6 @@ def _build_task(task: Any, task_kwargs: dict[str, Any] | None, flat: dict[str, A
             raise ValueError(f"{key}={value!r} is a setting of the circle task; task {task.name!r} takes its "
                              f"settings in task_kwargs")
     return task
-
-
-def _task_names() -> tuple[str, ...]:
-    from .task import TASKS
-
-    return tuple(TASKS)
 
 
 def _equal(a: Any, b: Any) -> bool:
@@ -292,7 +286,7 @@ class SimSettings:
         check_choice(protocol, "protocol", PROTOCOLS)
         task.check_reachable(params)
         for c in scen.components:
-            if hasattr(c, "check_control_step"):  # reference_shift: its periods whole control steps
+            if isinstance(c, ReferenceShift):  # its periods whole control steps
                 c.check_control_step(sim_dt * frame_skip)
         return cls(
             task=task, params=params, dob=dob, gains=gains, scenario=scen, sim_dt=float(sim_dt), n_steps=int(n),
@@ -322,7 +316,7 @@ class SimSettings:
     def max_steps_per_trial(self) -> int:
         """Agent steps of the longest trial these settings can draw (a ``reference_shift`` lengthens
         the period by up to its ``period_spread``; a ``TimeLimit`` must not cut it)."""
-        spread = max((c.period_spread for c in self.scenario.components if hasattr(c, "period_spread")), default=0.0)
+        spread = max((c.period_spread for c in self.scenario.components if isinstance(c, ReferenceShift)), default=0.0)
         return math.ceil(self.steps_per_trial * (1.0 + spread)) + 1 if spread else self.steps_per_trial
 
     @property
@@ -464,8 +458,7 @@ class BatchSim:
     def _set_task(self, task: Task) -> None:
         """Make ``task`` the reference of the next trial (one arm per batch): the settings of this
         trial (:attr:`settings`, with its period's sample count), the reference and the series."""
-        st = self.settings
-        task.check_reachable(self.base_params[0])
+        st = self.settings  # (the task was checked reachable where it was drawn)
         n = round(task.period_s / st.sim_dt)
         self.settings = dataclasses.replace(st, task=task, n_steps=n)
         self.cfg[L.C_PERIOD] = task.period_s
