@@ -191,10 +191,10 @@ def test_bench_list_prints_every_task_with_its_torque_peaks(capsys):
         assert "peak |tau|" in line and "N m" in line
 
 
-def _frame(rms):
-    """Per-trial rows of trial 1 from ``{(method, task, seed): rms_m}``."""
+def _frame(rms, clipped=()):
+    """Per-trial rows of trial 1 from ``{(method, task, seed): rms_m}``; ``clipped`` keys had a clipped step."""
     rows = [{"method": m, "task": t, "scenario": "nominal", "seed": s, "trial": 1, "executions": 1,
-             "cartesian_rms_m": v} for (m, t, s), v in rms.items()]
+             "cartesian_rms_m": v, "ff_saturated_steps": int((m, t, s) in clipped)} for (m, t, s), v in rms.items()]
     from dolc_gym.results.report import per_trial_frame
 
     return per_trial_frame(rows)
@@ -209,7 +209,12 @@ def test_suite_scores_profiles_and_improvement_by_hand():
             rms["fb_dob@1kHz", t, s] = 10e-3
             rms["a@1kHz", t, s] = 5e-3  # removes half the baseline's error: score 0.5
             rms["b@1kHz", t, s] = 2e-3 if t == "circle" else 0.5e-3  # 0.8 on circle, 0.95 on rose
-    out = suite_summary(_frame(rms))
+    out = suite_summary(_frame(rms, clipped={("a@1kHz", "rose", 2)}))
+    assert out["limited_seeds"]["a@1kHz"] == [0, 1] and out["limited_seeds"]["b@1kHz"] == [0, 0]
+    from dolc_gym.results.suite import suite_parts
+
+    per_track = suite_parts(out)[0][1]
+    assert per_track[1]["a@1kHz"].endswith(" †") and not per_track[0]["a@1kHz"].endswith("†")
     assert out["baseline"] == "fb_dob@1kHz" and out["trial"] == 1
     assert out["score"]["a@1kHz"]["iqm"] == pytest.approx(0.5)
     assert out["score"]["a@1kHz"]["ci_low"] == pytest.approx(0.5)

@@ -51,11 +51,17 @@ def _rms_matrix(df, method: str, tracks: list[tuple[str, str]], seeds: list[int]
     return out
 
 
+def _limited(df, method: str, tracks: list[tuple[str, str]], trial: int) -> list[int]:
+    """Per track: the seeds whose trial ``trial`` of ``method`` a limit, stop or rollback touched."""
+    g = df[(df["method"] == method) & (df["trial"] == trial)]
+    return [int(g[(g["task"] == task) & (g["scenario"] == scenario)]["limited"].sum()) for task, scenario in tracks]
+
+
 def suite_summary(df, trial: int | None = None, baseline: str = BASELINE) -> dict[str, Any]:
     """The suite's numbers (module docstring) at ``trial`` (default: the last every run has).
 
     Returns a JSON-serialisable dict: ``trial``, ``tracks``, ``methods``, ``seeds``, ``baseline``
-    (the label used, or ``None``), ``rms_iqm_m`` per method and track, ``score`` per method
+    (the label used, or ``None``), ``rms_iqm_m`` and ``limited_seeds`` per method and track, ``score`` per method
     (``iqm``, ``ci_low``, ``ci_high``; absent without a baseline), ``profile`` per method
     (``thresholds_m``, ``fraction``, ``ci_low``, ``ci_high``) and ``p_improvement``
     ``{x: {y: P(score_x > score_y)}}``.
@@ -75,6 +81,7 @@ def suite_summary(df, trial: int | None = None, baseline: str = BASELINE) -> dic
     base = next((m for m in methods if m.split("@")[0] == baseline and m in full), None)
     out: dict[str, Any] = {
         "trial": trial, "tracks": [list(t) for t in tracks], "methods": methods, "seeds": seeds, "baseline": base,
+        "limited_seeds": {m: _limited(df, m, tracks, trial) for m in methods},
         "complete": list(full), "rms_iqm_m": {m: [float(_iqm_axis0(x[:, j][:, None])[0]) if np.isfinite(x[:, j]).all()
                                                   else None for j in range(len(tracks))] for m, x in rms.items()},
     }
@@ -112,10 +119,12 @@ def suite_parts(summary: dict[str, Any]) -> list[tuple[str, list[dict[str, str]]
     per_track = []
     for j, (task, scenario) in enumerate(summary["tracks"]):
         row = {"task": task, "scenario": scenario}
-        row.update({m: _mm(summary["rms_iqm_m"][m][j]) for m in methods})
+        row.update({m: _mm(summary["rms_iqm_m"][m][j]) + (" †" if summary["limited_seeds"][m][j] else "")
+                    for m in methods})
         per_track.append(row)
     parts = [(f"RMS@{k} per track (mm, IQM over seeds)", per_track, ["left", "left"] + ["right"] * len(methods),
-              [f"Executed Cartesian RMS error of trial {k}, interquartile mean over {len(summary['seeds'])} seeds."])]
+              [f"Executed Cartesian RMS error of trial {k}, interquartile mean over {len(summary['seeds'])} seeds; "
+               "† a limit, stop or memory rollback touched that trial for at least one seed."])]
     agg = []
     for m in summary["complete"]:
         row = {"method": m}
