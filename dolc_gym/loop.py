@@ -151,7 +151,9 @@ X_SAT, X_RUN0, X_REW, X_NDONE, X_NSAT, X_OK = 26, 27, 28, 29, 30, 31
 # ... and the arm's running flag, status code and feed-forward (copies of ``status`` and ``tau_ff``
 # in the block, so that the passes over arms touch nothing but block rows)
 X_RUN, X_STAT, X_TFF = 32, 33, 34
-NSCRATCH = 36
+# ... the new state's tip (m), the step's lumped disturbance (N m), the measured reward error (m^2)
+X_XT, X_TD, X_RSQ = 36, 38, 40
+NSCRATCH = 41
 
 
 @register_jitable(inline="always")
@@ -170,41 +172,15 @@ def _lane_params(p, i):
             p[10 * ROW + i], p[11 * ROW + i], p[12 * ROW + i], p[13 * ROW + i], p[14 * ROW + i], p[15 * ROW + i], p[16 * ROW + i])
 
 
-def _make_kernels(coulomb: bool):
-    """The step kernel's passes over one block of arms, for batches with (``coulomb=True``) or
-    without Coulomb/Stribeck friction (a compile-time constant: without it the friction's
-    ``exp``/``tanh`` library calls are compiled out of the loops over arms)."""
+#: The compiled inner passes over one block (``control``, ``integrate``, ``measure``, ``record_rows``)
+#: without (``False``) and with (``True``) Coulomb friction, for profiling them one by one
+#: (benchmarks/kernel_profile.py).
+INNER_PASSES: dict[bool, dict[str, Any]] = {}
 
-    def begin(c, lo, hi, state, tau_ff, ref, cfg, n_sub, out, status, sc):
-        """Per call: which arms run (an arm at the trial's last sample is not stepped: there is no
-        reference beyond it), the feed-forward clip to ``+-cfg[C_AMAX]`` (flags in ``out``)."""
-        st, o = state[c], out[c]
-        n_ref = ref.shape[0] - 1
-        for b in range(lo, hi):
-            i = b - lo
-            sc[X_RUN0 * ROW + i] = 1.0 if status[b] == 0 else 0.0
-            sc[X_RUN * ROW + i] = 1.0 if (status[b] == 0 and st[S_K * ROW + i] < n_ref) else 0.0
-            sc[X_STAT * ROW + i] = float(status[b])
-            sc[X_REW * ROW + i] = 0.0
-            sc[X_NDONE * ROW + i] = 0.0
-            sc[X_NSAT * ROW + i] = 0.0
-            if status[b] != 0:
-                continue
-            o[O_FFSAT * ROW + i] = 0.0
-            o[(O_FFSAT + 1) * ROW + i] = 0.0
-            if n_sub > 0:
-                for j in range(2):
-                    lim = cfg[C_AMAX + j]
-                    if tau_ff[b, j] > lim:
-                        tau_ff[b, j] = lim
-                        o[(O_FFSAT + j) * ROW + i] = 1.0
-                    elif tau_ff[b, j] < -lim:
-                        tau_ff[b, j] = -lim
-                        o[(O_FFSAT + j) * ROW + i] = 1.0
-                if o[O_FFSAT * ROW + i] != 0.0 or o[(O_FFSAT + 1) * ROW + i] != 0.0:
-                    st[S_FFSAT * ROW + i] += 1.0
-            sc[X_TFF * ROW + i] = tau_ff[b, 0]
-            sc[(X_TFF + 1) * ROW + i] = tau_ff[b, 1]
+
+def _make_control(coulomb: bool, every: bool):
+    """Pass 1 (``control`` below) for batches with or without Coulomb friction (:func:`_make_kernels`),
+    for blocks where every arm steps or not (:func:`_make_gated`)."""
 
     def control(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
         """Pass 1 over the arms of a block (written to vectorise): feedback, command, observer, first RK4 step."""
@@ -215,10 +191,10 @@ def _make_kernels(coulomb: bool):
         h = cfg[C_DT] / int(cfg[C_RK4])
         use_dob = cfg[C_DOB] != 0.0
         fq1, fq2, fp1, fp2 = _packed(filt, 0, 0), _packed(filt, 0, 1), _packed(filt, 1, 0), _packed(filt, 1, 1)
-        # -- pass 1 (written to vectorise): feedback (eq. 14-15), command (eq. 17), observer (Fig. 2) and the
-        #    first RK4 step of the plant (eq. 1-2) with the torque held
+        # feedback (eq. 14-15), command (eq. 17), observer (Fig. 2) and the first RK4 step of the plant
+        # (eq. 1-2) with the torque held
         for i in range(hi - lo):
-            run = sc[X_RUN * ROW + i] != 0.0
+            run = every or sc[X_RUN * ROW + i] != 0.0
             e1 = sc[G_QD * ROW + i] - st[S_QM * ROW + i]
             e2 = sc[(G_QD + 1) * ROW + i] - st[(S_QM + 1) * ROW + i]
             de1 = sc[G_DQD * ROW + i] - st[S_DQM * ROW + i]
@@ -262,47 +238,23 @@ def _make_kernels(coulomb: bool):
             sc[X_DHAT * ROW + i], sc[(X_DHAT + 1) * ROW + i] = dh1, dh2
             sc[X_SAT * ROW + i] = 1.0 if (sat1 or sat2) else 0.0
 
-    def integrate(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
-        """The further RK4 steps of this simulation step (``rk4_substeps > 1``)."""
-        h = cfg[C_DT] / int(cfg[C_RK4])
-        # -- the further RK4 steps of this simulation step (rk4_substeps > 1)
-        for _ in range(int(cfg[C_RK4]) - 1):
-            for i in range(hi - lo):
-                q1, q2, dq1, dq2, _, _, _, _ = _rk4(_lane_params(p, i), sc[X_Q * ROW + i], sc[(X_Q + 1) * ROW + i], sc[X_DQ * ROW + i],
-                                                    sc[(X_DQ + 1) * ROW + i], sc[X_TAPP * ROW + i], sc[(X_TAPP + 1) * ROW + i], h, coulomb)
-                sc[X_Q * ROW + i], sc[(X_Q + 1) * ROW + i], sc[X_DQ * ROW + i], sc[(X_DQ + 1) * ROW + i] = q1, q2, dq1, dq2
+    tag = ("_coulomb" if coulomb else "") + ("_every" if every else "_some")
+    return njit(**_JIT)(_renamed(control, f"control{tag}"))
+
+
+def _make_gated(every: bool):
+    """The passes that write only the arms that step (``control``, ``measure``, ``account``), for a
+    block where every arm steps (``every=True``: plain stores) or not (a select per row). LLVM makes
+    ``a[i] = x if ok else a[i]`` a masked store, which AMD's AVX2 cores run microcoded, ~10x slower
+    than a store (docs/kernel_notes.md, "Masked stores"); ``every`` is a compile-time constant."""
 
     def measure(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
-        """Pass 2 (written to vectorise): stop checks, measurement, commit, tracking error, accumulators."""
-        n_last = float(ref.shape[0] - 1)  # an arm that reaches the trial's last sample stops there
-        # settings of the step, loaded once (kept out of the loop over arms)
-        mn1, mn2, bn1, bn2 = cfg[C_MN], cfg[C_MN + 1], cfg[C_BN], cfg[C_BN + 1]
-        max_err, max_vel = cfg[C_MAXERR], cfg[C_MAXVEL]
+        """Pass 3 (written to vectorise): the measurement at t_k+1, committed with the new state."""
         use_est = cfg[C_EST] != 0.0
-        use_meas = cfg[C_RSRC] != 0.0
-        w_rew = 1.0 / (REWARD_SCALE_M * REWARD_SCALE_M)
         fv1, fv2 = _packed(filt, 2, 0), _packed(filt, 2, 1)
-        # -- pass 2 (written to vectorise): stop checks, measurement, commit, tracking error and accumulators
         for i in range(hi - lo):
-            run = sc[X_RUN * ROW + i] != 0.0
+            ok = every or sc[X_OK * ROW + i] != 0.0
             q1, q2, dq1, dq2 = sc[X_Q * ROW + i], sc[(X_Q + 1) * ROW + i], sc[X_DQ * ROW + i], sc[(X_DQ + 1) * ROW + i]
-            t1, t2 = sc[X_T * ROW + i], sc[(X_T + 1) * ROW + i]
-            # lumped disturbance of eq. (3)-(4) at t_k: tau_d = tau - Mn ddq - Bn dq
-            td1 = _lumped_disturbance(t1, sc[X_ACC * ROW + i], st[S_DQ * ROW + i], mn1, bn1)
-            td2 = _lumped_disturbance(t2, sc[(X_ACC + 1) * ROW + i], st[(S_DQ + 1) * ROW + i], mn2, bn2)
-            # a state whose tip position is not a number (angles beyond physics._sincos's range) is
-            # non-finite too: its errors would poison the trial's sums
-            xt1, xt2 = _fk(_lane_params(p, i), q1, q2)
-            finite = (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(dq1) and math.isfinite(dq2)
-                      and math.isfinite(xt1) and math.isfinite(xt2))
-            bound = (abs(sc[G_QN * ROW + i] - q1) > max_err or abs(sc[(G_QN + 1) * ROW + i] - q2) > max_err
-                     or abs(dq1) > max_vel or abs(dq2) > max_vel)
-            ok = run and finite and not bound
-            stat = sc[X_STAT * ROW + i]
-            sc[X_STAT * ROW + i] = (float(STATUS_NONFINITE) if (run and not finite)
-                                      else (float(STATUS_BOUND) if (run and finite and bound) else stat))
-            sc[X_RUN * ROW + i] = 1.0 if (ok and st[S_K * ROW + i] + 1.0 < n_last) else 0.0
-            # measurement at t_k+1
             qm1 = q1 + sc[G_NZ * ROW + i]
             qm2 = q2 + sc[(G_NZ + 1) * ROW + i]
             xv1, xv2, xv3, xv4 = st[S_XV * ROW + i], st[(S_XV + 1) * ROW + i], st[(S_XV + 2) * ROW + i], st[(S_XV + 3) * ROW + i]
@@ -312,22 +264,6 @@ def _make_kernels(coulomb: bool):
             else:
                 dqm1 = dq1
                 dqm2 = dq2
-            # true Cartesian tracking error at t_k+1
-            x1, x2 = xt1, xt2
-            ex1 = x1 - sc[G_XN * ROW + i]
-            ex2 = x2 - sc[(G_XN + 1) * ROW + i]
-            ex_sq = ex1 * ex1 + ex2 * ex2
-            ex_norm = math.sqrt(ex_sq)
-            # the reward's error: the true tip, or the measured angles' forward kinematics (reward_source)
-            rew_sq = ex_sq
-            if use_meas:
-                xm1, xm2 = _fk(_lane_params(p, i), qm1, qm2)
-                em1 = xm1 - sc[G_XN * ROW + i]
-                em2 = xm2 - sc[(G_XN + 1) * ROW + i]
-                rew_sq = em1 * em1 + em2 * em2
-            eq1 = sc[G_QN * ROW + i] - q1
-            eq2 = sc[(G_QN + 1) * ROW + i] - q2
-            sat = sc[X_SAT * ROW + i]
             # commit the arms that stepped (the others keep their state)
             st[S_Q * ROW + i] = q1 if ok else st[S_Q * ROW + i]
             st[(S_Q + 1) * ROW + i] = q2 if ok else st[(S_Q + 1) * ROW + i]
@@ -341,10 +277,42 @@ def _make_kernels(coulomb: bool):
             st[(S_XV + 1) * ROW + i] = xv2 if ok else st[(S_XV + 1) * ROW + i]
             st[(S_XV + 2) * ROW + i] = xv3 if ok else st[(S_XV + 2) * ROW + i]
             st[(S_XV + 3) * ROW + i] = xv4 if ok else st[(S_XV + 3) * ROW + i]
+
+    def measured_reward(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
+        """The squared error (m^2) of the measured angles' forward kinematics at t_k+1 (X_RSQ), for
+        ``reward_source="measured"`` (a pass of its own: inside ``account``, LLVM would evaluate it
+        for every batch, to vectorise the branch)."""
+        for i in range(hi - lo):
+            qm1 = sc[X_Q * ROW + i] + sc[G_NZ * ROW + i]  # as ``measure`` measures them
+            qm2 = sc[(X_Q + 1) * ROW + i] + sc[(G_NZ + 1) * ROW + i]
+            xm1, xm2 = _fk(_lane_params(p, i), qm1, qm2)
+            em1 = xm1 - sc[G_XN * ROW + i]
+            em2 = xm2 - sc[(G_XN + 1) * ROW + i]
+            sc[X_RSQ * ROW + i] = em1 * em1 + em2 * em2
+
+    def account(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
+        """Pass 4 (written to vectorise): tracking errors at t_k+1, the trial's sums, the step's outputs."""
+        use_meas = cfg[C_RSRC] != 0.0
+        w_rew = 1.0 / (REWARD_SCALE_M * REWARD_SCALE_M)
+        for i in range(hi - lo):
+            ok = every or sc[X_OK * ROW + i] != 0.0
+            # true Cartesian tracking error at t_k+1
+            x1, x2 = sc[X_XT * ROW + i], sc[(X_XT + 1) * ROW + i]
+            ex1 = x1 - sc[G_XN * ROW + i]
+            ex2 = x2 - sc[(G_XN + 1) * ROW + i]
+            ex_sq = ex1 * ex1 + ex2 * ex2
+            ex_norm = math.sqrt(ex_sq)
+            # the reward's error: the true tip's, or the measured angles' (reward_source; measured_reward)
+            rew_sq = sc[X_RSQ * ROW + i] if use_meas else ex_sq
+            eq1 = sc[G_QN * ROW + i] - sc[X_Q * ROW + i]
+            eq2 = sc[(G_QN + 1) * ROW + i] - sc[(X_Q + 1) * ROW + i]
+            t1, t2 = sc[X_T * ROW + i], sc[(X_T + 1) * ROW + i]
+            sat = sc[X_SAT * ROW + i]
             st[S_K * ROW + i] = st[S_K * ROW + i] + 1.0 if ok else st[S_K * ROW + i]
             st[S_SEX2 * ROW + i] = st[S_SEX2 * ROW + i] + ex_sq if ok else st[S_SEX2 * ROW + i]
             st[S_SEX * ROW + i] = st[S_SEX * ROW + i] + ex_norm if ok else st[S_SEX * ROW + i]
-            st[S_MEX * ROW + i] = ex_norm if (ok and ex_norm > st[S_MEX * ROW + i]) else st[S_MEX * ROW + i]
+            # (+ 0.0 on a non-negative number: the same bits, and a plain store instead of a masked one)
+            st[S_MEX * ROW + i] = (ex_norm if (ok and ex_norm > st[S_MEX * ROW + i]) else st[S_MEX * ROW + i]) + 0.0
             st[S_SEQ2 * ROW + i] = st[S_SEQ2 * ROW + i] + eq1 * eq1 if ok else st[S_SEQ2 * ROW + i]
             st[(S_SEQ2 + 1) * ROW + i] = st[(S_SEQ2 + 1) * ROW + i] + eq2 * eq2 if ok else st[(S_SEQ2 + 1) * ROW + i]
             st[S_STAU2 * ROW + i] = st[S_STAU2 * ROW + i] + t1 * t1 if ok else st[S_STAU2 * ROW + i]
@@ -354,7 +322,6 @@ def _make_kernels(coulomb: bool):
             sc[X_REW * ROW + i] = sc[X_REW * ROW + i] - rew_sq * w_rew if ok else sc[X_REW * ROW + i]
             sc[X_NSAT * ROW + i] = sc[X_NSAT * ROW + i] + sat if ok else sc[X_NSAT * ROW + i]
             sc[X_NDONE * ROW + i] = sc[X_NDONE * ROW + i] + 1.0 if ok else sc[X_NDONE * ROW + i]
-            sc[X_OK * ROW + i] = 1.0 if ok else 0.0
             # quantities of this simulation step for info
             o[O_X * ROW + i] = x1 if ok else o[O_X * ROW + i]
             o[(O_X + 1) * ROW + i] = x2 if ok else o[(O_X + 1) * ROW + i]
@@ -366,36 +333,120 @@ def _make_kernels(coulomb: bool):
             o[(O_TAU + 1) * ROW + i] = t2 if ok else o[(O_TAU + 1) * ROW + i]
             o[O_DHAT * ROW + i] = sc[X_DHAT * ROW + i] if ok else o[O_DHAT * ROW + i]
             o[(O_DHAT + 1) * ROW + i] = sc[(X_DHAT + 1) * ROW + i] if ok else o[(O_DHAT + 1) * ROW + i]
-            o[O_TD * ROW + i] = td1 if ok else o[O_TD * ROW + i]
-            o[(O_TD + 1) * ROW + i] = td2 if ok else o[(O_TD + 1) * ROW + i]
+            o[O_TD * ROW + i] = sc[X_TD * ROW + i] if ok else o[O_TD * ROW + i]
+            o[(O_TD + 1) * ROW + i] = sc[(X_TD + 1) * ROW + i] if ok else o[(O_TD + 1) * ROW + i]
             o[O_TEXT * ROW + i] = sc[G_TE * ROW + i] if ok else o[O_TEXT * ROW + i]
             o[(O_TEXT + 1) * ROW + i] = sc[(G_TE + 1) * ROW + i] if ok else o[(O_TEXT + 1) * ROW + i]
 
-    def record_rows(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
-        """The record rows of the arms that stepped."""
-        # -- the record (per-sample rows of the arms that stepped; single envs and tests)
+    tag = "_every" if every else "_some"
+    return tuple(njit(**_JIT)(_renamed(f, f"{f.__name__}{tag}")) for f in (measure, measured_reward, account))
+
+
+# measure and account for blocks where every arm steps, and where some do not
+measure_every, _, account_every = _make_gated(True)
+measure_some, measured_reward, account_some = _make_gated(False)  # (measured_reward writes every arm)
+
+
+def check(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
+    """Pass 2 (written to vectorise): the new state's tip, stop checks, status; the lumped disturbance."""
+    n_last = float(ref.shape[0] - 1)  # an arm that reaches the trial's last sample stops there
+    mn1, mn2, bn1, bn2 = cfg[C_MN], cfg[C_MN + 1], cfg[C_BN], cfg[C_BN + 1]
+    max_err, max_vel = cfg[C_MAXERR], cfg[C_MAXVEL]
+    for i in range(hi - lo):
+        run = sc[X_RUN * ROW + i] != 0.0
+        q1, q2, dq1, dq2 = sc[X_Q * ROW + i], sc[(X_Q + 1) * ROW + i], sc[X_DQ * ROW + i], sc[(X_DQ + 1) * ROW + i]
+        # lumped disturbance of eq. (3)-(4) at t_k: tau_d = tau - Mn ddq - Bn dq
+        sc[X_TD * ROW + i] = _lumped_disturbance(sc[X_T * ROW + i], sc[X_ACC * ROW + i], st[S_DQ * ROW + i], mn1, bn1)
+        sc[(X_TD + 1) * ROW + i] = _lumped_disturbance(sc[(X_T + 1) * ROW + i], sc[(X_ACC + 1) * ROW + i],
+                                                       st[(S_DQ + 1) * ROW + i], mn2, bn2)
+        # a state whose tip position is not a number (angles beyond physics._sincos's range) is
+        # non-finite too: its errors would poison the trial's sums
+        xt1, xt2 = _fk(_lane_params(p, i), q1, q2)
+        finite = (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(dq1) and math.isfinite(dq2)
+                  and math.isfinite(xt1) and math.isfinite(xt2))
+        bound = (abs(sc[G_QN * ROW + i] - q1) > max_err or abs(sc[(G_QN + 1) * ROW + i] - q2) > max_err
+                 or abs(dq1) > max_vel or abs(dq2) > max_vel)
+        ok = run and finite and not bound
+        stat = sc[X_STAT * ROW + i]
+        sc[X_STAT * ROW + i] = (float(STATUS_NONFINITE) if (run and not finite)
+                                else (float(STATUS_BOUND) if (run and finite and bound) else stat))
+        sc[X_RUN * ROW + i] = 1.0 if (ok and st[S_K * ROW + i] + 1.0 < n_last) else 0.0
+        sc[X_OK * ROW + i] = 1.0 if ok else 0.0
+        sc[X_XT * ROW + i], sc[(X_XT + 1) * ROW + i] = xt1, xt2
+
+def record_rows(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
+    """The record rows of the arms that stepped."""
+    # -- the record (per-sample rows of the arms that stepped; single envs and tests)
+    for b in range(lo, hi):
+        i = b - lo
+        if sc[X_OK * ROW + i] == 0.0:
+            continue
+        kn = int(st[S_K * ROW + i])
+        pa = _lane_params(p, i)
+        q1, q2, dq1, dq2 = st[S_Q * ROW + i], st[(S_Q + 1) * ROW + i], st[S_DQ * ROW + i], st[(S_DQ + 1) * ROW + i]
+        j11, j12, j21, j22 = _jac(pa, q1, q2)
+        r = rec[b, kn]
+        r[R_EX], r[R_EX + 1] = o[O_X * ROW + i] - ref[kn, REF_X], o[(O_X + 1) * ROW + i] - ref[kn, REF_X + 1]
+        r[R_DEX] = j11 * dq1 + j12 * dq2 - ref[kn, REF_DX]
+        r[R_DEX + 1] = j21 * dq1 + j22 * dq2 - ref[kn, REF_DX + 1]
+        r[R_EQ], r[R_EQ + 1] = ref[kn, REF_Q] - q1, ref[kn, REF_Q + 1] - q2
+        r[R_TAU], r[R_TAU + 1] = o[O_TAU * ROW + i], o[(O_TAU + 1) * ROW + i]
+        r[R_TFF], r[R_TFF + 1] = tau_ff[b, 0], tau_ff[b, 1]
+        r[R_TFB], r[R_TFB + 1] = o[O_TFB * ROW + i], o[(O_TFB + 1) * ROW + i]
+        r[R_DHAT], r[R_DHAT + 1] = o[O_DHAT * ROW + i], o[(O_DHAT + 1) * ROW + i]
+        r[R_TD], r[R_TD + 1] = o[O_TD * ROW + i], o[(O_TD + 1) * ROW + i]
+        r[R_Q], r[R_Q + 1] = q1, q2
+        r[R_DQ], r[R_DQ + 1] = dq1, dq2
+        r[R_TSAT] = sc[X_SAT * ROW + i]
+
+
+
+check = njit(**_JIT)(check)
+record_rows = njit(**_JIT)(record_rows)
+
+
+def _make_kernels(coulomb: bool):
+    """The step kernel's passes over one block of arms, for batches with (``coulomb=True``) or
+    without Coulomb/Stribeck friction (a compile-time constant: without it the friction's
+    ``exp``/``tanh`` library calls are compiled out of the loops over arms)."""
+
+    def begin(c, lo, hi, state, tau_ff, ref, cfg, n_sub, out, status, sc):
+        """Per call: which arms run (an arm at the trial's last sample is not stepped: there is no
+        reference beyond it), the feed-forward clip to ``+-cfg[C_AMAX]`` (flags in ``out``)."""
+        st, o = state[c], out[c]
+        n_ref = ref.shape[0] - 1
         for b in range(lo, hi):
             i = b - lo
-            if sc[X_OK * ROW + i] == 0.0:
+            sc[X_RUN0 * ROW + i] = 1.0 if status[b] == 0 else 0.0
+            sc[X_RUN * ROW + i] = 1.0 if (status[b] == 0 and st[S_K * ROW + i] < n_ref) else 0.0
+            sc[X_STAT * ROW + i] = float(status[b])
+            sc[X_REW * ROW + i] = 0.0
+            sc[X_NDONE * ROW + i] = 0.0
+            sc[X_NSAT * ROW + i] = 0.0
+            if status[b] != 0:
                 continue
-            kn = int(st[S_K * ROW + i])
-            pa = _lane_params(p, i)
-            q1, q2, dq1, dq2 = st[S_Q * ROW + i], st[(S_Q + 1) * ROW + i], st[S_DQ * ROW + i], st[(S_DQ + 1) * ROW + i]
-            j11, j12, j21, j22 = _jac(pa, q1, q2)
-            r = rec[b, kn]
-            r[R_EX], r[R_EX + 1] = o[O_X * ROW + i] - ref[kn, REF_X], o[(O_X + 1) * ROW + i] - ref[kn, REF_X + 1]
-            r[R_DEX] = j11 * dq1 + j12 * dq2 - ref[kn, REF_DX]
-            r[R_DEX + 1] = j21 * dq1 + j22 * dq2 - ref[kn, REF_DX + 1]
-            r[R_EQ], r[R_EQ + 1] = ref[kn, REF_Q] - q1, ref[kn, REF_Q + 1] - q2
-            r[R_TAU], r[R_TAU + 1] = o[O_TAU * ROW + i], o[(O_TAU + 1) * ROW + i]
-            r[R_TFF], r[R_TFF + 1] = tau_ff[b, 0], tau_ff[b, 1]
-            r[R_TFB], r[R_TFB + 1] = o[O_TFB * ROW + i], o[(O_TFB + 1) * ROW + i]
-            r[R_DHAT], r[R_DHAT + 1] = o[O_DHAT * ROW + i], o[(O_DHAT + 1) * ROW + i]
-            r[R_TD], r[R_TD + 1] = o[O_TD * ROW + i], o[(O_TD + 1) * ROW + i]
-            r[R_Q], r[R_Q + 1] = q1, q2
-            r[R_DQ], r[R_DQ + 1] = dq1, dq2
-            r[R_TSAT] = sc[X_SAT * ROW + i]
+            o[O_FFSAT * ROW + i] = 0.0
+            o[(O_FFSAT + 1) * ROW + i] = 0.0
+            if n_sub > 0:
+                for j in range(2):
+                    lim = cfg[C_AMAX + j]
+                    if tau_ff[b, j] > lim:
+                        tau_ff[b, j] = lim
+                        o[(O_FFSAT + j) * ROW + i] = 1.0
+                    elif tau_ff[b, j] < -lim:
+                        tau_ff[b, j] = -lim
+                        o[(O_FFSAT + j) * ROW + i] = 1.0
+                if o[O_FFSAT * ROW + i] != 0.0 or o[(O_FFSAT + 1) * ROW + i] != 0.0:
+                    st[S_FFSAT * ROW + i] += 1.0
+            sc[X_TFF * ROW + i] = tau_ff[b, 0]
+            sc[(X_TFF + 1) * ROW + i] = tau_ff[b, 1]
 
+    def integrate(n, p, sc, h):
+        """The further RK4 steps of this simulation step (``rk4_substeps > 1``), on rows X_Q, X_DQ."""
+        for i in range(n):
+            q1, q2, dq1, dq2, _, _, _, _ = _rk4(_lane_params(p, i), sc[X_Q * ROW + i], sc[(X_Q + 1) * ROW + i], sc[X_DQ * ROW + i],
+                                                sc[(X_DQ + 1) * ROW + i], sc[X_TAPP * ROW + i], sc[(X_TAPP + 1) * ROW + i], h, coulomb)
+            sc[X_Q * ROW + i], sc[(X_Q + 1) * ROW + i], sc[X_DQ * ROW + i], sc[(X_DQ + 1) * ROW + i] = q1, q2, dq1, dq2
 
     def substep(c, lo, hi, pv, state, tau_ff, ref, dist, filt, cfg, out, rec, record, status, sc):
         """One simulation step ``k -> k+1`` of the running arms ``lo..hi-1`` (module docstring)."""
@@ -436,10 +487,28 @@ def _make_kernels(coulomb: bool):
                     sc[(G_XN + j) * ROW + i] = ref[kn, REF_X + j]
                     sc[(G_TE + j) * ROW + i] = dist[db, dk, D_TEXT + j]
                     sc[(G_NZ + j) * ROW + i] = dist[db, dkn, D_NOISE + j]
-        control(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
-        if int(cfg[C_RK4]) > 1:
-            integrate(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
-        measure(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
+        n, n_rk4 = hi - lo, int(cfg[C_RK4])
+        n_run = 0.0
+        for i in range(n):
+            n_run += sc[X_RUN * ROW + i]
+        if n_run == n:
+            control_every(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
+        else:
+            control_some(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
+        for _ in range(n_rk4 - 1):
+            integrate(n, p, sc, cfg[C_DT] / n_rk4)
+        check(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
+        n_ok = 0.0
+        for i in range(n):
+            n_ok += sc[X_OK * ROW + i]
+        if cfg[C_RSRC] != 0.0:
+            measured_reward(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
+        if n_ok == n:
+            measure_every(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
+            account_every(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
+        else:
+            measure_some(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
+            account_some(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
         if record:
             record_rows(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
 
@@ -485,10 +554,12 @@ def _make_kernels(coulomb: bool):
     # each pass its own compiled function: a loop over arms whose values do not outlive it
     # (numba would otherwise carry them out of the loop, which stops it from vectorising)
     tag = "_coulomb" if coulomb else ""
-    control = njit(**_JIT)(_renamed(control, f"control{tag}"))
     integrate = njit(**_JIT)(_renamed(integrate, f"integrate{tag}"))
-    measure = njit(**_JIT)(_renamed(measure, f"measure{tag}"))
-    record_rows = njit(**_JIT)(_renamed(record_rows, f"record_rows{tag}"))
+    control_every, control_some = _make_control(coulomb, True), _make_control(coulomb, False)
+    inner = {"integrate": integrate}
+    INNER_PASSES[coulomb] = {"control_every": control_every, "control_some": control_some, **inner, "check": check,
+                             "measure_every": measure_every, "measure_some": measure_some,
+                             "account_every": account_every, "account_some": account_some, "record_rows": record_rows}
     return begin, substep, finish
 def check_threads(threads) -> int | None:
     """Validate a kernel thread count: ``None`` (automatic) or an integer from 1 to numba's

@@ -211,11 +211,14 @@ def _sincos(x):
     hz = 0.5 * z
     u = 1.0 - hz
     c = u + (((1.0 - u) - hz) + (z * pc - r * t))
-    n = np.int64(k)
-    odd = np.float64(n & 1)
+    # the quadrant's bits in floating point (exact: k is a whole number below 2^21), not by a conversion
+    # to int64, which has no packed instruction before AVX-512 (a loop over arms would not vectorise)
+    half = np.floor(0.5 * k)
+    odd = k - 2.0 * half  # k mod 2
     even = 1.0 - odd
-    sign_s = 1.0 - 2.0 * np.float64((n >> 1) & 1)
-    sign_c = 1.0 - 2.0 * np.float64(((n + 1) >> 1) & 1)
+    sign_s = 1.0 - 2.0 * (half - 2.0 * np.floor(0.5 * half))  # bit 1 of k
+    half1 = np.floor(0.5 * (k + 1.0))
+    sign_c = 1.0 - 2.0 * (half1 - 2.0 * np.floor(0.5 * half1))  # bit 1 of k + 1
     return sign_s * (s * even + c * odd), sign_c * (c * even + s * odd)
 
 
@@ -306,6 +309,19 @@ def _accel(pv, q1, q2, dq1, dq2, t1, t2):
 
 
 @register_jitable(inline="always")
+def _rk4_stage(pv, q1, q2, dq1, dq2, v1, v2, b1, b2, t1, t2, step, coulomb):
+    """An inner stage of :func:`_rk4`: the derivative at ``(q + step v, dq + step b)`` (``step`` in s).
+
+    Returns the stage's velocity ``w = dq + step b`` (rad/s), its acceleration (rad/s^2) and its
+    friction torques (N m). The compiled kernel runs each stage as its own loop over arms (fewer
+    values live at once: AVX2 has 16 vector registers).
+    """
+    x1, x2, w1, w2 = q1 + step * v1, q2 + step * v2, dq1 + step * b1, dq2 + step * b2
+    c1, c2, f1, f2 = _accel_friction(pv, x1, x2, w1, w2, t1, t2, coulomb)
+    return w1, w2, c1, c2, f1, f2
+
+
+@register_jitable(inline="always")
 def _rk4(pv, q1, q2, dq1, dq2, t1, t2, h, coulomb):
     """One classical RK4 step of length ``h`` (s) with torque held constant (zero-order hold);
     ``coulomb`` as in :func:`_friction_terms`.
@@ -317,21 +333,15 @@ def _rk4(pv, q1, q2, dq1, dq2, t1, t2, h, coulomb):
     wf = dq1 * f1 + dq2 * f2
     wi = dq1 * t1 + dq2 * t2
     hh = 0.5 * h
-    # stage 2
-    x1, x2, v1, v2 = q1 + hh * dq1, q2 + hh * dq2, dq1 + hh * a1, dq2 + hh * a2
-    b1, b2, f1, f2 = _accel_friction(pv, x1, x2, v1, v2, t1, t2, coulomb)
+    v1, v2, b1, b2, f1, f2 = _rk4_stage(pv, q1, q2, dq1, dq2, dq1, dq2, a1, a2, t1, t2, hh, coulomb)
     wf += 2.0 * (v1 * f1 + v2 * f2)
     wi += 2.0 * (v1 * t1 + v2 * t2)
     kq1, kq2, kv1, kv2 = dq1 + 2.0 * v1, dq2 + 2.0 * v2, a1 + 2.0 * b1, a2 + 2.0 * b2
-    # stage 3
-    x1, x2, v1, v2 = q1 + hh * v1, q2 + hh * v2, dq1 + hh * b1, dq2 + hh * b2
-    b1, b2, f1, f2 = _accel_friction(pv, x1, x2, v1, v2, t1, t2, coulomb)
+    v1, v2, b1, b2, f1, f2 = _rk4_stage(pv, q1, q2, dq1, dq2, v1, v2, b1, b2, t1, t2, hh, coulomb)
     wf += 2.0 * (v1 * f1 + v2 * f2)
     wi += 2.0 * (v1 * t1 + v2 * t2)
     kq1, kq2, kv1, kv2 = kq1 + 2.0 * v1, kq2 + 2.0 * v2, kv1 + 2.0 * b1, kv2 + 2.0 * b2
-    # stage 4
-    x1, x2, v1, v2 = q1 + h * v1, q2 + h * v2, dq1 + h * b1, dq2 + h * b2
-    b1, b2, f1, f2 = _accel_friction(pv, x1, x2, v1, v2, t1, t2, coulomb)
+    v1, v2, b1, b2, f1, f2 = _rk4_stage(pv, q1, q2, dq1, dq2, v1, v2, b1, b2, t1, t2, h, coulomb)
     wf += v1 * f1 + v2 * f2
     wi += v1 * t1 + v2 * t2
     kq1, kq2, kv1, kv2 = kq1 + v1, kq2 + v2, kv1 + b1, kv2 + b2
