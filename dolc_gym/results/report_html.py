@@ -8,7 +8,7 @@ Written by :func:`dolc_gym.results.report.write_report` beside ``table.md``; it 
   seeds of every method with its 95 % CI band, a dotted line for the greedy evaluation (never executed) of
   noisy methods; log y axis in mm; hovering a point shows method, trial and value;
 * the definitions (those of ``summary.json``), the provenance (``config["provenance"]``: versions,
-  git commit, machine) and the whole configuration (``config.json``).
+  git commit, machine, CPU) and the whole configuration (``config.json``).
 
 Every text that comes from the run (method and scenario names, the legend, the configuration) is
 escaped with :func:`html.escape`; in the plots it goes through plotly as escaped entities, which plotly
@@ -193,9 +193,14 @@ def _provenance_html(prov: Any) -> str:
     commit = git.get("commit") or "unknown"
     rows = [("git commit", f"{commit}{' (work tree dirty)' if git.get('dirty') else ''}")]
     rows += [(k, prov[k]) for k in ("platform", "machine", "cpus", "time") if k in prov]
+    cpu = prov.get("cpu")
+    if isinstance(cpu, dict):  # one line: model, LLVM name, numba's target, features
+        rows.append(("cpu", f"{cpu.get('model') or 'unknown'} (LLVM {cpu.get('llvm_name') or 'unknown'}); numba "
+                            f"target {cpu.get('target') or 'unknown'}; {' '.join(cpu.get('features') or []) or '-'}"))
     rows += [(f"version: {k}", v) for k, v in (prov.get("versions") or {}).items()]
     rows += [(k, json.dumps(to_jsonable(v))) for k, v in prov.items()
-             if k not in ("git", "versions", "platform", "machine", "cpus", "time")]
+             if k not in ("git", "versions", "platform", "machine", "cpus", "time")
+             and not (k == "cpu" and isinstance(v, dict))]
     return ('<table id="provenance"><tbody>'
             + "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in rows) + "</tbody></table>")
 
