@@ -135,6 +135,11 @@ __all__ = ["TwoLinkDOBEnv", "OBS_SLICES", "RESET_MODES"]
 
 # the per-joint info entries are consecutive pairs at the start of the kernel's out row
 _INFO_END = 2 * len(INFO_NAMES)  # the per-joint pairs at the start of an info row
+_INFO_PAIRS_SHAPE = (len(INFO_NAMES), 2)
+#: A step's info keys in their order. Each step's dict is a copy of this template (a copy of its key
+#: table, no insertions or resizes), its values then replaced: a new dict every step, never reused.
+_STEP_INFO = dict.fromkeys(("time_s", "step", "trial", *INFO_NAMES, "ff_saturated", "torque_saturated_steps",
+                            "reward_terms", "diverged"))
 
 
 def learning_settings(st: SimSettings) -> dict[str, Any]:
@@ -342,10 +347,17 @@ class TwoLinkDOBEnv(gym.Env):
 
     def _info(self, o: np.ndarray, k: int, ff_sat: np.ndarray, n_tsat: int, tracking: float,
               diverged: bool) -> dict[str, Any]:
-        info: dict[str, Any] = {"time_s": k * self.settings.sim_dt, "step": k, "trial": self.trial_index}
-        info.update(zip(INFO_NAMES, o[:_INFO_END].reshape(-1, 2)))  # per-joint pairs, views of o
-        info.update(ff_saturated=ff_sat, torque_saturated_steps=n_tsat, reward_terms={"tracking": tracking},
-                    diverged=diverged)
+        # o is arm_outputs' copy of the out row, new every step: the (2,) views into it are never
+        # written again, so an info kept from an earlier step does not change
+        info: dict[str, Any] = _STEP_INFO.copy()
+        info["time_s"] = k * self.sim.settings.sim_dt
+        info["step"] = k
+        info["trial"] = self.trial_index
+        info.update(zip(INFO_NAMES, o[:_INFO_END].reshape(_INFO_PAIRS_SHAPE)))  # per-joint pairs, views of o
+        info["ff_saturated"] = ff_sat
+        info["torque_saturated_steps"] = n_tsat
+        info["reward_terms"] = {"tracking": tracking}
+        info["diverged"] = diverged
         return info
 
     # --------------------------------------------------------------- extras
