@@ -1,7 +1,10 @@
 """Speed of dolc_gym against Gymnasium's own environments, measured side by side in one run.
 
-Usage: ``python benchmarks/speed_suite.py [--quick] [--profile]``. Prints:
+Usage: ``python benchmarks/speed_suite.py [--quick] [--profile] [--sections kernel,single,...]``.
+Prints the CPU (model, LLVM target, ISA features), then:
 
+0. the serial kernel's ns per arm-step (one thread) at N = 1024 and 16384 (benchmarks/kernel_profile.py
+   breaks it down pass by pass);
 1. one env through ``gymnasium.make`` vs ``Acrobot-v1`` and MuJoCo's ``Reacher-v5`` (skipped with a
    note if ``mujoco`` is not installed: ``pip install mujoco imageio``);
 2. the native vector env vs Gymnasium's native ``CartPole-v1`` vector env at N = 1, 64, 1024,
@@ -53,6 +56,7 @@ def vector_rate(venv, action, n_steps: int) -> float:
 
 
 TARGETS = {}  # name -> (ratio, target) filled by the sections, printed at the end
+CPU: dict = {}  # this machine's CPU (provenance), filled by main
 
 
 def section_single(quick: bool, profile: bool = False) -> None:
@@ -112,26 +116,47 @@ def single_step_profile(env, n: int, rounds: int) -> None:
 
 
 def section_vector(quick: bool) -> None:
-    """Native vector env vs CartPole-v1's native vector env."""
-    print("\n## 2. Native vector environments (env-steps/s)")
-    print(f"{'N':>6s} {'CartPole-v1 vector':>20s} {'TwoLinkDOB-v0 vector':>22s} {'ratio':>7s}")
+    """Native vector env vs CartPole-v1's native vector env: the ratio of each of 3 rounds (each
+    round measures both, one after the other, so a busy spell hits one round, not one env)."""
+    print("\n## 2. Native vector environments (env-steps/s; ratio per round, best rate of the rounds)")
+    print(f"{'N':>6s} {'CartPole-v1 vector':>20s} {'TwoLinkDOB-v0 vector':>22s} {'ratios (3 rounds)':>22s}")
     for n in (1, 64, 1024, 16384):
         steps = max(60, (20_000 if quick else 200_000) // n)  # >= 60 batched steps: a few ms of work at large N
         cp = gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")
         ours = gym.make_vec(dolc_gym.ENV_ID, num_envs=n, vectorization_mode="vector_entry_point")
         a_cp = np.zeros(n, dtype=np.int64)
         a_ours = np.zeros((n, 2))
-        rounds = 2 if quick else 3
-        r_cp = best_rate(lambda: vector_rate(cp, a_cp, steps), rounds)
-        r_ours = best_rate(lambda: vector_rate(ours, a_ours, steps), rounds)
-        print(f"{n:6d} {r_cp:20,.0f} {r_ours:22,.0f} {r_ours / r_cp:7.2f}")
+        rounds = [(vector_rate(cp, a_cp, steps), vector_rate(ours, a_ours, steps)) for _ in range(3)]
+        ratios = [o / c for c, o in rounds]
+        r_cp, r_ours = max(c for c, _ in rounds), max(o for _, o in rounds)
+        print(f"{n:6d} {r_cp:20,.0f} {r_ours:22,.0f} {'  '.join(f'{r:.2f}' for r in ratios):>22s}")
+        if n in (1024, 16384):
+            TARGETS[f"vector env N={n} vs CartPole-v1 vector (worst of 3 rounds)"] = (min(ratios), 1.0)
         if n == 16384:
-            TARGETS["vector env N=16384 vs CartPole-v1 vector"] = (r_ours / r_cp, 0.8)
             TARGETS["_cartpole_16384"] = (r_cp, None)
-        if n == 1024:
-            TARGETS["vector env N=1024 vs CartPole-v1 vector"] = (r_ours / r_cp, 0.5)
         cp.close()
         ours.close()
+
+
+def section_kernel(quick: bool) -> None:
+    """One thread: ns per arm-step of the serial kernel (the vector env's, 1 kHz, default settings)."""
+    from dolc_gym.sim import BatchSim, SimSettings
+
+    wide = "avx512f" in (CPU.get("features") or [])
+    target = 30.0 if wide else 60.0
+    print(f"\n## 0. Kernel, one thread (ns per arm-step, best of 5; target for {'AVX-512' if wide else 'AVX2/other'}: "
+          f"<= {target:g})")
+    for n in (1024, 16384):
+        sim = BatchSim(SimSettings.build(), num=n, threads=1)
+        sim.step(1)
+        reps = 10 if quick else 50
+        best = math.inf
+        for _ in range(5):
+            t0 = time.perf_counter()
+            sim.step(reps)
+            best = min(best, (time.perf_counter() - t0) / (reps * n) * 1e9)
+        print(f"N = {n:5d}: {best:6.1f} ns")
+        TARGETS[f"one thread, N={n}: ns per arm-step (lower is better)"] = (best, target)
 
 
 def section_reproduce() -> None:
@@ -171,7 +196,7 @@ def section_sweep(quick: bool, profile: bool) -> None:
     print(f"wall {wall:.1f} s  ->  {steps / wall:,.0f} env-steps/s (fused path)")
     cp = TARGETS.get("_cartpole_16384", (None,))[0]
     if cp:
-        TARGETS["1000-seed sweep vs CartPole-v1 vector N=16384"] = (steps / wall / cp, 0.5)
+        TARGETS["1000-seed sweep vs CartPole-v1 vector N=16384"] = (steps / wall / cp, 1.0)
     atlas = 1024 * 300 * 2000 / (steps / wall)
     print(f"1024 configurations x 300 trials (614M arm-steps) at this rate: {atlas:.0f} s (at the sweep's rate; "
           "section 5 runs the real atlas)")
@@ -210,16 +235,27 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer steps (a smoke run)")
     ap.add_argument("--profile", action="store_true", help="profile the single env step and the sweep")
+    ap.add_argument("--sections", help="comma-separated subset of kernel,single,vector,reproduce,sweep,atlas")
     args = ap.parse_args()
     import numba
 
+    from dolc_gym.results.provenance import provenance
+
+    CPU.update(provenance().get("cpu") or {})
     print(f"# dolc_gym speed suite -- {time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores, "
           f"Python {platform.python_version()}, numba {numba.__version__} ({numba.get_num_threads()} threads)")
-    section_single(args.quick, args.profile)
-    section_vector(args.quick)
-    section_reproduce()
-    section_sweep(args.quick, args.profile)
-    section_atlas(args.quick)
+    print(f"CPU: {CPU.get('model')}; LLVM target {CPU.get('target') or CPU.get('llvm_name')}; "
+          f"ISA features {', '.join(CPU.get('features') or []) or '?'}")
+    sections = {"kernel": lambda: section_kernel(args.quick), "single": lambda: section_single(args.quick, args.profile),
+                "vector": lambda: section_vector(args.quick), "reproduce": section_reproduce,
+                "sweep": lambda: section_sweep(args.quick, args.profile), "atlas": lambda: section_atlas(args.quick)}
+    chosen = args.sections.split(",") if args.sections else list(sections)
+    unknown = sorted(set(chosen) - set(sections))
+    if unknown:
+        ap.error(f"--sections: unknown {unknown}; choose from {','.join(sections)}")
+    for name in sections:
+        if name in chosen:
+            sections[name]()
     print("\n## Targets (ratios measured in this run)")
     for name, (value, target) in TARGETS.items():
         if name.startswith("_"):

@@ -40,7 +40,7 @@ from numba.extending import register_jitable
 
 from ._checks import integer
 from .control import _command, _dob_joint, _feedback, _filtered_error, _lumped_disturbance, _ss_step
-from .physics import _fk, _jac, _rk4
+from .physics import _fk, _fk_of, _jac, _rk4, _rk4_of, _sincos
 
 #: OpenMP settings applied (``os.environ.setdefault``: a value set before importing this module
 #: wins) before numba loads its OpenMP runtime: idle OpenMP workers sleep at once instead of
@@ -93,7 +93,11 @@ S_Q, S_DQ, S_QM, S_DQM, S_XQ, S_XQP, S_XV, S_K = 0, 2, 4, 6, 8, 12, 16, 20
 # sum e^2 per joint (rad^2), sum tau^2 per joint (N^2 m^2), saturated steps, samples
 S_SEX2, S_SEX, S_MEX, S_SEQ2, S_STAU2, S_NSAT, S_N = 21, 22, 23, 24, 26, 28, 29
 S_FFSAT = 30  # agent steps whose feed-forward was clipped to the action bounds
-NS = 31
+# sin q1, cos q1, sin q2, cos q2 of S_Q (physics._sincos): computed once per step by the forward
+# kinematics of ``check``, used again by the next step's first RK4 stage; whoever writes S_Q writes
+# these too (BatchSim.reset)
+S_SC = 31
+NS = 35
 # reference row (per sample k = 0..N)
 REF_Q, REF_DQ, REF_X, REF_DX, REF_SIN, REF_COS = 0, 2, 4, 6, 8, 9  # sin/cos of 2 pi t / T
 NREF = 10
@@ -153,7 +157,9 @@ X_SAT, X_RUN0, X_REW, X_NDONE, X_NSAT, X_OK = 26, 27, 28, 29, 30, 31
 X_RUN, X_STAT, X_TFF = 32, 33, 34
 # ... the new state's tip (m), the step's lumped disturbance (N m), the measured reward error (m^2)
 X_XT, X_TD, X_RSQ = 36, 38, 40
-NSCRATCH = 41
+X_SC = 41  # ... and the sines and cosines of the new state's angles (S_SC)
+X_XQ, X_RANSTEP = 45, 53  # ... the observer's next state (S_XQ, S_XQP) and whether the arm ran this step
+NSCRATCH = 54
 
 
 @register_jitable(inline="always")
@@ -178,9 +184,8 @@ def _lane_params(p, i):
 INNER_PASSES: dict[bool, dict[str, Any]] = {}
 
 
-def _make_control(coulomb: bool, every: bool):
-    """Pass 1 (``control`` below) for batches with or without Coulomb friction (:func:`_make_kernels`),
-    for blocks where every arm steps or not (:func:`_make_gated`)."""
+def _make_control(coulomb: bool):
+    """Pass 1 (``control`` below) for batches with or without Coulomb friction (:func:`_make_kernels`)."""
 
     def control(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
         """Pass 1 over the arms of a block (written to vectorise): feedback, command, observer, first RK4 step."""
@@ -194,7 +199,6 @@ def _make_control(coulomb: bool, every: bool):
         # feedback (eq. 14-15), command (eq. 17), observer (Fig. 2) and the first RK4 step of the plant
         # (eq. 1-2) with the torque held
         for i in range(hi - lo):
-            run = every or sc[X_RUN * ROW + i] != 0.0
             e1 = sc[G_QD * ROW + i] - st[S_QM * ROW + i]
             e2 = sc[(G_QD + 1) * ROW + i] - st[(S_QM + 1) * ROW + i]
             de1 = sc[G_DQD * ROW + i] - st[S_DQM * ROW + i]
@@ -217,19 +221,16 @@ def _make_control(coulomb: bool, every: bool):
                 t2 = min(max(tc2, -tmax2), tmax2)
                 sat1 = t1 != tc1
                 sat2 = t2 != tc2
-            # the observer's state advances for every running arm (also one stopped by this step)
-            st[S_XQ * ROW + i] = xq1 if run else st[S_XQ * ROW + i]
-            st[(S_XQ + 1) * ROW + i] = xq2 if run else st[(S_XQ + 1) * ROW + i]
-            st[(S_XQ + 2) * ROW + i] = xq3 if run else st[(S_XQ + 2) * ROW + i]
-            st[(S_XQ + 3) * ROW + i] = xq4 if run else st[(S_XQ + 3) * ROW + i]
-            st[S_XQP * ROW + i] = xp1 if run else st[S_XQP * ROW + i]
-            st[(S_XQP + 1) * ROW + i] = xp2 if run else st[(S_XQP + 1) * ROW + i]
-            st[(S_XQP + 2) * ROW + i] = xp3 if run else st[(S_XQP + 2) * ROW + i]
-            st[(S_XQP + 3) * ROW + i] = xp4 if run else st[(S_XQP + 3) * ROW + i]
+            # the observer's next state, committed by ``measure`` for every arm that ran this step
+            sc[X_XQ * ROW + i], sc[(X_XQ + 1) * ROW + i], sc[(X_XQ + 2) * ROW + i], sc[(X_XQ + 3) * ROW + i] = xq1, xq2, xq3, xq4
+            sc[(X_XQ + 4) * ROW + i], sc[(X_XQ + 5) * ROW + i], sc[(X_XQ + 6) * ROW + i], sc[(X_XQ + 7) * ROW + i] = xp1, xp2, xp3, xp4
+            sc[X_RANSTEP * ROW + i] = sc[X_RUN * ROW + i]
             ta1 = t1 + sc[G_TE * ROW + i]
             ta2 = t2 + sc[(G_TE + 1) * ROW + i]
-            q1, q2, dq1, dq2, a1, a2, _, _ = _rk4(_lane_params(p, i), st[S_Q * ROW + i], st[(S_Q + 1) * ROW + i], st[S_DQ * ROW + i],
-                                                  st[(S_DQ + 1) * ROW + i], ta1, ta2, h, coulomb)
+            q1, q2, dq1, dq2, a1, a2, _, _ = _rk4_of(_lane_params(p, i), st[S_Q * ROW + i], st[(S_Q + 1) * ROW + i],
+                                                     st[S_SC * ROW + i], st[(S_SC + 1) * ROW + i], st[(S_SC + 2) * ROW + i],
+                                                     st[(S_SC + 3) * ROW + i], st[S_DQ * ROW + i], st[(S_DQ + 1) * ROW + i],
+                                                     ta1, ta2, h, coulomb)
             sc[X_Q * ROW + i], sc[(X_Q + 1) * ROW + i], sc[X_DQ * ROW + i], sc[(X_DQ + 1) * ROW + i] = q1, q2, dq1, dq2
             sc[X_ACC * ROW + i], sc[(X_ACC + 1) * ROW + i] = a1, a2
             sc[X_T * ROW + i], sc[(X_T + 1) * ROW + i] = t1, t2
@@ -238,8 +239,7 @@ def _make_control(coulomb: bool, every: bool):
             sc[X_DHAT * ROW + i], sc[(X_DHAT + 1) * ROW + i] = dh1, dh2
             sc[X_SAT * ROW + i] = 1.0 if (sat1 or sat2) else 0.0
 
-    tag = ("_coulomb" if coulomb else "") + ("_every" if every else "_some")
-    return njit(**_JIT)(_renamed(control, f"control{tag}"))
+    return njit(**_JIT)(_renamed(control, f"control{'_coulomb' if coulomb else ''}"))
 
 
 def _make_gated(every: bool):
@@ -277,6 +277,20 @@ def _make_gated(every: bool):
             st[(S_XV + 1) * ROW + i] = xv2 if ok else st[(S_XV + 1) * ROW + i]
             st[(S_XV + 2) * ROW + i] = xv3 if ok else st[(S_XV + 2) * ROW + i]
             st[(S_XV + 3) * ROW + i] = xv4 if ok else st[(S_XV + 3) * ROW + i]
+            st[(S_SC + 0) * ROW + i] = sc[(X_SC + 0) * ROW + i] if ok else st[(S_SC + 0) * ROW + i]
+            st[(S_SC + 1) * ROW + i] = sc[(X_SC + 1) * ROW + i] if ok else st[(S_SC + 1) * ROW + i]
+            st[(S_SC + 2) * ROW + i] = sc[(X_SC + 2) * ROW + i] if ok else st[(S_SC + 2) * ROW + i]
+            st[(S_SC + 3) * ROW + i] = sc[(X_SC + 3) * ROW + i] if ok else st[(S_SC + 3) * ROW + i]
+            # the observer's state advances for every arm that ran (also one stopped by this step)
+            ran = every or sc[X_RANSTEP * ROW + i] != 0.0
+            st[(S_XQ + 0) * ROW + i] = sc[(X_XQ + 0) * ROW + i] if ran else st[(S_XQ + 0) * ROW + i]
+            st[(S_XQ + 1) * ROW + i] = sc[(X_XQ + 1) * ROW + i] if ran else st[(S_XQ + 1) * ROW + i]
+            st[(S_XQ + 2) * ROW + i] = sc[(X_XQ + 2) * ROW + i] if ran else st[(S_XQ + 2) * ROW + i]
+            st[(S_XQ + 3) * ROW + i] = sc[(X_XQ + 3) * ROW + i] if ran else st[(S_XQ + 3) * ROW + i]
+            st[(S_XQ + 4) * ROW + i] = sc[(X_XQ + 4) * ROW + i] if ran else st[(S_XQ + 4) * ROW + i]
+            st[(S_XQ + 5) * ROW + i] = sc[(X_XQ + 5) * ROW + i] if ran else st[(S_XQ + 5) * ROW + i]
+            st[(S_XQ + 6) * ROW + i] = sc[(X_XQ + 6) * ROW + i] if ran else st[(S_XQ + 6) * ROW + i]
+            st[(S_XQ + 7) * ROW + i] = sc[(X_XQ + 7) * ROW + i] if ran else st[(S_XQ + 7) * ROW + i]
 
     def measured_reward(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
         """The squared error (m^2) of the measured angles' forward kinematics at t_k+1 (X_RSQ), for
@@ -361,7 +375,10 @@ def check(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
                                                        st[(S_DQ + 1) * ROW + i], mn2, bn2)
         # a state whose tip position is not a number (angles beyond physics._sincos's range) is
         # non-finite too: its errors would poison the trial's sums
-        xt1, xt2 = _fk(_lane_params(p, i), q1, q2)
+        s1, c1 = _sincos(q1)
+        s2, c2 = _sincos(q2)
+        xt1, xt2 = _fk_of(_lane_params(p, i), s1, c1, s2, c2)
+        sc[X_SC * ROW + i], sc[(X_SC + 1) * ROW + i], sc[(X_SC + 2) * ROW + i], sc[(X_SC + 3) * ROW + i] = s1, c1, s2, c2
         finite = (math.isfinite(q1) and math.isfinite(q2) and math.isfinite(dq1) and math.isfinite(dq2)
                   and math.isfinite(xt1) and math.isfinite(xt2))
         bound = (abs(sc[G_QN * ROW + i] - q1) > max_err or abs(sc[(G_QN + 1) * ROW + i] - q2) > max_err
@@ -450,7 +467,7 @@ def _make_kernels(coulomb: bool):
 
     def substep(c, lo, hi, pv, state, tau_ff, ref, dist, filt, cfg, out, rec, record, status, sc):
         """One simulation step ``k -> k+1`` of the running arms ``lo..hi-1`` (module docstring)."""
-        st, o, p = state[c], out[c], pv[c]
+        st, o, p = state[c], out[c], pv[c if pv.shape[0] > 1 else 0]
         n_ref = ref.shape[0] - 1
         d_per_env = 1 if dist.shape[0] > 1 else 0
         d_per_step = 1 if dist.shape[1] > 1 else 0
@@ -488,13 +505,7 @@ def _make_kernels(coulomb: bool):
                     sc[(G_TE + j) * ROW + i] = dist[db, dk, D_TEXT + j]
                     sc[(G_NZ + j) * ROW + i] = dist[db, dkn, D_NOISE + j]
         n, n_rk4 = hi - lo, int(cfg[C_RK4])
-        n_run = 0.0
-        for i in range(n):
-            n_run += sc[X_RUN * ROW + i]
-        if n_run == n:
-            control_every(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
-        else:
-            control_some(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
+        control(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
         for _ in range(n_rk4 - 1):
             integrate(n, p, sc, cfg[C_DT] / n_rk4)
         check(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status)
@@ -514,7 +525,7 @@ def _make_kernels(coulomb: bool):
 
     def finish(c, lo, hi, pv, state, ref, out, obs, status, sc):
         """Per call: the status, the state-derived outputs and the observation of every arm that ran."""
-        st, o, p = state[c], out[c], pv[c]
+        st, o, p = state[c], out[c], pv[c if pv.shape[0] > 1 else 0]
         for b in range(lo, hi):
             i = b - lo
             if sc[X_RUN0 * ROW + i] == 0.0:
@@ -555,12 +566,23 @@ def _make_kernels(coulomb: bool):
     # (numba would otherwise carry them out of the loop, which stops it from vectorising)
     tag = "_coulomb" if coulomb else ""
     integrate = njit(**_JIT)(_renamed(integrate, f"integrate{tag}"))
-    control_every, control_some = _make_control(coulomb, True), _make_control(coulomb, False)
+    control = _make_control(coulomb)
     inner = {"integrate": integrate}
-    INNER_PASSES[coulomb] = {"control_every": control_every, "control_some": control_some, **inner, "check": check,
-                             "measure_every": measure_every, "measure_some": measure_some,
+    INNER_PASSES[coulomb] = {"control": control, **inner, "check": check,
+                             "measure_every": measure_every, "measure_some": measure_some, "measured_reward": measured_reward,
                              "account_every": account_every, "account_some": account_some, "record_rows": record_rows}
     return begin, substep, finish
+#: Chunks of consecutive blocks per thread of numba's pool: each chunk has one block's scratch
+#: rows (not one per block: at 16384 arms that was 5.9 MB of the last-level cache), and several per
+#: thread let TBB balance the work beside a busy process.
+CHUNKS_PER_THREAD = 4
+
+
+def scratch_chunks(n_blocks: int) -> int:
+    """How many scratch slots a batch of ``n_blocks`` blocks gets (see :data:`CHUNKS_PER_THREAD`)."""
+    return max(1, min(n_blocks, CHUNKS_PER_THREAD * numba.config.NUMBA_NUM_THREADS))
+
+
 def check_threads(threads) -> int | None:
     """Validate a kernel thread count: ``None`` (automatic) or an integer from 1 to numba's
     ``NUMBA_NUM_THREADS`` (the size of its thread pool, every core by default)."""
@@ -596,25 +618,26 @@ def _make_step(begin, substep, finish):
 
         Shapes (blocks of :data:`LANES` arms, arm index last, except the Gymnasium-facing
         ``tau_ff`` and ``obs``; ``C = ceil(B / LANES)``; row ``j`` of a block at ``j * ROW``):
-        ``pv (C, P * ROW)`` parameters, ``state (C, NS * ROW)``, ``out (C, NO * ROW)``,
-        ``ref (N+1, NREF)``,
+        ``pv (C, P * ROW)`` parameters (or ``(1, P * ROW)``: one block every block shares),
+        ``state (C, NS * ROW)``, ``out (C, NO * ROW)``, ``ref (N+1, NREF)``,
         ``dist (Bd, Nd, ND)`` with ``Bd`` in {1, B} and ``Nd`` in {1, N+1} (broadcast), ``filt
         (3, 2, 9)`` packed filters (Q, Q Pn^-1, velocity estimator), ``cfg (NC,)``, ``rec (B, N+1,
-        NR)`` (written only if ``record``), ``status (B,)``, ``scratch (C, NSCRATCH * ROW)`` the
-        blocks' working rows (allocated once by the caller: per-call allocation made the step time
-        erratic; docs/kernel_notes.md, "Scratch rows"). Arms with a non-zero ``status`` are
+        NR)`` (written only if ``record``), ``status (B,)``, ``scratch (K, NSCRATCH * ROW)`` working
+        rows for ``K`` chunks of consecutive blocks (:func:`scratch_chunks`; allocated once by the
+        caller: per-call allocation made the step time erratic; docs/kernel_notes.md, "Scratch rows"). Arms with a non-zero ``status`` are
         skipped; an arm whose next state would be non-finite or beyond the bounds is not advanced
         and gets ``status`` 1 (non-finite) or 2 (bound).
         """
-        nb = tau_ff.shape[0]
-        for c in prange(state.shape[0]):
-            lo = c * LANES
-            hi = min(lo + LANES, nb)
-            sc = scratch[c]
-            begin(c, lo, hi, state, tau_ff, ref, cfg, n_sub, out, status, sc)
-            for _ in range(n_sub):
-                substep(c, lo, hi, pv, state, tau_ff, ref, dist, filt, cfg, out, rec, record, status, sc)
-            finish(c, lo, hi, pv, state, ref, out, obs, status, sc)
+        nb, n_blocks, n_chunks = tau_ff.shape[0], state.shape[0], scratch.shape[0]
+        for t in prange(n_chunks):  # a chunk of consecutive blocks per task, one scratch slot each
+            sc = scratch[t]
+            for c in range(t * n_blocks // n_chunks, (t + 1) * n_blocks // n_chunks):
+                lo = c * LANES
+                hi = min(lo + LANES, nb)
+                begin(c, lo, hi, state, tau_ff, ref, cfg, n_sub, out, status, sc)
+                for _ in range(n_sub):
+                    substep(c, lo, hi, pv, state, tau_ff, ref, dist, filt, cfg, out, rec, record, status, sc)
+                finish(c, lo, hi, pv, state, ref, out, obs, status, sc)
 
     return run_substeps
 
@@ -634,27 +657,29 @@ def _make_fused(begin, substep, finish):
         nb = table.shape[0]
         n = table.shape[1]
         tau = np.zeros((nb, 2))
-        for c in prange(state.shape[0]):
-            lo = c * LANES
-            hi = min(lo + LANES, nb)
-            sc = scratch[c]
-            for i in range(n):
-                for b in range(lo, hi):
-                    e1, e2, de1, de2 = obs[b, 0], obs[b, 1], obs[b, 2], obs[b, 3]
-                    if do_log:
-                        log[b, i, 0], log[b, i, 1], log[b, i, 2], log[b, i, 3] = e1, e2, de1, de2
-                    if literal:
-                        table[b, i, 0] = table[b, i, 0] + gain[b, 0] * _filtered_error(e1, de1)
-                        table[b, i, 1] = table[b, i, 1] + gain[b, 1] * _filtered_error(e2, de2)
-                    tau[b, 0] = table[b, i, 0]
-                    tau[b, 1] = table[b, i, 1]
-                begin(c, lo, hi, state, tau, ref, cfg, fs, out, status, sc)
-                for _ in range(fs):
-                    substep(c, lo, hi, pv, state, tau, ref, dist, filt, cfg, out, rec, record, status, sc)
-                finish(c, lo, hi, pv, state, ref, out, obs, status, sc)
-            if do_log:
-                for b in range(lo, hi):
-                    log[b, n, 0], log[b, n, 1], log[b, n, 2], log[b, n, 3] = obs[b, 0], obs[b, 1], obs[b, 2], obs[b, 3]
+        n_blocks, n_chunks = state.shape[0], scratch.shape[0]
+        for t in prange(n_chunks):  # a chunk of consecutive blocks per task, each block's whole trial in turn
+            sc = scratch[t]
+            for c in range(t * n_blocks // n_chunks, (t + 1) * n_blocks // n_chunks):
+                lo = c * LANES
+                hi = min(lo + LANES, nb)
+                for i in range(n):
+                    for b in range(lo, hi):
+                        e1, e2, de1, de2 = obs[b, 0], obs[b, 1], obs[b, 2], obs[b, 3]
+                        if do_log:
+                            log[b, i, 0], log[b, i, 1], log[b, i, 2], log[b, i, 3] = e1, e2, de1, de2
+                        if literal:
+                            table[b, i, 0] = table[b, i, 0] + gain[b, 0] * _filtered_error(e1, de1)
+                            table[b, i, 1] = table[b, i, 1] + gain[b, 1] * _filtered_error(e2, de2)
+                        tau[b, 0] = table[b, i, 0]
+                        tau[b, 1] = table[b, i, 1]
+                    begin(c, lo, hi, state, tau, ref, cfg, fs, out, status, sc)
+                    for _ in range(fs):
+                        substep(c, lo, hi, pv, state, tau, ref, dist, filt, cfg, out, rec, record, status, sc)
+                    finish(c, lo, hi, pv, state, ref, out, obs, status, sc)
+                if do_log:
+                    for b in range(lo, hi):
+                        log[b, n, 0], log[b, n, 1], log[b, n, 2], log[b, n, 3] = obs[b, 0], obs[b, 1], obs[b, 2], obs[b, 3]
 
     return fused
 

@@ -228,11 +228,10 @@ def _sincos(x):
 # ---------------------------------------------------------------------------------------------
 
 
-@register_jitable(inline="always")
-def _mass_terms(pv, q2):
-    """Inertia matrix entries (M11, M12, M22) in kg m^2 (module docstring)."""
+@register_jitable
+def _mass_of(pv, c2):
+    """Inertia matrix entries (M11, M12, M22) in kg m^2 (module docstring), from ``c2 = cos q2``."""
     m1, m2, I1, I2, l1, lg1, lg2 = pv[0], pv[1], pv[2], pv[3], pv[4], pv[6], pv[7]
-    _, c2 = _sincos(q2)
     m22 = I2 + m2 * lg2 * lg2
     m12 = m22 + m2 * l1 * lg2 * c2
     m11 = I1 + m1 * lg1 * lg1 + m2 * l1 * l1 + 2.0 * m12 - m22
@@ -240,26 +239,45 @@ def _mass_terms(pv, q2):
 
 
 @register_jitable(inline="always")
-def _coriolis_terms(pv, q2, dq1, dq2):
-    """Centrifugal/Coriolis vector v(q, dq) of eq. (2), N m."""
-    s2, _ = _sincos(q2)
+def _mass_terms(pv, q2):
+    """Inertia matrix entries (M11, M12, M22) in kg m^2 at ``q2`` (rad)."""
+    _, c2 = _sincos(q2)
+    return _mass_of(pv, c2)
+
+
+@register_jitable
+def _coriolis_of(pv, s2, dq1, dq2):
+    """Centrifugal/Coriolis vector v(q, dq) of eq. (2), N m, from ``s2 = sin q2``."""
     h = pv[1] * pv[4] * pv[7] * s2
     return -h * (2.0 * dq1 * dq2 + dq2 * dq2), h * dq1 * dq1
 
 
 @register_jitable(inline="always")
-def _gravity_terms(pv, q1, q2):
-    """Gravity vector g(q) of eq. (2), N m (gravity along -y).
+def _coriolis_terms(pv, q2, dq1, dq2):
+    """Centrifugal/Coriolis vector v(q, dq) of eq. (2), N m."""
+    s2, _ = _sincos(q2)
+    return _coriolis_of(pv, s2, dq1, dq2)
+
+
+@register_jitable
+def _gravity_of(pv, s1, c1, s2, c2):
+    """Gravity vector g(q) of eq. (2), N m (gravity along -y), from the sines and cosines of q1, q2.
 
     ``cos(q1 + q2)`` is formed by the addition rule so that one stage of the dynamics needs only
     the sines and cosines of ``q1`` and ``q2`` (two :func:`_sincos`, shared with the other terms).
     """
     m1, m2, l1, lg1, lg2, g = pv[0], pv[1], pv[4], pv[6], pv[7], pv[10]
-    s1, c1 = _sincos(q1)
-    s2, c2 = _sincos(q2)
     c12 = c1 * c2 - s1 * s2
     g2 = g * m2 * lg2 * c12
     return g * (m1 * lg1 + m2 * l1) * c1 + g2, g2
+
+
+@register_jitable(inline="always")
+def _gravity_terms(pv, q1, q2):
+    """Gravity vector g(q) of eq. (2), N m (gravity along -y)."""
+    s1, c1 = _sincos(q1)
+    s2, c2 = _sincos(q2)
+    return _gravity_of(pv, s1, c1, s2, c2)
 
 
 @register_jitable(inline="always")
@@ -270,7 +288,7 @@ def _holding_terms(pv, q1, q2, te1, te2):
     return g1 - te1, g2 - te2
 
 
-@register_jitable(inline="always")
+@register_jitable
 def _friction_terms(pv, dq1, dq2, coulomb):
     """Joint friction torques (viscous B dq of eq. 2 plus optional Coulomb/Stribeck), N m.
 
@@ -291,9 +309,17 @@ def _friction_terms(pv, dq1, dq2, coulomb):
 @register_jitable(inline="always")
 def _accel_friction(pv, q1, q2, dq1, dq2, t1, t2, coulomb):
     """Forward dynamics ddq = M^-1 (tau - v - f - g) (rad/s^2, eq. 1-2, Cramer's rule) and f (N m)."""
-    m11, m12, m22 = _mass_terms(pv, q2)
-    v1, v2 = _coriolis_terms(pv, q2, dq1, dq2)
-    g1, g2 = _gravity_terms(pv, q1, q2)
+    s1, c1 = _sincos(q1)
+    s2, c2 = _sincos(q2)
+    return _accel_friction_of(pv, s1, c1, s2, c2, dq1, dq2, t1, t2, coulomb)
+
+
+@register_jitable(inline="always")
+def _accel_friction_of(pv, s1, c1, s2, c2, dq1, dq2, t1, t2, coulomb):
+    """:func:`_accel_friction` from the sines and cosines of q1, q2."""
+    m11, m12, m22 = _mass_of(pv, c2)
+    v1, v2 = _coriolis_of(pv, s2, dq1, dq2)
+    g1, g2 = _gravity_of(pv, s1, c1, s2, c2)
     f1, f2 = _friction_terms(pv, dq1, dq2, coulomb)
     r1 = t1 - v1 - f1 - g1
     r2 = t2 - v2 - f2 - g2
@@ -329,7 +355,16 @@ def _rk4(pv, q1, q2, dq1, dq2, t1, t2, h, coulomb):
     Returns the new (q1, q2, dq1, dq2), the acceleration at the step's start (a1, a2) and, by the
     same RK4 quadrature, the energy dissipated by friction and the work done by ``tau`` (J).
     """
-    a1, a2, f1, f2 = _accel_friction(pv, q1, q2, dq1, dq2, t1, t2, coulomb)
+    s1, c1 = _sincos(q1)
+    s2, c2 = _sincos(q2)
+    return _rk4_of(pv, q1, q2, s1, c1, s2, c2, dq1, dq2, t1, t2, h, coulomb)
+
+
+@register_jitable(inline="always")
+def _rk4_of(pv, q1, q2, s1, c1, s2, c2, dq1, dq2, t1, t2, h, coulomb):
+    """:func:`_rk4` given the sines and cosines of the start's q1, q2 (the kernel keeps them from
+    the previous step's forward kinematics)."""
+    a1, a2, f1, f2 = _accel_friction_of(pv, s1, c1, s2, c2, dq1, dq2, t1, t2, coulomb)
     wf = dq1 * f1 + dq2 * f2
     wi = dq1 * t1 + dq2 * t2
     hh = 0.5 * h
@@ -352,9 +387,15 @@ def _rk4(pv, q1, q2, dq1, dq2, t1, t2, h, coulomb):
 @register_jitable(inline="always")
 def _fk(pv, q1, q2):
     """End-effector position (x, y) in m."""
-    l1, l2 = pv[4], pv[5]
     s1, c1 = _sincos(q1)
     s2, c2 = _sincos(q2)
+    return _fk_of(pv, s1, c1, s2, c2)
+
+
+@register_jitable
+def _fk_of(pv, s1, c1, s2, c2):
+    """End-effector position (x, y) in m from the sines and cosines of q1, q2."""
+    l1, l2 = pv[4], pv[5]
     c12 = c1 * c2 - s1 * s2
     s12 = s1 * c2 + c1 * s2
     return l1 * c1 + l2 * c12, l1 * s1 + l2 * s12

@@ -29,7 +29,7 @@ from ._checks import (
 )
 from .control import DOBConfig, FeedbackGains, design_dob, dirty_derivative_tf, discretise
 from .metrics import metrics_from_sums, trial_metrics
-from .physics import ArmParams, _fk, _holding_terms
+from .physics import ArmParams, _fk, _holding_terms, _sincos
 from .protocol import PROTOCOLS, REWARD_SOURCES
 from .scenarios import Realisation, ReferenceShift, Scenario, TrialContext, make_scenario
 from .task import TASKS, CircleTask, Task, make_task
@@ -417,14 +417,19 @@ class BatchSim:
         n_blocks = -(-B // L.LANES)
         self._state_k = aligned_zeros((n_blocks, L.NS * L.ROW))  # the kernel's: one flat row per block
         self._out_k = aligned_zeros((n_blocks, L.NO * L.ROW))
-        self._scratch_k = aligned_zeros((n_blocks, L.NSCRATCH * L.ROW))  # the kernel's working rows
+        self._scratch_k = aligned_zeros((L.scratch_chunks(n_blocks), L.NSCRATCH * L.ROW))  # its working rows
         self.state = _Blocked(self._state_k, L.NS, B)
+        self._set_sincos(slice(None))
         self.out = _Blocked(self._out_k, L.NO, B)
         self._alloc_series()
         n_params = len(params[0].to_vector())
         self._pv_k = aligned_zeros((n_blocks, n_params * L.ROW))
         self.pv = _Blocked(self._pv_k, n_params, B)
         self.pv[:] = np.stack([p.to_vector() for p in params])
+        # one parameter block that every block shares, while every arm has the same parameters (the
+        # kernel then reads 17 rows of one block, not of every block: docs/kernel_notes.md)
+        self._pv_one = aligned_zeros((1, n_params * L.ROW))
+        self._pv_shared: bool | None = None  # None: to be checked before the next kernel call
         self._coulomb = bool(np.any(self.pv[:, _COULOMB_ROWS] != 0.0))
         self.tau_ff = np.zeros((B, 2))
         self.status = np.zeros(B, dtype=np.int64)
@@ -487,6 +492,7 @@ class BatchSim:
                 self._nominal_cache = real
         self.realisations[b] = real
         self.pv[b] = real.params.to_vector()
+        self._pv_shared = None
         # the kernel with Coulomb/Stribeck friction once any arm has it (it gives the same numbers
         # for arms without; the one without is the vectorised one)
         self._coulomb = self._coulomb or bool(np.any(self.pv[b, _COULOMB_ROWS] != 0.0))
@@ -539,6 +545,7 @@ class BatchSim:
         else:
             s[idx, L.S_K] = 0.0
             s[idx, L.S_SEX2:L.S_FFSAT + 1] = 0.0
+        self._set_sincos(idx)
         self.status[idx] = L.STATUS_OK
         self.tau_ff[idx] = 0.0
         if self.record:
@@ -547,6 +554,24 @@ class BatchSim:
             r[idx, 0, L.R_EQ:L.R_EQ + 2] = self.ref[0, L.REF_Q:L.REF_Q + 2] - s[idx, L.S_Q:L.S_Q + 2]
             r[idx, 0, L.R_Q:L.R_Q + 2] = s[idx, L.S_Q:L.S_Q + 2]
             r[idx, 0, L.R_DQ:L.R_DQ + 2] = s[idx, L.S_DQ:L.S_DQ + 2]
+
+    def _kernel_pv(self) -> np.ndarray:
+        """The parameter blocks the kernel reads: one shared block while every arm's parameters
+        are the same, otherwise every block's own."""
+        if self._pv_shared is None:
+            pv = self.pv[:, :]
+            self._pv_shared = bool(np.all(pv.view(np.int64) == pv[0].view(np.int64)))  # bit for bit
+            if self._pv_shared:
+                _Blocked(self._pv_one, pv.shape[1], L.LANES)[:] = pv[0]
+        return self._pv_one if self._pv_shared else self._pv_k
+
+    def _set_sincos(self, idx: Any) -> None:
+        """The kernel's copy of the sines and cosines of arm(s) ``idx``'s joint angles (state rows
+        ``S_SC``, :mod:`dolc_gym.loop`), after the angles were written here."""
+        s = self.state
+        s1, c1 = _sincos(s[idx, L.S_Q])
+        s2, c2 = _sincos(s[idx, L.S_Q + 1])
+        s[idx, L.S_SC:L.S_SC + 4] = np.stack([s1, c1, s2, c2], axis=-1)
 
     def refresh(self) -> np.ndarray:
         """Recompute the outputs (observation, info) of the current state without stepping."""
@@ -565,7 +590,7 @@ class BatchSim:
             saved = self.status[hold].copy()
             self.status[hold] = L.STATUS_HELD
         obs = self.obs.copy()
-        args = (self._pv_k, self._state_k, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, n_sub,
+        args = (self._kernel_pv(), self._state_k, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, n_sub,
                 self._out_k, obs, self.rec, self.record and n_sub > 0, self.status, self._scratch_k)
         kernel = self._kernel.step_coulomb if self._coulomb else self._kernel.step
         try:
@@ -600,7 +625,7 @@ class BatchSim:
         obs = self.obs.copy()
         threaded = self._kernel is L.run_substeps_parallel
         kernel = self._kernel.fused_coulomb if self._coulomb else self._kernel.fused
-        args = (self._pv_k, self._state_k, table, g, literal, self.ref, self.dist, self.filt, self.cfg,
+        args = (self._kernel_pv(), self._state_k, table, g, literal, self.ref, self.dist, self.filt, self.cfg,
                 self.settings.frame_skip, self._out_k, obs, self.rec, self.record, self.status, logbuf, log,
                 self._scratch_k)
         if threaded and self.threads is not None:
