@@ -378,7 +378,7 @@ class BatchSim:
         params = list(params)
         if len(params) != self.num or not all(isinstance(p, ArmParams) for p in params):
             raise ValueError(f"params must be {self.num} ArmParams, got {len(params)} items")
-        for p in params:
+        for p in dict.fromkeys(params):  # (arms usually share their parameters: check each distinct set once)
             st.task.check_reachable(p)
         self.base_params = params
         self.record = st.record if record is None else bool(record)

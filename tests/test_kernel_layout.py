@@ -90,3 +90,74 @@ def test_sincos_is_nan_beyond_its_reduction_range_never_unbounded():
     got = _sincos_compiled(x)
     assert np.allclose(got[:2, 0], np.sin(x[:2]), rtol=0, atol=1e-9)
     assert np.isnan(got[2:]).all()  # a diverged simulation stops as non-finite
+
+
+def _started(n, params=None, threads=1):
+    from dolc_gym.sim import BatchSim, SimSettings
+
+    sim = BatchSim(SimSettings.build(), n, params=params, threads=threads)
+    rng = np.random.default_rng(0)
+    for b in range(n):
+        sim.draw(b, sim.settings.scenario.draw_constants(rng), rng)
+        if params is not None:  # the nominal draw loads the batch's base parameters of arm b
+            assert np.array_equal(sim.pv[b], params[b].to_vector())
+    sim.start_trial(np.arange(n), at_rest=True)
+    return sim
+
+
+def _feedforward(n, k):
+    return np.random.default_rng(k).normal(0.0, 3.0, (n, 2))
+
+
+def test_arms_with_their_own_parameters_step_as_if_alone():
+    """Arms of one batch with different parameters (each block its own parameter rows) and arms that
+    share them (one block every block reads) give each arm the numbers it gets alone, bit for bit."""
+    from dolc_gym.physics import ArmParams
+
+    n = 70  # two blocks, the second partial
+    own = [ArmParams(m2=10.0 + 0.5 * (b % 3)) for b in range(n)]
+    for params, shared in ((own, False), (None, True)):
+        sim = _started(n, params)
+        alone = [_started(1, None if params is None else [params[b]]) for b in range(n)]
+        for k in range(40):
+            ff = _feedforward(n, k)
+            sim.set_feedforward(ff)
+            sim.step(1)
+            for b, one in enumerate(alone):
+                one.set_feedforward(ff[b:b + 1])
+                one.step(1)
+        assert (sim._kernel_pv().shape[0] == 1) == shared
+        assert np.array_equal(sim.state[:, :], np.concatenate([one.state[:, :] for one in alone]))
+
+
+def test_a_block_with_held_arms_steps_the_others_as_if_all_ran():
+    """The passes compiled for blocks where some arms do not step (``*_some``) give the stepping arms
+    the numbers of the passes for blocks where every arm steps; held arms keep their state."""
+    n = 64
+    ref, held = _started(n), _started(n)
+    mask = np.zeros(n, dtype=bool)
+    mask[[3, 40]] = True
+    before = held.state[:, :][mask]
+    for k in range(30):
+        for sim, hold in ((ref, None), (held, mask)):
+            sim.set_feedforward(_feedforward(n, k))
+            sim.step(2, hold=hold)
+    assert np.array_equal(held.state[:, :][~mask], ref.state[:, :][~mask])
+    assert np.array_equal(held.state[:, :][mask], before)
+
+
+def test_the_kernels_sines_and_cosines_are_those_of_its_angles():
+    """State rows S_SC (carried from one step's kinematics to the next step's dynamics) hold
+    ``_sincos`` of the joint angles, bit for bit, after resets and steps, serial and threaded."""
+    for threads in (1, 2):
+        sim = _started(130, threads=threads)
+        for k in range(25):
+            sim.set_feedforward(_feedforward(130, k))
+            sim.step(3)
+            if k == 10:
+                sim.start_trial(np.arange(0, 130, 7), at_rest=True)
+            if k in (10, 24):  # right after a reset of some arms, and after steps
+                s = sim.state[:, :]
+                s1, c1 = _sincos(s[:, L.S_Q])
+                s2, c2 = _sincos(s[:, L.S_Q + 1])
+                assert np.array_equal(s[:, L.S_SC:L.S_SC + 4], np.stack([s1, c1, s2, c2], axis=1))

@@ -9,7 +9,6 @@ import time
 from pathlib import Path
 
 import pandas as pd
-import pytest
 
 from dolc_gym.results import provenance as prov_mod
 from dolc_gym.results.provenance import CPU_FEATURES, cpu, provenance
@@ -107,13 +106,12 @@ def _differences(a: Path, b: Path) -> str:
     return "; ".join(lines) or "same values, different bytes (formatting)"
 
 
-@pytest.mark.slow
 def test_same_bits_on_a_generic_cpu(tmp_path):
     """A small grid (two methods, nominal and sensor noise) run twice in fresh processes, each with its own
     empty numba cache: kernels compiled for the host CPU (AVX2/FMA where it has them) and for
     ``NUMBA_CPU_NAME=generic``; ``per_trial.csv`` is byte-identical and the provenance shows both targets.
 
-    Slow: each run compiles every kernel cold (~3-5 min on the 2-core machine; both run side by side)."""
+    Each run compiles the kernels it needs cold: about a minute on the 2-core machine, both side by side."""
     args = ["--methods", "rlc,ilc_pd_q", "--scenarios", "nominal,sensor_noise", "--seeds", "2", "--trials", "3",
             "--workers", "1", "--quiet", "--no-plots", "--results-dir", str(tmp_path)]
     runs = {"host": {}, "generic": {"NUMBA_CPU_NAME": "generic"}}
