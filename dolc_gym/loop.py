@@ -25,6 +25,7 @@ actions ``tau_ff (B, 2)``, observations ``obs (B, NOBS)`` and, if asked, one rec
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import math
 import os
 import site
@@ -34,6 +35,7 @@ import warnings
 from typing import Any, Callable
 
 import numba
+import numba.core.caching
 import numpy as np
 from numba import njit, prange
 from numba.extending import register_jitable
@@ -80,6 +82,46 @@ def _load_pip_tbb() -> str | None:
 
 
 TBB_LOADED = _load_pip_tbb()
+
+#: The sources compiled into this module's kernels. numba's cache stamps a function by the file it
+#: is defined in (this one), so an edit to physics.py or control.py alone would leave stale kernels
+#: in the cache: the kernels' stamp here is the hash of all three.
+KERNEL_SOURCES = tuple(os.path.join(os.path.dirname(os.path.abspath(__file__)), name)
+                       for name in ("loop.py", "physics.py", "control.py"))
+
+
+def kernel_sources_stamp() -> bytes:
+    """SHA-256 of :data:`KERNEL_SOURCES`' contents: the freshness stamp of the cached kernels."""
+    digest = hashlib.sha256()
+    for path in KERNEL_SOURCES:
+        with open(path, "rb") as f:
+            digest.update(f.read())
+    return digest.digest()
+
+
+def _kernel_locator(base: Any) -> Any:
+    """numba cache locator ``base`` for this file's functions, stamped by :func:`kernel_sources_stamp`."""
+
+    class KernelCacheLocator(base):
+        def get_source_stamp(self):
+            return kernel_sources_stamp()
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            if os.path.abspath(py_file) != KERNEL_SOURCES[0]:
+                return None  # not a kernel of this module: numba's own locators
+            return super().from_function(py_func, py_file)
+
+    KernelCacheLocator.__name__ = KernelCacheLocator.__qualname__ = f"Kernel{base.__name__}"
+    return KernelCacheLocator
+
+
+try:  # ahead of numba's own (NUMBA_CACHE_DIR's, then __pycache__'s); another numba: its own stamp
+    numba.core.caching.CacheImpl._locator_classes[:0] = [
+        _kernel_locator(numba.core.caching.UserProvidedCacheLocator),
+        _kernel_locator(numba.core.caching.InTreeCacheLocator)]
+except AttributeError:
+    warnings.warn("numba's cache locators moved: kernels are cached by loop.py's own hash only", stacklevel=1)
 
 # numba's inliner (``inline="always"``, used for the physics so that the loops over arms vectorise)
 # trips its own internal "pedantic" IR check, which asks to be reported upstream; the compiled code

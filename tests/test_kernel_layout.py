@@ -161,3 +161,24 @@ def test_the_kernels_sines_and_cosines_are_those_of_its_angles():
                 s1, c1 = _sincos(s[:, L.S_Q])
                 s2, c2 = _sincos(s[:, L.S_Q + 1])
                 assert np.array_equal(s[:, L.S_SC:L.S_SC + 4], np.stack([s1, c1, s2, c2], axis=1))
+
+
+def test_the_kernel_cache_is_stamped_by_every_source_compiled_into_it(tmp_path, monkeypatch):
+    """numba stamps a cached function by its own file; the kernels' stamp is the hash of loop.py,
+    physics.py and control.py together, so an edit to physics.py alone invalidates them."""
+    import hashlib
+
+    locator = L.run_substeps.step._cache._impl._locator
+    assert type(locator).__name__.startswith("Kernel")
+    assert [p.rsplit("/", 1)[-1] for p in L.KERNEL_SOURCES] == ["loop.py", "physics.py", "control.py"]
+    texts = [open(p, "rb").read() for p in L.KERNEL_SOURCES]
+    assert locator.get_source_stamp() == hashlib.sha256(b"".join(texts)).digest()
+    copies = []
+    for path, text in zip(L.KERNEL_SOURCES, texts):
+        copy = tmp_path / path.rsplit("/", 1)[-1]
+        copy.write_bytes(text)
+        copies.append(str(copy))
+    monkeypatch.setattr(L, "KERNEL_SOURCES", tuple(copies))
+    before = locator.get_source_stamp()
+    (tmp_path / "physics.py").write_bytes(texts[1] + b"\n# an edit\n")
+    assert locator.get_source_stamp() != before
