@@ -144,19 +144,22 @@ def section_kernel(quick: bool) -> None:
 
     wide = "avx512f" in (CPU.get("features") or [])
     target = 30.0 if wide else 60.0
-    print(f"\n## 0. Kernel, one thread (ns per arm-step, best of 5; target for {'AVX-512' if wide else 'AVX2/other'}: "
-          f"<= {target:g})")
+    print(f"\n## 0. Kernel, one thread, every arm running a trial (ns per arm-step, best of 5; target for "
+          f"{'AVX-512' if wide else 'AVX2/other'}: <= {target:g})")
     for n in (1024, 16384):
-        sim = BatchSim(SimSettings.build(), num=n, threads=1)
-        sim.step(1)
-        reps = 10 if quick else 50
-        best = math.inf
-        for _ in range(5):
-            t0 = time.perf_counter()
-            sim.step(reps)
-            best = min(best, (time.perf_counter() - t0) / (reps * n) * 1e9)
-        print(f"N = {n:5d}: {best:6.1f} ns")
-        TARGETS[f"one thread, N={n}: ns per arm-step (lower is better)"] = (best, target)
+        for per_call in (1, 10):  # simulation steps per kernel call (the env's frame_skip)
+            sim = BatchSim(SimSettings.build(), num=n, threads=1).start_all()
+            sim.step(1)
+            calls = (10 if quick else 50) // per_call
+            best = math.inf
+            for _ in range(5):
+                t0 = time.perf_counter()
+                for _ in range(calls):
+                    sim.step(per_call)
+                best = min(best, (time.perf_counter() - t0) / (calls * per_call * n) * 1e9)
+            assert sim.running().all(), "every arm must still be running (a stopped arm costs less)"
+            print(f"N = {n:5d}, {per_call:2d} simulation step(s) per call: {best:6.1f} ns")
+            TARGETS[f"one thread, N={n}, {per_call} step(s)/call: ns per arm-step (lower is better)"] = (best, target)
 
 
 def section_reproduce() -> None:

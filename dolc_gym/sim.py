@@ -555,6 +555,14 @@ class BatchSim:
             r[idx, 0, L.R_Q:L.R_Q + 2] = s[idx, L.S_Q:L.S_Q + 2]
             r[idx, 0, L.R_DQ:L.R_DQ + 2] = s[idx, L.S_DQ:L.S_DQ + 2]
 
+    def start_all(self, seed: int = 0) -> "BatchSim":
+        """Draw and start a trial of every arm from ``seed`` (at rest): the benchmarks' batch."""
+        rng = np.random.default_rng(seed)
+        for b in range(self.num):
+            self.draw(b, self.settings.scenario.draw_constants(rng), rng)
+        self.start_trial(np.arange(self.num), at_rest=True)
+        return self
+
     def _kernel_pv(self) -> np.ndarray:
         """The parameter blocks the kernel reads: one shared block while every arm's parameters
         are the same, otherwise every block's own."""

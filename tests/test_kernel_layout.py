@@ -182,3 +182,12 @@ def test_the_kernel_cache_is_stamped_by_every_source_compiled_into_it(tmp_path, 
     before = locator.get_source_stamp()
     (tmp_path / "physics.py").write_bytes(texts[1] + b"\n# an edit\n")
     assert locator.get_source_stamp() != before
+
+
+def test_start_all_starts_every_arm_at_rest_on_the_reference():
+    from dolc_gym.sim import BatchSim, SimSettings
+
+    sim = BatchSim(SimSettings.build(), 70).start_all(seed=1)
+    assert sim.running().all() and sim.sample_index.tolist() == [0] * 70
+    assert np.array_equal(sim.state[:, L.S_Q:L.S_Q + 2], np.tile(sim.ref[0, L.REF_Q:L.REF_Q + 2], (70, 1)))
+    assert np.all(sim.state[:, L.S_DQ:L.S_DQ + 2] == 0.0)
