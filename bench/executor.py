@@ -83,6 +83,7 @@ def _worker_init(parent: int, started: Any = None) -> None:
 def _stop_pool(pool: cf.ProcessPoolExecutor) -> dict[int, int | None]:
     """Stop the pool's processes; returns their exit codes ``{pid: exitcode}``."""
     procs = list((getattr(pool, "_processes", None) or {}).values())
+    manager = getattr(pool, "_executor_manager_thread", None)  # (shutdown forgets it)
     pool.shutdown(wait=False, cancel_futures=True)
     for p in procs:
         if p.is_alive():
@@ -92,6 +93,10 @@ def _stop_pool(pool: cf.ProcessPoolExecutor) -> dict[int, int | None]:
         if p.is_alive():
             p.kill()
             p.join(timeout=5)
+    # The pool's manager thread closes its wake-up pipe as it ends; joined here, so the interpreter's exit
+    # hook (concurrent.futures.process._python_exit) cannot race it and write to a closed pipe (EBADF).
+    if manager is not None:
+        manager.join(timeout=5)
     return {p.pid: p.exitcode for p in procs}
 
 

@@ -283,6 +283,24 @@ def test_sigint_and_sigterm_stop_the_workers_and_exit(tmp_path, hook, sig, group
     assert word in text and "--resume" in text and "Traceback" not in text
 
 
+def test_stopping_a_pool_ends_its_manager_thread():
+    """After ``_stop_pool`` the pool's manager thread has ended and closed its wake-up pipe, so the exit hook
+    of ``concurrent.futures`` cannot race it (the EBADF traceback a CI run once printed after SIGINT)."""
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    from bench.executor import _stop_pool
+
+    pool = cf.ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn"))
+    futures = [pool.submit(time.sleep, 60) for _ in range(2)]
+    time.sleep(0.5)
+    manager = pool._executor_manager_thread
+    exits = _stop_pool(pool)
+    assert len(exits) == 2 and all(code is not None for code in exits.values())
+    assert not manager.is_alive()
+    assert all(f.done() for f in futures)
+
+
 # -- (d) invalid unit files on --resume -----------------------------------------------------------
 def _rewrite(path: Path, fn) -> None:
     """Apply ``fn`` to a unit's record and store it with a fresh (valid) checksum."""
