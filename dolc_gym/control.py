@@ -8,7 +8,9 @@ Disturbance observer, per joint ``j`` (realisable form of Fig. 2)::
 
 ``Q`` is a unity-DC-gain low-pass filter (first order ``wc/(s + wc)`` or second order
 ``wc^2/(s^2 + 2 zeta wc s + wc^2)``). Both ``Q`` and the biproper ``Q Pn^-1`` are discretised with
-the bilinear (Tustin) transform by :func:`scipy.signal.cont2discrete`. Tustin gives ``Q`` a direct
+the bilinear (Tustin) transform (:func:`discretise`; the same operations as
+:func:`scipy.signal.cont2discrete`, without the second of import time that ``scipy.signal`` costs
+every process, tested bit for bit against it). Tustin gives ``Q`` a direct
 term ``D_Q``, so ``tau`` appears on both sides; the loop is solved exactly::
 
     tau = (tau_c + w - y) / (1 - D_Q)
@@ -28,7 +30,6 @@ from typing import Any
 
 import numpy as np
 from numba.extending import register_jitable
-from scipy import signal
 
 from ._checks import NON_NEGATIVE, POSITIVE, boolean, integer, real, real_pair
 
@@ -225,12 +226,40 @@ class DiscreteFilter:
         return y
 
 
+def _controllable_form(num: Any, den: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """State-space matrices ``(A, B, C, D)`` of ``num(s) / den(s)`` in controllable canonical form
+    (:func:`scipy.signal.tf2ss`'s realisation)."""
+    den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=np.float64)), "f")
+    num = np.atleast_1d(np.asarray(num, dtype=np.float64))
+    if den.ndim != 1 or num.ndim != 1 or den.size == 0:
+        raise ValueError(f"num and den must be 1-D coefficient sequences with den not all zero, got {num!r}, {den!r}")
+    num, den = num / den[0], den / den[0]
+    lead = 0
+    while lead < num.size - 1 and abs(num[lead]) <= 1e-14:
+        lead += 1
+    num = num[lead:]
+    if num.size > den.size:
+        raise ValueError(f"improper transfer function: numerator {num!r} is longer than denominator {den!r}")
+    num = np.concatenate([np.zeros(den.size - num.size), num])
+    if den.size == 1:  # a static gain: one state that nothing drives
+        return np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), num.reshape(1, 1)
+    A = np.vstack([-den[1:][None, :], np.eye(den.size - 2, den.size - 1)])
+    B = np.eye(den.size - 1, 1)
+    C = (num[1:] - num[0] * den[1:])[None, :]
+    return A, B, C, num[:1].reshape(1, 1)
+
+
 def discretise(num: Any, den: Any, dt: float) -> DiscreteFilter:
     """Tustin (bilinear) discretisation of a proper continuous transfer function, sample ``dt`` s."""
     if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be positive and finite, got {dt!r}")
-    A, B, C, D = signal.tf2ss(num, den)
-    Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, B, C, D), dt, method="bilinear")
+    A, B, C, D = _controllable_form(num, den)
+    # generalised bilinear transform with alpha = 1/2, as scipy.signal.cont2discrete(method="bilinear")
+    ima = np.eye(A.shape[0]) - 0.5 * dt * A
+    Ad = np.linalg.solve(ima, np.eye(A.shape[0]) + 0.5 * dt * A)
+    Bd = np.linalg.solve(ima, dt * B)
+    Cd = np.linalg.solve(ima.transpose(), C.transpose()).transpose()
+    Dd = D + 0.5 * np.dot(C, Bd)
     n = Ad.shape[0]
     if n > 2:
         raise ValueError(f"filters up to order 2 are supported, got order {n}")

@@ -28,6 +28,7 @@ import ctypes
 import hashlib
 import math
 import os
+import pickle
 import site
 import sys
 import types
@@ -36,6 +37,7 @@ from typing import Any, Callable
 
 import numba
 import numba.core.caching
+import numba.core.dispatcher
 import numpy as np
 from numba import njit, prange
 from numba.extending import register_jitable
@@ -183,6 +185,35 @@ def _renamed(fn, name: str):
 
 _JIT: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy"}
 
+
+def _closure_key(fn) -> bytes:
+    """A per-process-stable digest of ``fn``'s bytecode and what it closes over: a compiled function
+    in a cell by its name and (recursively) its own key, anything else by its pickle."""
+    digest = hashlib.sha256(fn.__code__.co_code)
+    for cell in fn.__closure__ or ():
+        value = cell.cell_contents
+        if isinstance(value, numba.core.dispatcher.Dispatcher):
+            digest.update(value.py_func.__qualname__.encode() + _closure_key(value.py_func))
+        else:
+            digest.update(pickle.dumps(value))
+    return digest.digest()
+
+
+class _KernelCache(numba.core.caching.FunctionCache):
+    """numba's function cache, keyed by :func:`_closure_key`. numba's own key pickles the closure,
+    and a dispatcher pickles with a per-process uuid: every kernel that calls a pass in a cell missed
+    the cache in each new process, was compiled again and added one more entry on disk."""
+
+    def _index_key(self, sig, codegen):
+        return sig, codegen.magic_tuple(), _closure_key(self._py_func).hex()
+
+
+def _jit(fn, **options):
+    """``njit(**_JIT, **options)(fn)`` cached by :class:`_KernelCache`."""
+    dispatcher = njit(**_JIT, **options)(fn)
+    dispatcher._cache = _KernelCache(dispatcher.py_func)
+    return dispatcher
+
 #: Arms per block: the kernel works through the batch in blocks of this many arms (8 AVX-512
 #: vectors per row; a block's rows, ~150 x 64 x 8 B, stay in the L2 cache); the threaded kernel hands
 #: blocks to threads. Block sizes measured: docs/kernel_notes.md, "Block size and row stride".
@@ -281,7 +312,7 @@ def _make_control(coulomb: bool):
             sc[X_DHAT * ROW + i], sc[(X_DHAT + 1) * ROW + i] = dh1, dh2
             sc[X_SAT * ROW + i] = 1.0 if (sat1 or sat2) else 0.0
 
-    return njit(**_JIT)(_renamed(control, f"control{'_coulomb' if coulomb else ''}"))
+    return _jit(_renamed(control, f"control{'_coulomb' if coulomb else ''}"))
 
 
 def _make_gated(every: bool):
@@ -395,7 +426,7 @@ def _make_gated(every: bool):
             o[(O_TEXT + 1) * ROW + i] = sc[(G_TE + 1) * ROW + i] if ok else o[(O_TEXT + 1) * ROW + i]
 
     tag = "_every" if every else "_some"
-    return tuple(njit(**_JIT)(_renamed(f, f"{f.__name__}{tag}")) for f in (measure, measured_reward, account))
+    return tuple(_jit(_renamed(f, f"{f.__name__}{tag}")) for f in (measure, measured_reward, account))
 
 
 # measure and account for blocks where every arm steps, and where some do not
@@ -460,8 +491,8 @@ def record_rows(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
 
 
 
-check = njit(**_JIT)(check)
-record_rows = njit(**_JIT)(record_rows)
+check = _jit(check)
+record_rows = _jit(record_rows)
 
 
 def _make_kernels(coulomb: bool):
@@ -607,7 +638,7 @@ def _make_kernels(coulomb: bool):
     # each pass its own compiled function: a loop over arms whose values do not outlive it
     # (numba would otherwise carry them out of the loop, which stops it from vectorising)
     tag = "_coulomb" if coulomb else ""
-    integrate = njit(**_JIT)(_renamed(integrate, f"integrate{tag}"))
+    integrate = _jit(_renamed(integrate, f"integrate{tag}"))
     control = _make_control(coulomb)
     inner = {"integrate": integrate}
     INNER_PASSES[coulomb] = {"control": control, **inner, "check": check,
@@ -728,7 +759,7 @@ def _make_fused(begin, substep, finish):
 
 #: The compiled passes (begin, substep, finish) without and with Coulomb friction, shared by the
 #: serial and the threaded kernels.
-_PASSES = {coulomb: tuple(njit(**_JIT)(_renamed(f, f"{f.__name__}{'_coulomb' if coulomb else ''}"))
+_PASSES = {coulomb: tuple(_jit(_renamed(f, f"{f.__name__}{'_coulomb' if coulomb else ''}"))
                           for f in _make_kernels(coulomb)) for coulomb in (False, True)}
 
 
@@ -748,7 +779,9 @@ class Kernels:
 
     def __init__(self, mode: str) -> None:
         self.__name__ = f"run_substeps_{mode}"
-        jit = njit(parallel=mode == "threaded", **_JIT)
+        def jit(fn):
+            return _jit(fn, parallel=mode == "threaded")
+
         p, pc = _PASSES[False], _PASSES[True]
         self.step = jit(_renamed(_make_step(*p), f"run_substeps_{mode}"))
         self.fused = jit(_renamed(_make_fused(*p), f"fused_trial_{mode}"))

@@ -33,7 +33,6 @@ from functools import lru_cache
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
-from scipy import signal
 
 from ._checks import NON_NEGATIVE, POSITIVE, SettingTypeError, integer, real, real_pair
 from .io import to_jsonable
@@ -334,6 +333,8 @@ class NonRepeatingTorque(Disturbance):
         sos = sos.copy()  # sosfilt wants a writable buffer
         warm = int(round(fs))
         w = rng.standard_normal((warm + ctx.n_steps, 2))
+        from scipy import signal  # (a second of import time: only where band-limited noise is drawn)
+
         y = signal.sosfilt(sos, w, axis=0)[warm:] / gain
         real.tau_ext += y * np.asarray(self.std_nm)[None, :]
         real.drawn[self.name] = {"rms_nm": np.sqrt(np.mean((y * np.asarray(self.std_nm)) ** 2, axis=0)).tolist()}
@@ -343,6 +344,8 @@ class NonRepeatingTorque(Disturbance):
 def _lowpass(bandwidth_hz: float, fs: float) -> tuple[np.ndarray, float]:
     """The 4th-order Butterworth sections and their noise gain (RMS of a 20 s impulse response), designed once
     per rate: every trial of every arm uses the same (a 1024-arm reset spent 1.3 s redesigning them)."""
+    from scipy import signal
+
     sos = signal.butter(4, bandwidth_hz, fs=fs, output="sos")
     impulse = np.zeros(20 * int(round(fs)))
     impulse[0] = 1.0

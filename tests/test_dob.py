@@ -536,3 +536,26 @@ def test_torque_limit_applies_with_dob_disabled():
     tau, d_hat = dob.step((3.0, -0.4), (10.0, 10.0))
     np.testing.assert_array_equal(tau, [1.0, -0.4])
     np.testing.assert_array_equal(d_hat, [0.0, 0.0])
+
+
+def test_discretise_is_scipy_tustin_bit_for_bit():
+    """discretise (written to keep scipy.signal's second of import time out of every process) gives
+    scipy.signal.tf2ss + cont2discrete(method="bilinear")'s matrices exactly, for the observer's and
+    estimator's filters and random proper first- and second-order ones, at several rates."""
+    from scipy import signal
+
+    from dolc_gym.control import dirty_derivative_tf
+
+    rng = np.random.default_rng(7)
+    cases = [q_filter_tf(1, 50.0), q_filter_tf(2, 80.0, 0.6), q_pn_inverse_tf(1, 100.0, MN[0], BN[0]),
+             q_pn_inverse_tf(2, 40.0, MN[1], BN[1], 0.8), dirty_derivative_tf(200.0), ([2.5], [4.0])]
+    for _ in range(300):
+        n = int(rng.integers(1, 3))
+        cases.append((rng.uniform(-5, 5, int(rng.integers(1, n + 2))), np.r_[rng.uniform(0.1, 3), rng.uniform(0.1, 100, n)]))
+    for num, den in cases:
+        for dt in (1e-3, 1e-2, 3.7e-4):
+            ad, bd, cd, dd, _ = signal.cont2discrete(signal.tf2ss(num, den), dt, method="bilinear")
+            f, n = discretise(num, den, dt), ad.shape[0]
+            assert np.array_equal(f.A[:n, :n], ad) and np.array_equal(f.B[:n], bd[:, 0]), (num, den, dt)
+            assert np.array_equal(f.C[:n], cd[0]) and f.D == dd[0, 0], (num, den, dt)
+            assert not f.A[n:].any() and not f.A[:, n:].any() and not f.B[n:].any() and not f.C[n:].any()

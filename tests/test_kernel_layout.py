@@ -191,3 +191,29 @@ def test_start_all_starts_every_arm_at_rest_on_the_reference():
     assert sim.running().all() and sim.sample_index.tolist() == [0] * 70
     assert np.array_equal(sim.state[:, L.S_Q:L.S_Q + 2], np.tile(sim.ref[0, L.REF_Q:L.REF_Q + 2], (70, 1)))
     assert np.all(sim.state[:, L.S_DQ:L.S_DQ + 2] == 0.0)
+
+
+_STEP_IN_A_NEW_PROCESS = """
+import gc, json, gymnasium as gym, numba, dolc_gym
+env = gym.make("dolc_gym/TwoLinkDOB-v0")
+env.reset(seed=0)
+env.step(env.action_space.sample())
+kernels = [d for d in gc.get_objects() if isinstance(d, numba.core.dispatcher.Dispatcher)
+           and d.py_func.__module__ == "dolc_gym.loop"]
+print(json.dumps({"hits": sum(sum(d._cache_hits.values()) for d in kernels),
+                  "misses": sorted(d.py_func.__qualname__ for d in kernels if d._cache_misses)}))
+"""
+
+
+def test_a_new_process_loads_the_kernels_it_uses_from_the_cache():
+    """numba's own cache key pickles a function's closure, and a dispatcher pickles with a per-process
+    uuid: every kernel that calls a pass missed the cache in each new process (2.5 s per env reset, and
+    one more entry on disk each time). Of two fresh processes stepping an env, the second (whatever
+    the first had to compile) compiles nothing and loads its kernel from the cache."""
+    import json
+    import subprocess
+    import sys
+
+    runs = [json.loads(subprocess.run([sys.executable, "-c", _STEP_IN_A_NEW_PROCESS], capture_output=True,
+                                      text=True, check=True, timeout=600).stdout) for _ in range(2)]
+    assert runs[1] == {"hits": 1, "misses": []}, runs
