@@ -52,7 +52,6 @@ from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
-from scipy import signal
 
 from dolc_gym.control import DOBConfig, FeedbackGains, design_dob, dirty_derivative_tf, discretise
 from dolc_gym.physics import ArmParams, coriolis, forward_dynamics, friction, gravity, mass_matrix
@@ -151,6 +150,7 @@ def sampled_loop(params: ArmParams, dob: DOBConfig, gains: FeedbackGains, dt: fl
     State ``x = [q (2), dq (2), Q states (2 x 2), Q Pn^-1 states (2 x 2), estimator states (2 x 2)]``
     (filters in :class:`dolc_gym.control.DiscreteFilter`'s padded two-state form, as the kernel).
     """
+    from scipy import signal  # (lazily: scipy.signal costs a second of import time)
     Jq, Jdq, Jtau = linearised_plant(params, q, dq, ddq)
     Ac = np.zeros((4, 4))
     Ac[0:2, 2:4] = np.eye(2)
@@ -237,6 +237,7 @@ def trial_frequencies(period_s: float, dt: float) -> np.ndarray:
 def memory_filter_gain(cutoff_hz: float | None, dt: float, f_hz: Any, order: int = 2) -> np.ndarray:
     """Gain ``|H(f)|^2`` of the zero-phase memory filter (forward-backward or circular Butterworth,
     :func:`baselines.filters.zero_phase_lowpass`); ones for ``None``."""
+    from scipy import signal  # (lazily: scipy.signal costs a second of import time)
     f_hz = np.asarray(f_hz, dtype=np.float64)
     if cutoff_hz is None:
         return np.ones_like(f_hz)

@@ -6,7 +6,6 @@ import functools
 import math
 
 import numpy as np
-from scipy import signal
 
 __all__ = ["zero_phase_lowpass"]
 
@@ -26,6 +25,7 @@ def zero_phase_lowpass(x: np.ndarray, cutoff_hz: float, dt_s: float, periodic: b
     the circular spectrum, for continuous repetitive operation where sample ``n`` wraps to sample 0.
     Either way the effective magnitude response is ``|H|^2`` (-6 dB at ``cutoff_hz``) with zero phase.
     """
+    from scipy import signal  # (lazily: scipy.signal costs a second of import time)
     x = np.moveaxis(np.asarray(x, dtype=np.float64), axis, 0)
     fs = 1.0 / dt_s
     if not (math.isfinite(cutoff_hz) and 0 < cutoff_hz < 0.5 * fs):
@@ -46,6 +46,7 @@ def zero_phase_lowpass(x: np.ndarray, cutoff_hz: float, dt_s: float, periodic: b
 def _gust_matrices(b: tuple[float, ...], a: tuple[float, ...], n: int) -> tuple[np.ndarray, np.ndarray]:
     """Gustafsson's ``pinv(M)`` ``(2 order, n)`` and ``W`` ``(n, 2 order)`` for records of ``n`` samples
     (the matrices of :func:`scipy.signal.filtfilt` with ``method="gust"``, whole impulse response)."""
+    from scipy import signal  # (lazily: scipy.signal costs a second of import time)
     order = max(len(b), len(a)) - 1
     obs = np.zeros((n, order))  # the response to a unit initial state, zero input
     zi = np.zeros(order)
@@ -65,6 +66,7 @@ def _filtfilt_gust(b: np.ndarray, a: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``scipy.signal.filtfilt(b, a, x, axis=0, method="gust")`` (to rounding), with every column of
     ``x`` computed by the same operations whatever the other columns, so a batch of memories gives the
     bits of each memory filtered alone (SciPy's batched least squares does not)."""
+    from scipy import signal  # (lazily: scipy.signal costs a second of import time)
     n = x.shape[0]
     pinv, w = _gust_matrices(tuple(b.tolist()), tuple(a.tolist()), n)
     y = signal.lfilter(b, a, signal.lfilter(b, a, x, axis=0)[::-1], axis=0)[::-1]  # forward-backward

@@ -49,7 +49,6 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 from numba import njit
-from scipy import signal
 
 from dolc_gym._checks import NON_NEGATIVE, POSITIVE, real_pair
 from dolc_gym.control import DOBConfig, FeedbackGains
@@ -462,6 +461,7 @@ class NormOptimalILC(_TrialILC):
     def joint_model(self, j: int, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(A (2, 2), B (2,), C (2,))`` of joint ``j``'s ``H`` ZOH-discretised at step ``dt`` (s):
         ``x' = A x + B u``, ``e = -C x`` (sign flipped, as the Markov parameters)."""
+        from scipy import signal  # (lazily: scipy.signal costs a second of import time)
         num, den = closed_loop_error_tf(self.mn[j], self.bn[j], self.kp[j], self.kv[j])
         a, b, c, _ = signal.tf2ss(num, den)
         ad, bd, cd, _, _ = signal.cont2discrete((a, b, c, np.zeros((1, 1))), dt, method="zoh")

@@ -11,14 +11,34 @@ Importing the package registers ``dolc_gym/TwoLinkDOB-v0`` with Gymnasium::
 
 from __future__ import annotations
 
+import importlib
+from typing import TYPE_CHECKING, Any
+
 import gymnasium as gym
 
-from .control import DisturbanceObserver, DOBConfig, FeedbackGains
-from .metrics import trial_metrics
-from .physics import ArmParams
 from .registration import DEFAULT_MAX_EPISODE_STEPS, ENV_ID, make_env
-from .scenarios import SCENARIOS, make_scenario
-from .task import CircleTask
+
+if TYPE_CHECKING:
+    from .control import DisturbanceObserver, DOBConfig, FeedbackGains
+    from .metrics import trial_metrics
+    from .physics import ArmParams
+    from .scenarios import SCENARIOS, make_scenario
+    from .task import CircleTask
+
+#: The package's names and the modules that define them, imported on first use (PEP 562): importing
+#: the package costs Gymnasium only, so a tool's ``--help`` needs no numba or SciPy.
+_LAZY = {"DisturbanceObserver": "control", "DOBConfig": "control", "FeedbackGains": "control",
+         "trial_metrics": "metrics", "ArmParams": "physics", "SCENARIOS": "scenarios",
+         "make_scenario": "scenarios", "CircleTask": "task"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __version__ = "0.1.0"
 
