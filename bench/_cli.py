@@ -1,8 +1,6 @@
-"""The command-line scaffolding of ``dolc-bench`` and ``dolc-atlas``: one convention for both.
+"""The run scaffolding of ``dolc-bench`` and ``dolc-atlas``, over the project's one command-line front
+end :mod:`dolc_gym.cli` (:class:`UsageError`, :class:`Parser`, :func:`make_parser`, re-exported here):
 
-* a bad command line is a :class:`UsageError`: one line ``<tool>: error: ...``, exit status 2
-  (:class:`Parser` raises it instead of printing the usage);
-* :func:`make_parser`: the parser with the module docstring's first paragraph and ``--version``;
 * :class:`Progress`: a tqdm bar on a terminal, one plain line per finished work item otherwise;
 * :func:`interruptible`: SIGINT (status 130) and SIGTERM (143) end a run as :class:`Interrupted`,
   after the executor has stopped its workers; the tool says how to go on and returns the status.
@@ -17,37 +15,13 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
+from dolc_gym.cli import Parser, UsageError, make_parser, version_text
+
 from .executor import Item, Outcome, backend_problem
 from .signals import install_signal_handlers, raise_if_signalled
 
 __all__ = ["UsageError", "Parser", "make_parser", "version_text", "execution_workers", "Progress", "UnitProgress",
            "Interrupted", "interruptible"]
-
-
-class UsageError(Exception):
-    """A bad command line: printed as one line, exit status 2."""
-
-
-class Parser(argparse.ArgumentParser):
-    """An argument parser whose errors are :class:`UsageError` (one line, no usage dump)."""
-
-    def error(self, message: str):
-        raise UsageError(message)
-
-
-def version_text(prog: str) -> str:
-    """``"<prog> <package version>"``, the answer to ``--version``."""
-    import dolc_gym
-
-    return f"{prog} {dolc_gym.__version__}"
-
-
-def make_parser(prog: str, doc: str, epilog: str | None = None) -> Parser:
-    """The parser of a command: described by the first paragraph of ``doc``, with ``--version``."""
-    ap = Parser(prog=prog, description=doc.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
-                epilog=epilog)
-    ap.add_argument("--version", action="version", version=version_text(prog))
-    return ap
 
 
 def execution_workers(args: argparse.Namespace) -> int:

@@ -47,13 +47,10 @@ from typing import Any
 from dolc_gym.io import read_json, write_json_atomic
 from dolc_gym.protocol import DEFAULT_PROTOCOL, PROTOCOLS, REWARD_SOURCES
 from dolc_gym.results.provenance import provenance
-from dolc_gym.scenarios import make_scenario
-from dolc_gym.sim import BENCHMARK_LIMITS, PAPER_LITERAL_LIMITS
 
 from ._cli import Interrupted, UsageError, execution_workers, interruptible, make_parser
 from ._cli import UnitProgress as Progress
 from .executor import Item, Outcome, run_items
-from .methods import DEFAULT_METHODS, METHODS, PLUGIN_ERRORS, method, resolve_method, source_hash
 from .ray_backend import BackendError
 from .units import (
     DEFAULT_TASK,
@@ -74,7 +71,15 @@ DEFAULT_SCENARIOS = ("nominal", "payload+coulomb", "nonrepeating+sensor_noise")
 DEFAULT_SEEDS = 10
 TIME_LAWS = ("smooth", "constant")
 RESET_MODES = ("identical", "continuous")
-LIMITS = {"benchmark": BENCHMARK_LIMITS, "paper": PAPER_LITERAL_LIMITS}
+#: ``--limits`` names -> the :mod:`dolc_gym.sim` settings they stand for (imported when a run starts: a
+#: tool's ``--help`` and ``--version`` load neither numba nor SciPy).
+LIMITS = {"benchmark": "BENCHMARK_LIMITS", "paper": "PAPER_LITERAL_LIMITS"}
+
+
+def _limits(name: str) -> dict[str, Any]:
+    from dolc_gym import sim
+
+    return getattr(sim, LIMITS[name])
 #: Settings that define a results folder (a resume must match them).
 IDENTITY = ("methods", "tasks", "scenarios", "seeds", "trials", "time_law", "reset_mode", "frame_skip", "limits",
             "pretrained", "protocol", "reward_source")
@@ -130,10 +135,9 @@ def _seeds(text: str) -> list[int]:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
-    from dolc_gym.results.report import rate_label  # noqa: F401  (documented in the epilog)
-
     ap = make_parser("dolc-bench", __doc__ or "",
-                     epilog="Methods (add @RATE for another control rate, e.g. rlc@100Hz):\n" + method_legend(list(METHODS)))
+                     epilog="Methods, scenarios, tasks and presets: dolc-bench --list (add @RATE to a method for another "
+                            "control rate, e.g. rlc@100Hz).")
     ap.add_argument("--methods", type=_csv_list, default=None,
                     help="comma list of NAME or NAME@RATE (default: the comparison above)")
     ap.add_argument("--scenarios", type=_csv_list, default=None, help="comma list; combine components with '+'")
@@ -184,6 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def method_legend(specs: list[str], method_specs: dict[str, str] | None = None) -> str:
     """A Markdown legend of method names or row labels (``method_specs``: row label -> the spec given)."""
+    from .methods import method
+
     given = method_specs or {}
     return "\n".join(f"- `{s}`: {method(given.get(s, s).split('@')[0]).label}" for s in specs)
 
@@ -205,6 +211,8 @@ def task_legend() -> str:
 
 
 def _kind(cfg: dict[str, Any], label: str) -> str:
+    from .methods import method
+
     return method(cfg["method_specs"][label].split("@")[0]).kind
 
 
@@ -235,6 +243,10 @@ def apply_preset(args: argparse.Namespace) -> argparse.Namespace:
 
 def resolve(args: argparse.Namespace) -> dict[str, Any]:
     """Validate the selection (raises :class:`UsageError` naming the bad value)."""
+    from dolc_gym.scenarios import make_scenario
+
+    from .methods import DEFAULT_METHODS, resolve_method
+
     args = apply_preset(args)
     specs = args.methods or list(DEFAULT_METHODS)
     runs = {}
@@ -294,7 +306,7 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
         check_name(name)
     except FolderError as exc:
         raise UsageError(str(exc)) from None
-    env_kwargs = {"time_law": args.time_law, "reset_mode": args.reset_mode, **LIMITS[args.limits],
+    env_kwargs = {"time_law": args.time_law, "reset_mode": args.reset_mode, **_limits(args.limits),
                   "protocol": args.protocol, "reward_source": args.reward_source}
     return {
         "protocol": args.protocol, "reward_source": args.reward_source,
@@ -339,6 +351,8 @@ def _run_dir_hash(run_dir: str | None) -> str | None:
 
 
 def _unit_settings(cfg: dict[str, Any], label: str, track: str) -> str:
+    from .methods import resolve_method, source_hash
+
     run = resolve_method(cfg["method_specs"][label], cfg["frame_skip"])
     pre = cfg["pretrained"] if run.name == "pretrained" else None
     if "_pretrained_hash" not in cfg:
@@ -385,6 +399,8 @@ def verify_units(cfg: dict[str, Any], units: Path, code: str | None,
 def plan(cfg: dict[str, Any], done: dict) -> list[Item]:
     """Work items still to run: batched methods get all their missing seeds in one item (one per seed
     where the reference changes per trial: the arms of a batch share one reference)."""
+    from dolc_gym.scenarios import make_scenario
+
     todo: list[Item] = []
     for scenario in cfg["tracks"]:
         shifts = make_scenario(split_track(scenario)[1]).shifts_task
@@ -405,6 +421,8 @@ def per_trial_rows(cfg: dict[str, Any], valid: dict) -> list[dict[str, Any]]:
     import numpy as np
 
     from baselines.runner import flatten_metrics
+
+    from .methods import resolve_method
 
     rows = []
     for (label, track, seed), rec in valid.items():
@@ -548,6 +566,8 @@ def main(argv: list[str] | None = None) -> int:
         args = ap.parse_args(argv)
         if args.list:
             from dolc_gym.scenarios import SCENARIOS
+
+            from .methods import METHODS, PLUGIN_ERRORS
 
             print("methods (NAME or NAME@RATE; or module:attr of your own, docs/your_method.md):\n"
                   + method_legend(list(METHODS)))

@@ -21,13 +21,13 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, cast
+from typing import TYPE_CHECKING, Any, Callable, Sequence, cast
 
 import gymnasium as gym
 import numpy as np
 
-from dolc_gym import ENV_ID, __version__
-from dolc_gym.selfcheck import print_table
+from dolc_gym import ENV_ID
+from dolc_gym.cli import UsageError, make_parser, run
 
 if TYPE_CHECKING:
     from dolc_gym.envs.two_link_dob import TwoLinkDOBEnv
@@ -157,13 +157,35 @@ def record_learning(path: str | Path | None, n_trials: int = 20, seed: int = 0, 
     return metrics
 
 
-def main(argv: list[str] | None = None) -> None:
+#: The video formats ``--video`` writes: ``.gif`` with Pillow, the others with imageio's ffmpeg plugin.
+VIDEO_SUFFIXES = (".gif", ".mp4", ".webm", ".mkv", ".mov", ".avi")
+
+
+def _video_path(text: str) -> str:
+    """``--video PATH``, checked before anything is simulated: a known format, and its writer installed."""
+    import importlib.util
+
+    suffix = Path(text).suffix.lower()
+    if suffix not in VIDEO_SUFFIXES:
+        raise argparse.ArgumentTypeError(f"{text!r}: the video format is named by the suffix, one of "
+                                         f"{', '.join(VIDEO_SUFFIXES)}")
+    if suffix != ".gif" and importlib.util.find_spec("imageio") is None:
+        raise argparse.ArgumentTypeError(f"{text!r}: {suffix} needs imageio and imageio-ffmpeg (pip install "
+                                         "imageio imageio-ffmpeg); .gif needs only Pillow")
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
     """Print a Markdown table of one-trial metrics for every configuration in :data:`CONFIGS`; or record
     a video (``--video``), or run the learning controller (``--learn``); see the module docstring."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    return run("dolc-demo", _main, argv)
+
+
+def _main(argv: Sequence[str] | None) -> None:
+    ap = make_parser("dolc-demo", __doc__ or "")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--version", action="version", version=f"dolc-demo {__version__}")
-    ap.add_argument("--video", metavar="PATH", help="record a video (.mp4, .gif, ...) instead of the table")
+    ap.add_argument("--video", metavar="PATH", type=_video_path,
+                    help=f"record a video ({', '.join(VIDEO_SUFFIXES)}) instead of the table")
     ap.add_argument("--trials", type=int, default=None,
                     help="trials to run: recorded one after another (default 1), or with --learn the last one "
                          "shown beside the first (default 20)")
@@ -176,7 +198,7 @@ def main(argv: list[str] | None = None) -> None:
                     help="frames per second of the real-time video; default 50 (.gif: 25; --learn: 10)")
     args = ap.parse_args(argv)
     if args.trials is not None and args.trials < 1:
-        ap.error("--trials must be at least 1")
+        raise UsageError("--trials must be at least 1")
     t0 = time.perf_counter()
     if args.learn:
         n = args.trials or 20
@@ -197,8 +219,10 @@ def main(argv: list[str] | None = None) -> None:
         print(f"wrote {args.video}: {n} trial(s) of feedback + DOB, zero feed-forward, {args.scenario}; "
               f"Cartesian RMS {rms} mm; {time.perf_counter() - t0:.1f} s wall")
         return
+    from dolc_gym.selfcheck import print_table
+
     print_table(args.seed)
     print(f"({time.perf_counter() - t0:.1f} s wall)")
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

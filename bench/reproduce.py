@@ -28,14 +28,14 @@ Fig. 6). ``--long N`` (default 300) adds N trials of the learning controller wit
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
+from dolc_gym.cli import UsageError, make_parser, run
 from dolc_gym.protocol import DEFAULT_PROTOCOL, PROTOCOLS
 from dolc_gym.results.report import per_trial_frame, write_report
 
@@ -169,11 +169,13 @@ def plot_long(df, path: Path, limits: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Command-line entry point (see the module docstring); returns the exit status."""
-    import dolc_gym
+    """Command-line entry point (see the module docstring); returns the exit status (2: a bad command
+    line or output folder, one line)."""
+    return run("dolc-reproduce", _main, argv)
 
-    ap = argparse.ArgumentParser(prog="dolc-reproduce", description="Reproduce the paper's Sec. 4 (Fig. 4-6).")
-    ap.add_argument("--version", action="version", version=f"dolc-reproduce {dolc_gym.__version__}")
+
+def _main(argv: Sequence[str] | None) -> int:
+    ap = make_parser("dolc-reproduce", "Reproduce the paper's Sec. 4 (Fig. 4-6).")
     ap.add_argument("--out", default="results/reproduce", help="output folder (replaced if made by this command)")
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
@@ -188,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quiet", action="store_true", help="no progress output")
     args = ap.parse_args(argv)
     if args.trials < 1 or (args.long is not None and args.long < 1) or args.workers < 1:
-        ap.error("--trials, --long and --workers must be >= 1")
+        raise UsageError("--trials, --long and --workers must be >= 1")
     out = Path(args.out if args.protocol == DEFAULT_PROTOCOL else f"{args.out}-{args.protocol}")  # sim is labelled
     t0 = time.perf_counter()
     try:
@@ -231,8 +233,7 @@ def main(argv: list[str] | None = None) -> int:
             files.append("long/")
             print("\n" + ltable)
     except FolderError as exc:
-        print(f"dolc-reproduce: error: {exc}", file=sys.stderr)
-        return 2
+        raise UsageError(str(exc)) from None
     print(f"\nwrote {', '.join(files)} to {out}/ in {time.perf_counter() - t0:.1f} s ({args.limits} limits)")
     return status
 

@@ -97,7 +97,9 @@ def test_dolc_train_task_flags_set_the_env_task():
     args = parse_args(["--algo", "ppo", "--task", "rose", "--task-kwargs", '{"petals": 5}'])
     assert args.env == {"task": "rose", "task_kwargs": {"petals": 5}}
     assert resolve_config(args)["env"]["task_kwargs"] == {"petals": 5}
-    with pytest.raises(SystemExit):
+    from dolc_gym.cli import UsageError
+
+    with pytest.raises(UsageError, match="a JSON object"):
         parse_args(["--task-kwargs", "[1, 2]"])
 
 

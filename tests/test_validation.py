@@ -650,9 +650,7 @@ def test_a_bad_or_missing_eval_seed_is_one_line_naming_it(tmp_path, capsys, edit
     cfg = {"seed": 1, "eval_seed": 10_001, "env_kwargs": {"frame_skip": 10}, "trials": 1}
     edit(cfg)
     (d / "config.yaml").write_text(yaml.safe_dump(cfg))
-    with pytest.raises(SystemExit) as exc:
-        evaluate_mod.main([str(d), "--trials", "1", "--no-progress"])
-    assert exc.value.code == 2
+    assert evaluate_mod.main([str(d), "--trials", "1", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert re.search(match, err) and len(err.strip().splitlines()) == 1
 
@@ -701,8 +699,6 @@ def test_bad_scalars_of_a_run_config_are_one_line_naming_the_field(tmp_path, cap
     cfg = {"seed": 1, "eval_seed": 10_001, "env_kwargs": {"frame_skip": 10}, "trials": 1, "control_dt_s": 0.01}
     edit(cfg)
     (d / "config.yaml").write_text(yaml.safe_dump(cfg))
-    with pytest.raises(SystemExit) as exc:
-        evaluate_mod.main([str(d), "--trials", "1", "--compare", "--no-progress"])
-    assert exc.value.code == 2
+    assert evaluate_mod.main([str(d), "--trials", "1", "--compare", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert re.search(match, err) and len(err.strip().splitlines()) == 1, err

@@ -37,7 +37,6 @@ a few tens of trials at 100 Hz), the same is done for it with the 20 Hz zero-pha
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 from typing import Any
 
@@ -264,25 +263,15 @@ def _base_label(base: Any) -> str:
         return str(base)
 
 
-def main(argv: list[str] | None = None) -> None:
-    """CLI entry point. A missing or broken run directory ends it with one line naming it (exit 2);
-    refusing to un-pickle an old ``model.zip`` raises :class:`train.agents.UnsafeCheckpointError`."""
+def run_cli(a: Any) -> None:
+    """The work of ``dolc-evaluate`` (:func:`train.cli.evaluate_main`) once its flags parsed. A missing
+    or broken run directory is a :class:`dolc_gym.cli.UsageError` naming it (exit 2); refusing to
+    un-pickle an old ``model.zip`` raises :class:`train.agents.UnsafeCheckpointError`."""
     from baselines.agent import CheckpointError
+    from dolc_gym.cli import UsageError
 
     from .agents import UnsafeCheckpointError
 
-    p = argparse.ArgumentParser(prog="dolc-evaluate", description=__doc__.split("\n\n")[0])
-    p.add_argument("--version", action="version", version=f"dolc-evaluate {__import__('dolc_gym').__version__}")
-    p.add_argument("run_dir")
-    p.add_argument("--trials", type=int, default=10, help="evaluation trials K")
-    p.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the run's seed + 10000)")
-    p.add_argument("--base-learning", choices=("frozen", "continue"), default="frozen")
-    p.add_argument("--compare", action="store_true", help="also run the learning controller and zero feed-forward")
-    p.add_argument("--no-progress", dest="progress", action="store_false")
-    p.add_argument("--trust-pickle", action="store_true",
-                   help="UNSAFE: also load an old run directory that has only SB3's model.zip, which is un-pickled "
-                        "and so runs code from the file; only for files you trust")
-    a = p.parse_args(argv)
     try:
         load_run_config(a.run_dir)
         log = evaluate(a.run_dir, a.trials, a.seed, freeze_base=a.base_learning == "frozen", compare=a.compare,
@@ -290,12 +279,19 @@ def main(argv: list[str] | None = None) -> None:
     except UnsafeCheckpointError:
         raise
     except (FileNotFoundError, CheckpointError) as exc:
-        p.exit(2, f"{p.prog}: error: {exc}\n")
+        raise UsageError(str(exc)) from None
     rms = 1e3 * log.column("cartesian_rms_m")
     print(f"evaluation Cartesian RMS (mm): mean {rms.mean():.3f}; per trial " + ", ".join(f"{x:.3f}" for x in rms))
     if a.compare:
         print((Path(a.run_dir) / "compare" / "table.md").read_text())
 
 
+def main(argv: list[str] | None = None) -> int:
+    """``python -m train.evaluate``: the same as ``dolc-evaluate`` (:func:`train.cli.evaluate_main`)."""
+    from .cli import evaluate_main
+
+    return evaluate_main(argv)
+
+
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -43,12 +43,11 @@ Each run writes ``<runs-dir>/<scenario>__<algo>__<base>__<seed>__<YYYYmmdd-HHMMS
 
 from __future__ import annotations
 
-import argparse
 import copy
 import re
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -58,9 +57,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import set_random_seed
 
 from .agents import ResidualPolicyAgent
-from .algos import ALGOS, resolve
 from .bases import BASE_AGENTS, normalize_spec, spec_label
 from .callbacks import TrialBudgetCallback
+from .cli import TrainArgs, parse_args, train_main
 from .config import ConfigError, algo_class, load_hyperparams, sb3_kwargs
 from .rundir import AGENT_FILE, BASE_FILE, CONFIG_FILE, METRICS_FILE, POLICY_FILE, SUMMARY_FILE, VERSIONS_FILE
 from .runinfo import has_tensorboard, versions, write_json, write_yaml
@@ -68,7 +67,7 @@ from .warmup import ResidualStart, start_residual
 from .wrappers import DEFAULT_FRAME_SKIP, make_residual_env
 
 __all__ = ["TrainArgs", "TrainResult", "train", "train_run", "resolve_config", "make_training_env", "make_model",
-           "make_callbacks", "EVAL_SEED_OFFSET", "eval_seed", "main"]
+           "make_callbacks", "EVAL_SEED_OFFSET", "eval_seed", "main", "parse_args", "run_cli"]
 
 #: Evaluation trials are seeded with ``seed + EVAL_SEED_OFFSET`` (held out from training).
 EVAL_SEED_OFFSET = 10_000
@@ -77,81 +76,6 @@ EVAL_SEED_OFFSET = 10_000
 def eval_seed(seed: int) -> int:
     """Seed of the held-out evaluation trials of a run seeded with ``seed``."""
     return int(seed) + EVAL_SEED_OFFSET
-
-
-@dataclass
-class TrainArgs:
-    """Arguments of a training run (the CLI flags, one to one)."""
-
-    algo: str = "sac"
-    """A name of :data:`train.algos.ALGOS` (``sac``, ``td3``, ``ppo``, ``tqc``, ``crossq``) or an SB3 class path ``module:Class``."""
-    scenario: str | None = None
-    """Scenario spec of the env (``nominal``, ``payload+coulomb``, ...); default the file's (nominal)."""
-    variant: str | None = None
-    """A variant entry of the hyperparameter file merged over the main one (e.g. ``hybrid``)."""
-    trials: int | None = None
-    """Training budget in trials; default the file's ``n_timesteps`` / steps per trial."""
-    seed: int = 0
-    """Seed of SB3 (python, numpy, torch, action space) and of the env's first reset."""
-    override: list[str] = field(default_factory=list)
-    """``key=value`` hyperparameter overrides (dotted keys for nested settings)."""
-    env: dict[str, Any] = field(default_factory=dict)
-    """Env settings applied after the overrides, as values (how ``dolc-bench`` passes its time law, limits, protocol)."""
-    runs_dir: str = "runs"
-    """Parent directory of the run directory."""
-    hyperparams: str | None = None
-    """Hyperparameter YAML file; default ``train/hyperparams/<algo>.yml``."""
-    eval_trials: int = 0
-    """If > 0, evaluate the frozen policy on this many held-out trials after training."""
-    torch_threads: int = 1
-    """``torch.set_num_threads``; 1 keeps the step rates steady on this 2-core machine."""
-    progress: bool = True
-    """Show the trial progress bar (trials, latest RMS error)."""
-    native_arms: int = 0
-    """Train on this many arms of the native vector env (:class:`train.native_vec.NativeResidualVecEnv`,
-    one compiled batch; a pure residual over feedback + DOB, no greedy shadows; the budget counts the
-    trials of all arms and must be a multiple of the arms); 0: the config's ``native_arms`` or SB3's
-    ``make_vec_env`` of ``n_envs`` envs."""
-    progress_bar: bool = False
-    """SB3's own progress bar (``learn(progress_bar=True)``, in steps; needs ``rich`` and ``tqdm``)."""
-    greedy: bool = True
-    """Also play each training trial's greedy shadow (deterministic policy, no learning; see
-    :mod:`train.callbacks`): ``greedy_*`` columns in ``train_metrics.csv``."""
-    verbose: int = 0
-    """SB3 verbosity."""
-    protocol: str = "hardware"
-    """``hardware`` (default) or ``sim`` (``docs/protocol.md``); an ``env.protocol`` override wins."""
-    reward_source: str = "measured"
-    """The reward's tip position: ``measured`` (default) or ``true``; an ``env.reward_source`` override wins."""
-
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the first bad argument."""
-        if self.algo not in ALGOS:
-            resolve(self.algo)  # a user's SB3 class path: AlgorithmError (a ValueError) names it
-        if not (isinstance(self.env, dict) and all(isinstance(k, str) for k in self.env)):
-            raise ValueError(f"env must be a mapping of env setting names to values, got {self.env!r}")
-        if self.trials is not None and not (isinstance(self.trials, int) and self.trials >= 1):
-            raise ValueError(f"trials must be a positive integer, got {self.trials!r}")
-        if not (isinstance(self.torch_threads, int) and self.torch_threads >= 1):
-            raise ValueError(f"torch_threads must be a positive integer, got {self.torch_threads!r}")
-        if not (isinstance(self.native_arms, int) and self.native_arms >= 0):
-            raise ValueError(f"native_arms must be a non-negative integer, got {self.native_arms!r}")
-        if not (isinstance(self.eval_trials, int) and self.eval_trials >= 0):
-            raise ValueError(f"eval_trials must be a non-negative integer, got {self.eval_trials!r}")
-        if not isinstance(self.seed, int):
-            raise ValueError(f"seed must be an integer, got {self.seed!r}")
-        from dolc_gym._checks import check_choice
-        from dolc_gym.protocol import PROTOCOLS, REWARD_SOURCES
-
-        check_choice(self.protocol, "protocol", PROTOCOLS)
-        check_choice(self.reward_source, "reward_source", REWARD_SOURCES)
-        if self.scenario is not None:
-            from dolc_gym.scenarios import make_scenario
-
-            try:
-                make_scenario(self.scenario)
-            except (ValueError, TypeError, KeyError) as exc:
-                raise ValueError(f"--scenario {self.scenario!r}: {exc}") from None
 
 
 @dataclass
@@ -394,85 +318,18 @@ def train(args: TrainArgs) -> Path:
     return train_run(args).run_dir
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The CLI's argument parser."""
-    d = TrainArgs()
-    p = argparse.ArgumentParser(prog="dolc-train", description=__doc__.split("\n\n")[0])
-    p.add_argument("--version", action="version", version=f"dolc-train {__import__('dolc_gym').__version__}")
-    p.add_argument("--algo", default=d.algo, metavar="ALGO",
-                   help=f"one of {', '.join(ALGOS)} (train/algos.py), or an SB3 algorithm class path "
-                        "module:Class (the hyperparameters of the built-in algorithm it subclasses, or --hyperparams)")
-    p.add_argument("--scenario", default=None, help="scenario spec (default: the file's env_kwargs.scenario, nominal)")
-    p.add_argument("--variant", default=None, help="variant entry of the hyperparameter file, e.g. hybrid")
-    p.add_argument("--task", default=None, metavar="NAME",
-                   help="task to train on (dolc_gym.task.TASKS: circle, figure8, rose, pick_place, joint_multisine); "
-                        "default the env's circle. Sets env.task")
-    p.add_argument("--task-kwargs", type=_json_object, default=None, metavar="JSON",
-                   help='the task\'s settings, e.g. \'{"petals": 5}\'. Sets env.task_kwargs')
-    p.add_argument("--trials", type=int, default=None, help="training budget in trials (default: n_timesteps / T)")
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--override", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="hyperparameter overrides, e.g. learning_rate=1e-3 policy_kwargs.net_arch=[64,64] "
-                        "'base={agent: RepetitiveLearningController, kwargs: {memory_filter_hz: 20}}'")
-    p.add_argument("--runs-dir", default=d.runs_dir)
-    p.add_argument("--hyperparams", default=None, help="YAML file (default train/hyperparams/<algo>.yml)")
-    p.add_argument("--eval-trials", type=int, default=d.eval_trials)
-    p.add_argument("--torch-threads", type=int, default=d.torch_threads)
-    p.add_argument("--no-progress", dest="progress", action="store_false")
-    p.add_argument("--native-arms", type=int, default=0,
-                   help="train on N arms of the native vector env (pure residual; the budget counts all arms' trials)")
-    p.add_argument("--progress-bar", action="store_true", help="SB3's own progress bar (in env steps)")
-    p.add_argument("--no-greedy", dest="greedy", action="store_false",
-                   help="skip the greedy shadow trials (deterministic policy on a copy of each training trial)")
-    p.add_argument("--protocol", choices=("hardware", "sim"), default=d.protocol,
-                   help="hardware (default): learn only from own executions and measured signals; sim: privileged "
-                        "replays allowed, each counted (docs/protocol.md)")
-    p.add_argument("--reward-source", choices=("measured", "true"), default=d.reward_source,
-                   help="the reward's tip position: measured joint angles' forward kinematics (default) or true")
-    p.add_argument("--verbose", type=int, default=d.verbose)
-    return p
 
 
-def _json_object(text: str) -> dict[str, Any]:
-    import json
+def run_cli(args: TrainArgs) -> None:
+    """The work of ``dolc-train`` (:func:`train.cli.train_main`) once its flags parsed: train, then print
+    the run directory and the per-trial RMS errors. A bad hyperparameter or scenario is a
+    :class:`dolc_gym.cli.UsageError` naming it, raised before any training."""
+    from dolc_gym.cli import UsageError
 
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise argparse.ArgumentTypeError(f"not JSON ({exc})") from None
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError(f"a JSON object of the task's settings, got {text!r}")
-    return value
-
-
-def _args_of(ns: argparse.Namespace) -> TrainArgs:
-    """Parsed flags -> :class:`TrainArgs` (``--task``/``--task-kwargs`` go to its ``env``)."""
-    kw = vars(ns)
-    task, task_kwargs = kw.pop("task", None), kw.pop("task_kwargs", None)
-    env: dict[str, Any] = {}
-    if task is not None:
-        env["task"] = task
-    if task_kwargs is not None:
-        env["task_kwargs"] = task_kwargs
-    return TrainArgs(**kw, env=env)
-
-
-def parse_args(argv: list[str] | None = None) -> TrainArgs:
-    """CLI flags -> :class:`TrainArgs`."""
-    return _args_of(build_parser().parse_args(argv))
-
-
-def main(argv: list[str] | None = None) -> None:
-    """CLI entry point: train, then print the run directory and the per-trial RMS errors.
-
-    A bad argument, hyperparameter or scenario ends the program with one line naming it (exit 2).
-    """
-    parser = build_parser()
-    args = _args_of(parser.parse_args(argv))
     try:
         resolve_config(args)
     except (ConfigError, ValueError) as exc:
-        parser.exit(2, f"{parser.prog}: error: {exc}\n")
+        raise UsageError(str(exc)) from None
     res = train_run(args)
     rms = 1e3 * res.log.column("cartesian_rms_m")
     print(f"run dir: {res.run_dir}")
@@ -489,5 +346,8 @@ def main(argv: list[str] | None = None) -> None:
                   + " (all trials: train_metrics.csv)")
 
 
+#: ``python -m train.residual``: the same as ``dolc-train``.
+main = train_main
+
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -31,7 +31,6 @@ time) and ``summary.json`` (best settings, trials spent, wall time), after every
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
@@ -198,27 +197,19 @@ def run_search(algo: str, n_trials: int, timeout: float | None, budget: int = 20
     return json.loads((folder / "summary.json").read_text())
 
 
-def main(argv: list[str] | None = None) -> None:
-    """CLI entry point."""
-    from .algos import ALGOS
-
-    p = argparse.ArgumentParser(prog="python -m train.search", description=__doc__.split("\n\n")[0])
-    p.add_argument("--algo", choices=list(ALGOS), required=True)
-    p.add_argument("--variant", default=None)
-    p.add_argument("--n-trials", type=int, default=14, help="Optuna trials")
-    p.add_argument("--timeout", type=float, default=None, help="wall-time limit of the study (s)")
-    p.add_argument("--budget", type=int, default=20, help="training trials per Optuna trial")
-    p.add_argument("--last", type=int, default=3, help="objective: mean greedy RMS of the last N training trials")
-    p.add_argument("--report-at", type=int, nargs="*", default=[8, 14], help="training trials at which to prune")
-    p.add_argument("--startup", type=int, default=5, help="random trials before TPE (and before pruning)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--scenario", default="nominal")
-    p.add_argument("--out", default="runs/search")
-    a = p.parse_args(argv)
+def run_cli(a: Any) -> None:
+    """The work of ``python -m train.search`` (:func:`train.cli.search_main`) once its flags parsed."""
     s = run_search(a.algo, a.n_trials, a.timeout, a.budget, a.seed, a.scenario, a.last, tuple(a.report_at), a.out,
                    a.startup, a.variant)
     print(json.dumps(s, indent=2))
 
 
+def main(argv: list[str] | None = None) -> int:
+    """``python -m train.search`` (:func:`train.cli.search_main`)."""
+    from .cli import search_main
+
+    return search_main(argv)
+
+
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

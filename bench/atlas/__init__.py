@@ -24,12 +24,33 @@ The modules, each importing only those above it: :mod:`~bench.atlas.grid` (the g
 a slice act side by side through :class:`baselines.composite.ArmGroups`.
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from .cli import main
 from .grid import DEFAULT_GRID, DEFAULTS, PRESETS, SEED, GridError, expand, load_grid, validate_grid
 from .plan import plan_slices
-from .stats import PRED_GROWTH_BINS, divergence_scores, growth_by_prediction, trial_statistics
-from .summary import summary_markdown
-from .worker import build_slice, run_slice
+
+if TYPE_CHECKING:
+    from .stats import PRED_GROWTH_BINS, divergence_scores, growth_by_prediction, trial_statistics
+    from .summary import summary_markdown
+    from .worker import build_slice, run_slice
+
+#: Names whose modules import the learners (numba, SciPy): loaded on first use, so ``dolc-atlas
+#: --help`` does not (PEP 562).
+_LAZY = {"PRED_GROWTH_BINS": "stats", "divergence_scores": "stats", "growth_by_prediction": "stats",
+         "trial_statistics": "stats", "summary_markdown": "summary", "build_slice": "worker", "run_slice": "worker"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["main", "run_slice", "build_slice", "load_grid", "validate_grid", "expand", "plan_slices",
            "trial_statistics", "divergence_scores", "growth_by_prediction", "summary_markdown", "GridError",

@@ -22,25 +22,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from baselines.convergence import GROWTH_TOL
-
 from .._cli import Interrupted, Progress, UsageError, execution_workers, interruptible, make_parser
 from ..executor import Outcome, run_items
 from .grid import DEFAULTS, PD_LEAD, PD_LP_PER_KL, PERIOD_S, PRESETS, SEED, GridError, expand, load_grid, validate_grid
 from .plan import env_kwargs, plan_slices
-from .plots import plot_growth, plot_heatmaps
-from .stats import (
-    DIVERGE_FACTOR,
-    GROWTH_WINDOW,
-    LINEAR_CAP_MM,
-    MIN_FIT,
-    RISE_FACTOR,
-    analyse,
-    divergence_scores,
-    growth_by_prediction,
-)
-from .summary import summary_markdown
-from .worker import estimate, run_slice
 
 __all__ = ["main", "build_parser", "resolve", "OUTPUT_FILES"]
 
@@ -184,6 +169,8 @@ def simulate(run: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
     """Estimate (unless ``--no-estimate``) and run every slice; returns the slices' results
     (``results`` per configuration, ``freqs`` and ``walls`` per slice, ``failed`` tracebacks per label),
     the estimates and the simulation's wall time. A failed slice's traceback is also written to the folder."""
+    from .worker import estimate, run_slice
+
     out, slices = run["out"], run["slices"]
     cfg = {"configs": run["configs"], "slices": slices, "trials": run["trials"]}
     est, per_slice = (math.nan, [math.nan] * len(slices))
@@ -219,7 +206,10 @@ def simulate(run: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
 
 def _metadata(run: dict[str, Any], argv: list[str], sim: dict[str, Any], wall_s: float) -> dict[str, Any]:
     """``config.json`` before the results' scores: the run, its slices, learners, definitions, provenance."""
+    from baselines.convergence import GROWTH_TOL
     from dolc_gym.results.provenance import provenance
+
+    from .stats import DIVERGE_FACTOR, GROWTH_WINDOW, LINEAR_CAP_MM, MIN_FIT, RISE_FACTOR
 
     est, per_slice = sim["estimate_s"], sim["per_slice_s"]
     return {"tool": "dolc-atlas", "name": run["name"], "command": ["dolc-atlas", *argv], "trials": run["trials"],
@@ -273,6 +263,10 @@ def _write(run: dict[str, Any], args: argparse.Namespace, argv: list[str], sim: 
            t_start: float) -> int:
     """Analyse, plot and write every output into ``run["out"]``; returns the exit status."""
     from dolc_gym.io import write_json_atomic
+
+    from .plots import plot_growth, plot_heatmaps
+    from .stats import analyse, divergence_scores, growth_by_prediction
+    from .summary import summary_markdown
 
     out, configs, slices = run["out"], run["configs"], run["slices"]
     slice_of = {cid: s["index"] for s in slices for cid in s["arms"]}
