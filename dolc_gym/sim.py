@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
+import threading
+import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Sequence, TypeVar, overload
 
@@ -349,6 +352,42 @@ class SimSettings:
         }
 
 
+#: Seconds a kernel's first call in a process may take before it says what it is doing (numba
+#: compiling it: 40-60 s per kernel on 2 cores the first time; loading it from the cache takes less).
+ANNOUNCE_AFTER_S = 2.0
+
+
+def _call_kernel(kernel: Any, args: tuple, threads: int | None) -> None:
+    """``kernel(*args)`` (on ``threads`` threads if given). Its first call in this process, if it lasts
+    over :data:`ANNOUNCE_AFTER_S`, is announced on stderr, and its end too: a newcomer's first run
+    compiles for minutes, which must not look like a hang."""
+    def call() -> None:
+        if threads is not None:
+            L.run_on_threads(threads, kernel, args)
+        else:
+            kernel(*args)
+
+    if kernel.signatures:  # compiled or loaded in this process already
+        call()
+        return
+    name, t0, said = kernel.py_func.__name__, time.perf_counter(), threading.Event()
+
+    def announce() -> None:
+        said.set()
+        print(f"dolc_gym: compiling the {name} kernel (its first use on this machine; numba caches it for later "
+              "runs) ...", file=sys.stderr, flush=True)
+
+    timer = threading.Timer(ANNOUNCE_AFTER_S, announce)
+    timer.daemon = True
+    timer.start()
+    try:
+        call()
+    finally:
+        timer.cancel()
+        if said.is_set():
+            print(f"dolc_gym: {name} kernel ready in {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+
+
 class BatchSim:
     """State of ``num`` arms of one :class:`SimSettings`, stepped together by the compiled kernel.
 
@@ -602,10 +641,7 @@ class BatchSim:
                 self._out_k, obs, self.rec, self.record and n_sub > 0, self.status, self._scratch_k)
         kernel = self._kernel.step_coulomb if self._coulomb else self._kernel.step
         try:
-            if self.threads is not None and self.threads > 1:
-                L.run_on_threads(self.threads, kernel, args)
-            else:
-                kernel(*args)
+            _call_kernel(kernel, args, self.threads if self.threads is not None and self.threads > 1 else None)
         finally:
             if saved is not None:
                 self.status[hold] = saved
@@ -636,10 +672,7 @@ class BatchSim:
         args = (self._kernel_pv(), self._state_k, table, g, literal, self.ref, self.dist, self.filt, self.cfg,
                 self.settings.frame_skip, self._out_k, obs, self.rec, self.record, self.status, logbuf, log,
                 self._scratch_k)
-        if threaded and self.threads is not None:
-            L.run_on_threads(self.threads, kernel, args)
-        else:
-            kernel(*args)
+        _call_kernel(kernel, args, self.threads if threaded and self.threads is not None else None)
         self.obs = obs
         return logbuf if log else None
 
