@@ -527,9 +527,19 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
     t0 = time.perf_counter()
     try:
         if todo and (cfg["workers"] > 1 or cfg.get("backend") == "ray"):
+            from dolc_gym.sim import PARALLEL_MIN_BATCH
             from dolc_gym.warmup import compile_kernels
 
-            compile_kernels(verbose=False)  # before the workers start: they load numba's cache
+            # before the workers start, once (they load numba's cache); threaded kernels only for batches
+            # of seeds that run threaded
+            compile_kernels(verbose=not quiet, threaded=len(cfg["seeds"]) >= PARALLEL_MIN_BATCH)
+            if not quiet and cfg.get("backend", "process") == "process":
+                print(f"dolc-bench: starting {cfg['workers']} worker processes (each imports the methods and loads "
+                      "the kernels, a few seconds; a line per finished unit follows) ...", file=sys.stderr, flush=True)
+            elif not quiet:
+                where = f"connecting to the Ray cluster at {cfg['address']}" if cfg.get("address") else \
+                    f"starting a local Ray with {cfg['workers']} CPUs (about 5 s)"
+                print(f"dolc-bench: {where}; a line per finished unit follows ...", file=sys.stderr, flush=True)
         run_items(todo, cfg, cfg["workers"], on_done, backend=cfg.get("backend", "process"), address=cfg.get("address"))
     finally:
         progress.close()
