@@ -1,10 +1,13 @@
 """report.html: a self-contained page, checked in a real headless browser (Debian's chromium).
 
 The browser test loads the page from file:// with name resolution disabled, lets plotly's inlined JS
-run (virtual time), and checks the rendered DOM (the comparison table cell for cell, plotly's
-``.js-plotly-plot`` divs and ``svg.main-svg`` elements with drawn lines, the legend entries), a
-hover label made by plotly itself, and a screenshot (a non-blank PNG with the traces' colours). It is
-skipped when no chromium binary is found, except under CI (``CI=true``), where .ci/run installs one.
+run (virtual time), and checks the rendered DOM (the comparison table cell for cell, split into its main
+and its details table, plotly's ``.js-plotly-plot`` divs and ``svg.main-svg`` elements with drawn lines,
+dashed where curves coincide, the legend entries), a hover label made by plotly itself, and a screenshot
+(a non-blank PNG with the traces' colours). The layout test renders the page of a wide run (13 methods,
+tasks, CIs) at 1400 x 900 px and measures it in the page (a probe script): neither the page nor any
+table scrolls sideways. Browser tests are skipped when no chromium binary is found, except under CI
+(``CI=true``), where .ci/run installs one.
 """
 
 from __future__ import annotations
@@ -20,19 +23,25 @@ from pathlib import Path
 import pytest
 
 from dolc_gym.results.report import per_trial_frame, table_parts, write_report
-from dolc_gym.results.report_html import COLOURS, curve_figures
+from dolc_gym.results.report_html import COLOURS, DASHES, SYMBOLS, curve_figures, curve_styles, family, header
 
 #: A method name that would be markup if it were not escaped.
 TRICKY = 'x<i>y</i>&"q"@100Hz'
+#: A method whose curves are those of rlc@1kHz, number for number (as rlc_filtered's in the benchmark).
+TWIN = "rlc_filtered@1kHz"
 WINDOW = (1280, 2400)
+#: The layout test's window: the page must fit 1400 px without scrolling sideways.
+LAYOUT_WINDOW = (1400, 900)
+#: Units a numeric column's header may carry, in brackets (a probability names itself ``P(...)``).
+UNITS = {"mm", "N m", "s/trial", "count", "count/total", "seeds", "dimensionless", "fraction of runs", "probability"}
 
 
 def _rows():
-    """Two methods x two scenarios x 4 seeds x 12 trials; TRICKY acts with noise (greedy != online) and
-    has a clipped trial 12 in seed 1 (a limited cell)."""
+    """Three methods x two scenarios x 4 seeds x 12 trials; TRICKY acts with noise (greedy != online) and
+    has a clipped trial 12 in seed 1 (a limited cell); TWIN's numbers are rlc@1kHz's."""
     out = []
     for scenario, scale in (("nominal", 1.0), ("payload+coulomb", 1.1)):
-        for method, base in (("rlc@1kHz", 12e-3), (TRICKY, 16e-3)):
+        for method, base in (("rlc@1kHz", 12e-3), (TRICKY, 16e-3), (TWIN, 12e-3)):
             for seed in range(4):
                 for t in range(1, 13):
                     rms = scale * base * 0.75 ** t * (1 + 0.05 * seed)
@@ -78,14 +87,60 @@ def test_curve_figures_mm_log_ci_and_greedy(report):
     assert title == "nominal" and fig["layout"]["yaxis"]["type"] == "log"
     names = [t.get("name") for t in fig["data"] if t.get("showlegend", True)]
     assert names == ["rlc@1kHz", html_escape(TRICKY, quote=False),
-                     html_escape(TRICKY, quote=False) + " (greedy, not executed)"]
+                     html_escape(TRICKY, quote=False) + " (greedy, not executed)", TWIN]
     line = next(t for t in fig["data"] if t.get("name") == "rlc@1kHz")
     assert line["y"][0] == pytest.approx(1e3 * records[0]["curve"]["iqm"][0], rel=1e-5)  # mm
     assert "%{fullData.name}" in line["hovertemplate"] and "trial %{x}" in line["hovertemplate"]
     bands = [t for t in fig["data"] if t.get("fill") == "tonexty"]
-    assert len(bands) == 2  # one CI band per method
+    assert len(bands) == 3  # one CI band per method
     greedy = [t for t in fig["data"] if t.get("line", {}).get("dash") == "dot"]
     assert len(greedy) == 1  # only the noisy method
+
+
+def test_coinciding_curves_have_distinct_styles(report):
+    """rlc@1kHz and TWIN draw the same numbers: their lines differ in dash and marker (TWIN's dashes let
+    rlc@1kHz's line show through), and no two executed lines of a plot share colour, dash and marker."""
+    for title, fig in curve_figures(report[1]):
+        lines = {t["name"]: t for t in fig["data"] if t.get("showlegend", True) and "greedy" not in t["name"]}
+        a, b = lines["rlc@1kHz"], lines[TWIN]
+        assert a["y"] == b["y"] and a["x"] == b["x"], title  # drawn exactly on top of each other
+        dash = {n: t["line"].get("dash", "solid") for n, t in lines.items()}
+        symbol = {n: (t.get("marker") or {}).get("symbol") for n, t in lines.items()}
+        assert dash["rlc@1kHz"] == "solid" and dash[TWIN] not in ("solid", "dot"), (title, dash)
+        assert symbol["rlc@1kHz"] != symbol[TWIN], (title, symbol)
+        looks = [(t["line"]["color"], dash[n], symbol[n]) for n, t in lines.items()]
+        assert len(set(looks)) == len(looks), looks
+        assert [t["line"]["dash"] for t in fig["data"] if "greedy" in (t.get("name") or "")] == ["dot"]
+
+
+def test_curve_styles_by_family_and_order():
+    """Styles follow the family rank in method order (the benchmark's 13 methods; colours repeat after
+    ten, and a method whose colour and style an earlier one has takes the next style)."""
+    methods = ["fb_only@1kHz", "fb_dob@1kHz", "rlc@1kHz", "rlc@100Hz", "rlc_filtered@1kHz", "ilc_d@1kHz",
+               "ilc_pd_q@1kHz", "ilc_norm_opt@1kHz", "ilc_gradient@1kHz", "ilc_constrained@1kHz",
+               "ilc_datadriven@1kHz", "oracle@1kHz", "ppo_residual@100Hz"]
+    styles = curve_styles(methods)
+    assert styles == curve_styles(list(methods))  # deterministic
+    assert [family(m) for m in methods[2:5]] == ["rlc"] * 3 and styles[2:5] == [0, 1, 2]
+    assert styles[:2] == [0, 1] and styles[5:11] == [0, 1, 2, 3, 4, 5]
+    assert styles[12] == 1  # ppo_residual: rlc@1kHz's colour, so not its solid line
+    looks = [(COLOURS[k % len(COLOURS)], DASHES[s], SYMBOLS[s]) for k, s in enumerate(styles)]
+    assert len(set(looks)) == len(looks)
+    assert "dot" not in DASHES and DASHES[0] == "solid" and SYMBOLS[0] is None
+
+
+def test_headers_carry_units(report):
+    """Every numeric column of the comparison table names its unit (or is a probability ``P(...)``);
+    table.md keeps its own column names."""
+    out, records, _ = report
+    rows, align, _ = table_parts(records)
+    for col, how in zip(rows[0], align):
+        label, unit = header(col)
+        assert (unit in UNITS) if how == "right" and not col.startswith("P(") else unit == "", (col, unit)
+    assert header("RMS@12") == ("RMS@12", "mm") and header("s/trial") == ("wall time", "s/trial")
+    assert header("torque RMS@12 (N m)") == ("torque RMS@12, joints 1, 2", "N m")
+    md = (out / "table.md").read_text(encoding="utf-8")
+    assert md.splitlines()[0].replace(" ", "") == "|" + "|".join(c.replace(" ", "") for c in rows[0]) + "|"
 
 
 def html_escape(s: str, quote: bool = True) -> str:
@@ -107,12 +162,12 @@ def _chromium() -> str:
     pytest.skip("no chromium binary found (apt-get install chromium, or set DOLC_CHROMIUM): browser test skipped")
 
 
-def _browse(page: Path, tmp: Path, screenshot: Path | None = None) -> str:
+def _browse(page: Path, tmp: Path, screenshot: Path | None = None, window: tuple[int, int] = WINDOW) -> str:
     """The DOM of ``page`` after its scripts ran (headless chromium, no network, virtual time)."""
     cmd = [_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
            "--disable-background-networking", "--disable-component-update", "--disable-sync",
            "--disable-dev-shm-usage", "--host-resolver-rules=MAP * ~NOTFOUND", f"--user-data-dir={tmp / 'profile'}",
-           "--virtual-time-budget=5000", f"--window-size={WINDOW[0]},{WINDOW[1]}"]
+           "--virtual-time-budget=5000", f"--window-size={window[0]},{window[1]}"]
     if screenshot is not None:
         cmd.append(f"--screenshot={screenshot}")
     cmd += ["--dump-dom", page.resolve().as_uri()]
@@ -122,39 +177,58 @@ def _browse(page: Path, tmp: Path, screenshot: Path | None = None) -> str:
 
 
 class _Dom(HTMLParser):
-    """What the test reads of the dumped DOM: the comparison table, plotly's elements, legend and hover texts."""
+    """What the test reads of the dumped DOM: the comparison tables, plotly's elements, legend and hover texts."""
+
+    TABLES = ("comparison", "comparison-details")
 
     def __init__(self):
         super().__init__(convert_charrefs=True)
         self.stack: list[tuple[str, dict]] = []
-        self.table: list[list[tuple[str, str]]] = []  # rows of (cell text, class)
+        self.tables: dict[str, list[list[tuple[str, str]]]] = {t: [] for t in self.TABLES}  # rows of (text, class)
+        self.columns: dict[str, list[str]] = {t: [] for t in self.TABLES}  # the headers' data-col
         self.table_tags: set[str] = set()
         self.plot_divs = self.main_svgs = self.lines = 0
+        self.dashes: list[str] = []  # stroke-dasharray of the drawn lines
         self.legend: list[str] = []
         self.hover: list[str] = []
         self.tags: list[str] = []
 
+    @property
+    def table(self) -> list[list[tuple[str, str]]]:
+        return self.tables["comparison"]
+
     def _in(self, pred) -> bool:
         return any(pred(t, a) for t, a in self.stack)
+
+    def _table(self) -> str | None:
+        return next((a.get("id") for t, a in reversed(self.stack) if t == "table" and a.get("id") in self.TABLES),
+                    None)
 
     def handle_starttag(self, tag, attrs):
         a = dict(attrs)
         cls = (a.get("class") or "").split()
         self.tags.append(tag)
-        in_table = self._in(lambda t, at: t == "table" and at.get("id") == "comparison")
-        if in_table:
+        table = self._table()
+        if table:
             self.table_tags.add(tag)
             if tag == "tr":
-                self.table.append([])
+                self.tables[table].append([])
+            if tag == "th":
+                self.columns[table].append(a.get("data-col"))
         self.plot_divs += tag == "div" and "js-plotly-plot" in cls
         self.main_svgs += tag == "svg" and "main-svg" in cls
-        self.lines += tag == "path" and "js-line" in cls and bool(re.search(r"\d", a.get("d") or ""))
+        if tag == "path" and "js-line" in cls and re.search(r"\d", a.get("d") or ""):
+            self.lines += 1
+            m = re.search(r"stroke-dasharray:\s*([^;]+)", a.get("style") or "")
+            self.dashes.append(m.group(1).strip() if m else "")
         if tag not in ("br", "meta", "img", "input", "hr", "link", "col", "wbr", "source", "area", "base", "embed"):
             self.stack.append((tag, {**a, "class": cls}))
-        if in_table and tag in ("td", "th"):
-            self.table[-1].append(("", " ".join(cls)))
+        if table and tag in ("td", "th"):
+            self.tables[table][-1].append(("", " ".join(cls)))
 
     def handle_endtag(self, tag):
+        if tag == "wbr":
+            return
         while self.stack:
             if self.stack.pop()[0] == tag:
                 break
@@ -162,14 +236,30 @@ class _Dom(HTMLParser):
     def handle_data(self, data):
         if not self.stack:
             return
-        tag, a = self.stack[-1]
-        if tag in ("td", "th") and self._in(lambda t, at: t == "table" and at.get("id") == "comparison"):
-            text, cls = self.table[-1][-1]
-            self.table[-1][-1] = (text + data, cls)
+        table = self._table()
+        if table and self._in(lambda t, at: t in ("td", "th")):
+            text, cls = self.tables[table][-1][-1]
+            self.tables[table][-1][-1] = (text + data, cls)
         if self._in(lambda t, at: t == "text" and "legendtext" in at["class"]):
             self.legend.append(data)
         if self._in(lambda t, at: t == "g" and "hovertext" in at["class"]):
             self.hover.append(data)
+
+
+def _cells(dom: _Dom) -> list[dict[str, str]]:
+    """The comparison table's rows as ``table_parts`` has them: each row of the main table completed
+    with the details table's columns (the same rows, in the same order)."""
+    main, more = dom.tables["comparison"], dom.tables["comparison-details"]
+    assert len(more) in (0, len(main))
+    rows = []
+    for k, row in enumerate(main[1:]):
+        cells = dict(zip(dom.columns["comparison"], (c for c, _ in row)))
+        if more:
+            extra = dict(zip(dom.columns["comparison-details"], (c for c, _ in more[k + 1])))
+            assert all(cells[c] == v for c, v in extra.items() if c in cells), (cells, extra)  # the keys agree
+            cells.update(extra)
+        rows.append(cells)
+    return rows
 
 
 def test_report_renders_in_headless_chromium(report, tmp_path):
@@ -178,25 +268,39 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
     dom = _Dom()
     dom.feed(_browse(out / "report.html", tmp_path, shot))
 
-    # the table, cell for cell as table.md formats it (the dagger on limited cells), nothing but text inside
+    # the table's headers with their units; the table cell for cell as table.md formats it (the dagger
+    # on limited cells), nothing but text inside (spans and break opportunities)
     rows, _, _ = table_parts(records)
-    assert [c for c, _ in dom.table[0]] == list(rows[0])
-    assert [[c for c, _ in r] for r in dom.table[1:]] == [list(r.values()) for r in rows]
-    assert dom.table_tags <= {"thead", "tbody", "tr", "th", "td"}
+    shown = [c for t in _Dom.TABLES for c, _ in (dom.tables[t] or [[]])[0]]
+    assert len(shown) >= len(rows[0])
+    for text in shown:
+        unit = re.fullmatch(r".*\(([^()]*)\)", text)
+        assert text in ("method", "scenario", "protocol") or text.startswith("P(") or (unit and unit[1] in UNITS), text
+    cells = _cells(dom)
+    assert [list(c) for c in cells] == [sorted(r, key=list(cells[0]).index) for r in rows]
+    assert cells == rows
+    assert set(dom.columns["comparison"]) | set(dom.columns["comparison-details"]) == set(rows[0])
+    assert {"seeds", "torque RMS@12 (N m)", "s/trial"} <= set(dom.columns["comparison-details"])
+    assert dom.table_tags <= {"thead", "tbody", "tr", "th", "td", "span", "wbr"}
     assert "i" not in dom.tags  # TRICKY's <i> stayed text
+    heads = dict(zip(dom.columns["comparison"], (c for c, _ in dom.table[0])))
+    heads.update(zip(dom.columns["comparison-details"], (c for c, _ in dom.tables["comparison-details"][0])))
+    assert heads["RMS@12"] == "RMS@12 (mm)" and heads["s/trial"] == "wall time (s/trial)"
     tricky = next(r for r in dom.table[1:] if r[0][0] == TRICKY)
-    rms12 = tricky[[c for c, _ in dom.table[0]].index("RMS@12")]
+    rms12 = tricky[dom.columns["comparison"].index("RMS@12")]
     assert rms12[0].endswith(" †") and "limited" in rms12[1]
     iqm = next(r for r in records if r["method"] == "rlc@1kHz")["trials"]["12"]["iqm"]
     assert any(c.startswith(f"{1e3 * iqm:.3f} [") for c, _ in dom.table[1])  # an IQM cell in mm
 
-    # plotly ran: one plot per scenario, its SVG layers, drawn lines and the legend
+    # plotly ran: one plot per scenario, its SVG layers, drawn lines (TWIN's dashed) and the legend
     assert dom.plot_divs == 2
     assert dom.main_svgs >= 2 * dom.plot_divs
-    assert dom.lines >= 2 * 3  # per plot: 2 executed lines and 1 greedy evaluation
-    assert dom.legend == 2 * ["rlc@1kHz", TRICKY, TRICKY + " (greedy, not executed)"]
+    assert dom.lines >= 2 * 4  # per plot: 3 executed lines and 1 greedy evaluation
+    assert sum(d.replace(" ", "") == DASHES[1].replace(" ", "") for d in dom.dashes) >= 2, dom.dashes
+    assert dom.legend == 2 * ["rlc@1kHz", TRICKY, TRICKY + " (greedy, not executed)", TWIN]
 
-    # the screenshot: a PNG of the window, not blank, with the traces' colours drawn
+    # the screenshot: a PNG of the window, not blank, with the traces' colours drawn, rlc@1kHz's too
+    # (beneath TWIN's dashes)
     from PIL import Image
 
     with Image.open(shot) as im:
@@ -207,9 +311,85 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
     nonwhite = sum(n for n, c in colours if c != (255, 255, 255))
     assert nonwhite > 0.02 * WINDOW[0] * WINDOW[1]
     counts = {c: n for n, c in colours}
-    for hex_colour in COLOURS[:2]:
+    for hex_colour in COLOURS[:3]:
         c = tuple(int(hex_colour[i:i + 2], 16) for i in (1, 3, 5))
-        assert counts.get(c, 0) > 100, hex_colour
+        assert counts.get(c, 0) > 30, hex_colour
+
+
+#: The benchmark's methods (``dolc-bench``'s default set, in its order).
+BENCH_METHODS = ("fb_only@1kHz", "fb_dob@1kHz", "rlc@1kHz", "rlc@100Hz", "rlc_filtered@1kHz", "ilc_d@1kHz",
+                 "ilc_pd_q@1kHz", "ilc_norm_opt@1kHz", "ilc_gradient@1kHz", "ilc_constrained@1kHz",
+                 "ilc_datadriven@1kHz", "oracle@1kHz", "ppo_residual@100Hz")
+
+
+@pytest.fixture(scope="module")
+def wide(tmp_path_factory):
+    """The report of a wide run: the 13 benchmark methods x 2 tasks x 2 scenarios (one with identical seeds,
+    "one realisation"; one with CIs), 4 seeds x 20 trials, wall times, a limited trial and a diverged seed."""
+    rows = []
+    for task in ("circle", "figure8"):
+        for scenario in ("nominal", "nonrepeating+sensor_noise"):
+            for k, m in enumerate(BENCH_METHODS):
+                for seed in range(4):
+                    for t in range(1, 21):
+                        spread = 0.0 if scenario == "nominal" else 0.02 * seed
+                        rms = (12e-3 + 1e-3 * k) * (0.5 + 0.04 * (k % 7)) ** t * (1 + spread)
+                        rows.append({"method": m, "task": task, "scenario": scenario, "seed": seed, "trial": t,
+                                     "cartesian_rms_m": rms, "executions": t,
+                                     "ff_saturated_steps": int(m == "rlc@100Hz" and t > 15), "torque_saturated_steps": 0,
+                                     "diverged": m == "ppo_residual@100Hz" and seed == 0 and t == 20,
+                                     "torque_rms_nm_1": 52.4, "torque_rms_nm_2": 18.8,
+                                     "wall_s_per_trial": 1.23e-3 * (k + 1)})
+    out = tmp_path_factory.mktemp("wide")
+    records, _, _ = write_report(per_trial_frame(rows), out, {"name": "wide"}, reference="rlc@1kHz", plots=False)
+    return out, records
+
+
+#: Measures the page once plotly has drawn, every <details> open, into <pre id="probe"> (JSON).
+PROBE = """<script>window.addEventListener("load", function () { setTimeout(function () {
+  document.querySelectorAll("details").forEach(function (d) { d.open = true; });
+  var e = document.documentElement, r = {scrollWidth: e.scrollWidth, innerWidth: window.innerWidth, boxes: [], plots: []};
+  document.querySelectorAll("div.scroll").forEach(function (b) {
+    var t = b.querySelector("table");
+    r.boxes.push({id: t.id, scrollWidth: b.scrollWidth, clientWidth: b.clientWidth,
+                  right: t.getBoundingClientRect().right}); });
+  document.querySelectorAll(".js-plotly-plot").forEach(function (p) { r.plots.push(p.getBoundingClientRect().right); });
+  var pre = document.createElement("pre"); pre.id = "probe"; pre.textContent = JSON.stringify(r);
+  document.body.appendChild(pre); }, 1000); });</script></body>"""
+
+
+def test_layout_fits_1400px(wide, tmp_path):
+    """At 1400 x 900 px the page of a wide run does not scroll sideways, nor does any of its tables (the
+    comparison's main and details tables fit the page), and the screenshot is not blank."""
+    import html
+
+    out, records = wide
+    rows, _, _ = table_parts(records)
+    assert len(rows) == 52 and len(rows[0]) == 16  # task column, P(beats), wall time: the widest table
+    page = (out / "report.html").read_text(encoding="utf-8")
+    (tmp_path / "probe.html").write_text(page.replace("</body>", PROBE), encoding="utf-8")
+    shot = tmp_path / "layout.png"
+    dump = _browse(tmp_path / "probe.html", tmp_path, shot, window=LAYOUT_WINDOW)
+    probe = json.loads(html.unescape(re.search(r'<pre id="probe">(.*?)</pre>', dump, re.S).group(1)))
+    assert probe["innerWidth"] == LAYOUT_WINDOW[0]
+    assert probe["scrollWidth"] <= probe["innerWidth"], probe  # the page: no horizontal overflow
+    for box in probe["boxes"]:  # the tables fit: their scroll boxes have nothing to scroll
+        assert box["scrollWidth"] <= box["clientWidth"] and box["right"] <= probe["innerWidth"], box
+    ids = [b["id"] for b in probe["boxes"]]
+    assert ids[:2] == ["comparison", "comparison-details"], ids
+    assert len(probe["plots"]) == 4 and max(probe["plots"]) <= probe["innerWidth"], probe["plots"]
+
+    from PIL import Image
+
+    with Image.open(shot) as im:
+        assert im.format == "PNG" and im.size == LAYOUT_WINDOW
+        rgb = im.convert("RGB")
+    colours = rgb.getcolors(maxcolors=1 << 20)
+    assert len(colours) > 50
+    nonwhite = sum(n for n, c in colours if c != (255, 255, 255))
+    assert nonwhite > 0.05 * LAYOUT_WINDOW[0] * LAYOUT_WINDOW[1]
+    counts = {c: n for n, c in colours}
+    assert counts.get((0xf3, 0xf3, 0xf3), 0) > 0.1 * 1200 * 40  # the header row of the main table, in view
 
 
 def test_hover_shows_method_trial_and_value(report, tmp_path):

@@ -3,10 +3,17 @@
 Written by :func:`dolc_gym.results.report.write_report` beside ``table.md``; it shows
 
 * the comparison table, cell for cell the one of ``table.md`` (:func:`dolc_gym.results.report.table_parts`;
-  limited cells keep their dagger †), its legend and the run's legend;
+  limited cells keep their dagger †) split in two so that it fits the page: the main table (the keys and
+  the error columns: RMS@k, greedy, P(beats), executions to 1 mm, limited trials, diverged) and, on demand
+  (a ``<details>``), the other columns (seeds, executions, torque, wall time) of the same rows; every
+  header names its unit (:func:`header`); a cell's CI may wrap under its value; a table still wider than
+  the page scrolls in its own box, its first column sticky; then its legend and the run's legend;
 * the learning curves, one interactive plot (plotly) per scenario and time law: the executed IQM over
   seeds of every method with its 95 % CI band, a dotted line for the greedy evaluation (never executed) of
-  noisy methods; log y axis in mm; hovering a point shows method, trial and value;
+  noisy methods; log y axis in mm; hovering a point shows method, trial and value. Methods of one family
+  (:func:`family`: ``rlc@1kHz``, ``rlc@100Hz``, ``rlc_filtered@1kHz``) get distinct line styles and
+  markers in method order (:func:`curve_styles`), so curves that coincide still show (the dashes let the
+  line below through) and tell apart in the legend;
 * the definitions (those of ``summary.json``), the provenance (``config["provenance"]``: versions,
   git commit, machine, CPU) and the whole configuration (``config.json``).
 
@@ -39,13 +46,20 @@ body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; ma
        padding: 0 1em; color: #222; line-height: 1.4; }
 h1 { font-size: 1.6em; } h2 { margin-top: 1.8em; border-bottom: 1px solid #ddd; }
 nav a { margin-right: 1em; }
-.scroll { overflow-x: auto; }
+.scroll { overflow-x: auto; max-width: 100%; }
 table { border-collapse: collapse; font-size: 0.85em; }
-th, td { border: 1px solid #ddd; padding: 0.25em 0.5em; white-space: nowrap; }
-th { background: #f3f3f3; position: sticky; top: 0; }
+th, td { border: 1px solid #ddd; padding: 0.25em 0.4em; white-space: nowrap; }
+th { background: #f3f3f3; vertical-align: bottom; }
+table.data th { white-space: normal; min-width: 4em; }
+th .h { display: block; max-width: 8em; margin: 0 auto; } th .unit { color: #555; font-weight: normal; white-space: nowrap; }
+table.data tr > :first-child { position: sticky; left: 0; z-index: 1; background: #fff; }
+table.data thead tr > :first-child { background: #f3f3f3; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; }
-td.limited { background: #fff4e0; }
+td.wrap { white-space: normal; }
+td .ci { white-space: nowrap; color: #555; font-size: 0.92em; }
+td.limited, table.data tr > td.limited:first-child { background: #fff4e0; }
 tbody tr:nth-child(even) td:not(.limited) { background: #fafafa; }
+details.more { margin: 0.6em 0; } details.more > summary { cursor: pointer; color: #0645ad; }
 .legend { font-size: 0.85em; color: #444; max-width: 100em; }
 .plot { margin: 1em 0; border: 1px solid #eee; }
 pre { background: #f7f7f7; padding: 0.8em; overflow-x: auto; font-size: 0.8em; }
@@ -95,20 +109,109 @@ def _markdown_lite(text: str) -> str:
     return "\n".join(out)
 
 
-def _table_html(rows: list[dict[str, str]], align: list[str]) -> str:
-    head = "".join(f"<th>{_e(c)}</th>" for c in rows[0])
-    body = []
-    for row in rows:
-        cells = []
-        for (col, text), how in zip(row.items(), align):
-            cls = ["num"] if how == "right" else []
-            if str(text).endswith("†"):
-                cls.append("limited")
-            attr = f' class="{" ".join(cls)}"' if cls else ""
-            cells.append(f"<td{attr}>{_e(text)}</td>")
-        body.append("<tr>" + "".join(cells) + "</tr>")
-    return (f'<div class="scroll"><table id="comparison"><thead><tr>{head}</tr></thead>\n<tbody>\n'
+#: Units of the comparison table's columns (:func:`dolc_gym.results.report.table_parts`), by column name:
+#: ``(pattern, label, unit)``; ``label`` may use the pattern's groups. Text columns (method, task,
+#: scenario, protocol, time law) carry none, nor does a probability named ``P(...)``.
+HEADER_UNITS: tuple[tuple[str, str, str], ...] = (
+    (r"RMS@(\d+)", r"RMS@\1", "mm"),  # Cartesian RMS error, IQM [95 % CI] (report._mm: metres -> mm)
+    (r"greedy@(\d+)", r"greedy@\1", "mm"),  # the greedy evaluation's RMS, same cells
+    (r"executions@(\d+)", r"executions@\1", "count"),  # plant executions, median over seeds
+    (r"torque RMS@(\d+) \(N m\)", r"torque RMS@\1, joints 1, 2", "N m"),  # torque_rms_nm_1, _2
+    (r"executions to 1 mm", "executions to 1 mm", "count"),
+    (r"limited trials", "limited trials", "count/total"),  # over seeds x trials
+    (r"diverged", "diverged", "seeds"),  # "sim k/n, learning k/n" or "no"
+    (r"s/trial", "wall time", "s/trial"),  # wall_s_per_trial
+    (r"seeds", "seeds", "count"),
+)
+#: Columns of the comparison table shown on demand (a ``<details>`` under the main table), not in it.
+DETAIL_COLUMNS = re.compile(r"seeds|executions@\d+|torque RMS@.*|s/trial")
+_CI = re.compile(r"(\S+) (\[[^\]]*\](?: †)?)")
+
+
+def header(col: str) -> tuple[str, str]:
+    """``(label, unit)`` of a comparison-table column (``table.md``'s name; :data:`HEADER_UNITS`);
+    ``unit`` is ``""`` for text columns, probabilities ``P(...)`` and names not listed."""
+    for pattern, label, unit in HEADER_UNITS:
+        m = re.fullmatch(pattern, col)
+        if m:
+            return m.expand(label), unit
+    return col, ""
+
+
+def _breakable(text: str, underscore: bool = True) -> str:
+    """Escaped ``text`` that may break (``<wbr>``, no character added) after ``+`` (and ``_``) and before ``@``."""
+    after = "[_+]" if underscore else "[+]"
+    return re.sub(rf"(?<={after})|(?=@)", "<wbr>", _e(text)).removeprefix("<wbr>")
+
+
+def _th(col: str, units: dict[str, str] | None) -> str:
+    """A header cell: the label and its unit (``units``: the unit of each column, ``None``: :func:`header`);
+    ``data-col`` keeps ``table.md``'s column name."""
+    label, unit = header(col) if units is None else (col, units.get(col, ""))
+    u = f' <span class="unit">({_e(unit)})</span>' if unit else ""
+    return f'<th data-col="{_e(col)}" scope="col"><span class="h">{_breakable(label)}{u}</span></th>'
+
+
+def _td(text: str, how: str, first: bool = False) -> str:
+    """A cell, its text unchanged; a value with its CI (``v [lo, hi]``) may wrap before the bracket, a
+    name (left-aligned) where :func:`_breakable` lets it, except in the first column (the method)."""
+    text = str(text)
+    cls = ["num"] if how == "right" else [] if first else ["wrap"]
+    if text.endswith("†"):
+        cls.append("limited")
+    m = _CI.fullmatch(text) if how == "right" else None
+    inner = _breakable(text, underscore=False) if "wrap" in cls else _e(text)
+    if m:
+        cls.append("wrap")
+        inner = f'<span class="v">{_e(m.group(1))}</span> <span class="ci">{_e(m.group(2))}</span>'
+    attr = f' class="{" ".join(cls)}"' if cls else ""
+    return f"<td{attr}>{inner}</td>"
+
+
+def _table_html(rows: list[dict[str, str]], align: list[str], table_id: str | None = None,
+                columns: list[str] | None = None, units: dict[str, str] | None = None) -> str:
+    """``rows`` (of ``columns``, default all) as a table in its own horizontal scroll box (a fallback: the
+    page itself never scrolls sideways); ``units``: see :func:`_th`."""
+    how = dict(zip(rows[0], align))
+    cols = list(rows[0]) if columns is None else columns
+    head = "".join(_th(c, units) for c in cols)
+    body = ["<tr>" + "".join(_td(row[c], how[c], k == 0) for k, c in enumerate(cols)) + "</tr>" for row in rows]
+    ident = f' id="{_e(table_id)}"' if table_id else ""
+    return (f'<div class="scroll"><table{ident} class="data"><thead><tr>{head}</tr></thead>\n<tbody>\n'
             + "\n".join(body) + "\n</tbody></table></div>")
+
+
+def _comparison_html(rows: list[dict[str, str]], align: list[str]) -> str:
+    """The comparison table: the main table (keys and error columns) and, in a ``<details>``, the
+    :data:`DETAIL_COLUMNS` of the same rows beside their keys (the left-aligned columns)."""
+    how = dict(zip(rows[0], align))
+    keys = [c for c in rows[0] if how[c] == "left"]
+    detail = [c for c in rows[0] if how[c] != "left" and DETAIL_COLUMNS.fullmatch(c)]
+    main = [c for c in rows[0] if c not in detail]
+    out = _table_html(rows, align, "comparison", main)
+    if detail:
+        names = ", ".join(f"{label} ({unit})" if unit else label for label, unit in map(header, detail))
+        out += (f'\n<details class="more" id="comparison-more"><summary>More columns: {_e(names)}</summary>\n'
+                + _table_html(rows, align, "comparison-details", keys + detail) + "\n</details>")
+    return out
+
+
+def _suite_units(heading: str, rows: list[dict[str, str]], align: list[str]) -> dict[str, str]:
+    """Units of a task-suite table's columns (:func:`dolc_gym.results.suite.suite_parts`): mm for the
+    methods' RMS per track, the score's and the profile's fractions; the probabilities name themselves."""
+    units: dict[str, str] = {}
+    for col, how in zip(rows[0], align):
+        if how == "left":
+            continue
+        if heading.startswith("RMS@"):
+            units[col] = "mm"
+        elif col.startswith("score"):
+            units[col] = "dimensionless"
+        elif col.startswith("runs <="):
+            units[col] = "fraction of runs"
+        elif next(iter(rows[0])).startswith("P("):
+            units[col] = "probability"
+    return units
 
 
 def _mm_list(values: Iterable[float]) -> list[float | None]:
@@ -126,6 +229,49 @@ def _rgba(hex_colour: str, alpha: float) -> str:
     return f"rgba({r},{g},{b},{alpha})"
 
 
+#: Line styles of a family's executed curves, in method order (:func:`curve_styles`); "dot" is left to the
+#: greedy evaluations. The first member is solid; the second and third are dashes in turn along an 18 px
+#: period (6 px of the second, 6 px of the third, 6 px gap): three curves drawn exactly on top of each
+#: other show as a line of their three colours in turn, and each shows beside its marker in the legend's
+#: 30 px sample; the later members have plotly's dashes.
+DASHES = ("solid", "6px,12px", "0px,6px,6px,6px", "longdash", "longdashdot", "dashdot", "12px,3px,3px,3px")
+#: Marker symbols of the same members (open: equal markers drawn on top of each other both show);
+#: none for the first member.
+SYMBOLS = (None, "square-open", "diamond-open", "triangle-up-open", "x-thin-open", "cross-thin-open",
+           "star-open")
+#: Markers drawn per curve at most (plotly's ``marker.maxdisplayed``): a few, evenly spread.
+MAX_MARKERS = 12
+
+
+def family(method: str) -> str:
+    """A method's family: its name before the first ``_`` or ``@`` (``rlc_filtered@1kHz`` -> ``rlc``)."""
+    return re.split(r"[_@]", method, maxsplit=1)[0]
+
+
+def curve_styles(methods: list[str]) -> list[int]:
+    """The style (an index into :data:`DASHES` and :data:`SYMBOLS`) of each of ``methods`` (a plot's, in
+    order; the k-th has colour ``COLOURS[k % len(COLOURS)]``): the method's rank in its :func:`family`,
+    moved on to the next style while an earlier method has the same colour and style (colours repeat
+    after ten methods), so no two curves of a plot look alike."""
+    seen: dict[str, int] = {}
+    used: set[tuple[int, int]] = set()
+    out = []
+    for k, m in enumerate(methods):
+        f = family(m)
+        style = seen.get(f, 0)
+        seen[f] = style + 1
+        while (k % len(COLOURS), style % len(DASHES)) in used and len(used) < len(COLOURS) * len(DASHES):
+            style += 1
+        used.add((k % len(COLOURS), style % len(DASHES)))
+        out.append(style % len(DASHES))
+    return out
+
+
+def _height(data: list[dict[str, Any]]) -> int:
+    """A plot's height (px): 480, or taller so that its legend (30 px an entry) needs no scrolling."""
+    return max(480, 100 + 30 * sum(bool(t.get("showlegend", True)) for t in data))
+
+
 def curve_figures(records: list[dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
     """The learning-curve figures as plotly figure dicts, one per task, scenario and time law: ``(title, fig)``."""
     key = lambda r: (r.get("task", "circle"), r["scenario"], r["time_law"])  # noqa: E731
@@ -136,8 +282,10 @@ def curve_figures(records: list[dict[str, Any]]) -> list[tuple[str, dict[str, An
     for task, scenario, law in groups:
         data: list[dict[str, Any]] = []
         group = [r for r in records if key(r) == (task, scenario, law)]
+        styles = curve_styles([r["method"] for r in group])
         for k, r in enumerate(group):
             colour = COLOURS[k % len(COLOURS)]
+            style = styles[k]
             name = html.escape(r["method"], quote=False)  # plotly shows &lt; &gt; &amp; as text: never markup
             t = list(range(1, r["n_trials"] + 1))
             c = r["curve"]
@@ -149,11 +297,16 @@ def curve_figures(records: list[dict[str, Any]]) -> list[tuple[str, dict[str, An
                 data.append({"type": "scatter", "x": t, "y": lo, "mode": "lines", "line": {"width": 0},
                              "fill": "tonexty", "fillcolor": _rgba(colour, 0.2), "legendgroup": lg,
                              "showlegend": False, "hoverinfo": "skip"})
-            data.append({"type": "scatter", "x": t, "y": _mm_list(c["iqm"]), "mode": "lines", "name": name,
-                         "legendgroup": lg, "line": {"color": colour, "width": 2},
-                         "customdata": [[a, b] for a, b in zip(lo, hi)],
-                         "hovertemplate": "<b>%{fullData.name}</b><br>trial %{x}<br>executed IQM %{y:.4g} mm"
-                                          "<br>95 % CI [%{customdata[0]:.4g}, %{customdata[1]:.4g}] mm<extra></extra>"})
+            trace: dict[str, Any] = {
+                "type": "scatter", "x": t, "y": _mm_list(c["iqm"]), "mode": "lines", "name": name, "legendgroup": lg,
+                "line": {"color": colour, "width": 2, "dash": DASHES[style]},
+                "customdata": [[a, b] for a, b in zip(lo, hi)],
+                "hovertemplate": "<b>%{fullData.name}</b><br>trial %{x}<br>executed IQM %{y:.4g} mm"
+                                 "<br>95 % CI [%{customdata[0]:.4g}, %{customdata[1]:.4g}] mm<extra></extra>"}
+            if SYMBOLS[style] is not None:
+                trace.update(mode="lines+markers", marker={"symbol": SYMBOLS[style], "size": 7, "color": colour,
+                                                           "maxdisplayed": MAX_MARKERS, "line": {"width": 1.5}})
+            data.append(trace)
             ex = r.get("greedy_curve")
             if ex is not None:
                 data.append({"type": "scatter", "x": t, "y": _mm_list(ex["iqm"]), "mode": "lines",
@@ -166,7 +319,7 @@ def curve_figures(records: list[dict[str, Any]]) -> list[tuple[str, dict[str, An
             "title": {"text": f"{html.escape(title, quote=False)}: executed trials, IQM over seeds, 95 % CI"},
             "xaxis": {"title": {"text": "trial"}, "rangemode": "tozero"},
             "yaxis": {"title": {"text": "Cartesian RMS error (mm)"}, "type": "log"},
-            "hovermode": "closest", "height": 480, "margin": {"l": 70, "r": 20, "t": 50, "b": 50},
+            "hovermode": "closest", "height": _height(data), "margin": {"l": 70, "r": 20, "t": 50, "b": 50},
             "legend": {"font": {"size": 11}, "traceorder": "grouped"}, "plot_bgcolor": "white",
         }
         layout["xaxis"].update(showgrid=True, gridcolor="#e5e5e5", zeroline=False)
@@ -181,7 +334,7 @@ def _plots_html(records: list[dict[str, Any]]) -> str:
     parts = []
     for k, (title, fig) in enumerate(curve_figures(records)):
         div = pio.to_html(fig, include_plotlyjs=(k == 0), full_html=False, validate=False, div_id=f"curves-{k}",
-                          default_height="480px", config={"displaylogo": False, "responsive": True})
+                          default_height=f"{fig['layout']['height']}px", config={"displaylogo": False, "responsive": True})
         parts.append(f'<h3>{_e(title)}</h3>\n<div class="plot">{div}</div>')
     return "\n".join(parts) or "<p>(no results)</p>"
 
@@ -227,9 +380,9 @@ def write_html(records: list[dict[str, Any]], config: dict[str, Any], out_path: 
     if title is None:
         title = "dolc_gym report" + (f": {config['name']}" if isinstance(config, dict) and config.get("name") else "")
     rows, align, legend_lines = table
-    table_html = _table_html(rows, align) if rows else "<p>(no results)</p>"
+    table_html = _comparison_html(rows, align) if rows else "<p>(no results)</p>"
     table_legend = "".join(f"<p>{_e(line)}</p>" for line in legend_lines if line.strip())
-    suite_html = "".join(f"<h3>{_e(h)}</h3>\n{_table_html(r, a)}\n<div class=\"legend\">"
+    suite_html = "".join(f"<h3>{_e(h)}</h3>\n{_table_html(r, a, units=_suite_units(h, r, a))}\n<div class=\"legend\">"
                          + "".join(f"<p>{_e(line)}</p>" for line in lg if line.strip()) + "</div>\n"
                          for h, r, a, lg in (suite or []) if r)
     if suite_html:
@@ -254,8 +407,9 @@ def write_html(records: list[dict[str, Any]], config: dict[str, Any], out_path: 
 <div class="legend">{_markdown_lite(legend)}</div>
 {suite_html}
 <h2 id="curves">Learning curves</h2>
-<p class="legend">Interquartile mean over seeds of the trials as executed (solid) and its 95 % CI (band);
-dotted: the greedy evaluation (never executed) of methods that explore. Click a legend entry to hide a method, drag to zoom, double-click to reset.</p>
+<p class="legend">Interquartile mean over seeds of the trials as executed (a line: solid, or dashed with markers
+for the second and later methods of a family such as rlc, so that curves that coincide still show) and its 95 % CI
+(band); dotted: the greedy evaluation (never executed) of methods that explore. Click a legend entry to hide a method, drag to zoom, double-click to reset.</p>
 {_plots_html(records)}
 <h2 id="definitions">Definitions</h2>
 <dl>{"".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in definitions.items())}</dl>
