@@ -1,4 +1,4 @@
-"""The one report pipeline: per-trial rows -> summary (rliable IQM + CI) -> table, CSV, JSON, plots.
+"""The one report pipeline: per-trial rows -> summary (IQM + bootstrap CI) -> table, CSV, JSON, plots.
 
 Every comparison of the project (``dolc-bench``, the paper reproduction, ``train.evaluate
 --compare``) hands its per-trial results to :func:`write_report`, which writes one folder layout:
@@ -20,12 +20,14 @@ Definitions (also written into ``summary.json``):
   an *evaluation* that was never executed: the method's deterministic policy on a shadow copy of
   the same trial (:mod:`train.callbacks`); for methods that act without noise it equals the
   executed value. The ``protocol`` and ``reward_source`` of each row are columns too.
-* **Statistics.** Over seeds: the interquartile mean (IQM) with a 95 % stratified-bootstrap
-  confidence interval (:func:`rliable.library.get_interval_estimates`, percentile method,
-  :data:`BOOTSTRAP_REPS` replications, fixed random state) and the probability that the method's
-  greedy RMS is below the reference method's (:func:`rliable.metrics.probability_of_improvement`
-  on negated errors) on the executed trials. A method whose curves are identical for every seed (deterministic on
-  identical trials) reports "one realisation" instead of an interval.
+* **Statistics** (:mod:`dolc_gym.results.stats`, rliable's methods and, draw for draw, its numbers).
+  Over seeds: the interquartile mean (IQM) with a 95 % stratified-bootstrap confidence interval
+  (percentile method, :data:`BOOTSTRAP_REPS` replications, ``RandomState(0)``; each trial's column
+  resampled on its own, as rliable's ``get_interval_estimates``) and the probability that the
+  method's executed RMS is below the reference method's over seed pairs (the Mann-Whitney U
+  statistic, rliable's ``probability_of_improvement`` on negated errors). A method whose curves are
+  identical for every seed (deterministic on identical trials) reports "one realisation" instead of
+  an interval.
 * **Limited.** A trial is *limited* if a limit or stop touched it: the feed-forward clip
   (``ff_saturated_steps > 0``), the actuator limit (``torque_saturated_steps > 0``), a stop of the
   simulation (``terminated``: non-finite state, or a joint error or speed bound) or a rollback of
@@ -42,14 +44,14 @@ from __future__ import annotations
 
 import os
 import re
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterable
 
 import numpy as np
 
 from dolc_gym.io import write_atomic, write_json_atomic
 
+from . import stats
 from .report_html import write_html
 
 __all__ = ["per_trial_frame", "summarise", "markdown_table", "write_report", "plot_curves", "report_trials",
@@ -80,9 +82,10 @@ DEFINITIONS = {
                 "the plant allowed, each counted as an execution (docs/protocol.md)",
     "reward_source": "measured: the RL reward from the forward kinematics of the measured joint angles; true: "
                      "from the true tip position (privileged under sensor noise)",
-    "iqm": "interquartile mean over seeds (rliable), 95 % stratified-bootstrap CI (percentile, "
-           f"{BOOTSTRAP_REPS} reps, NumPy global seed 0)",
-    "p_beats_reference": "P(method's executed RMS < reference's) over seed pairs (rliable probability_of_improvement)",
+    "iqm": "interquartile mean over seeds, 95 % stratified-bootstrap CI (percentile, "
+           f"{BOOTSTRAP_REPS} reps, numpy RandomState(0); rliable's method and draws, dolc_gym.results.stats)",
+    "p_beats_reference": "P(method's executed RMS < reference's) over seed pairs (Mann-Whitney U / pairs, "
+                         "rliable's probability of improvement; dolc_gym.results.stats)",
     "limited": "a limit or stop touched the trial: " + ", ".join(LIMIT_COLUMNS) + " non-zero",
     "diverged_simulation": "seeds with a terminated trial (non-finite state or a stop bound)",
     "diverged_learning": f"seeds whose last executed RMS > {LEARNING_DIVERGENCE['vs_best']:g} x best or > "
@@ -156,53 +159,23 @@ def report_trials(n_trials: int, marks: Iterable[int] = (1, 5, 20)) -> list[int]
     return trials
 
 
-def _iqm_axis0(x: np.ndarray) -> np.ndarray:
-    """rliable's IQM (``scipy.stats.trim_mean(x, 0.25)``, its ``aggregate_iqm``) of each column (trial).
-
-    The same arithmetic as scipy's ``trim_mean`` along axis 0 (partition, then the mean of the
-    middle half), without its per-call argument handling: the bootstrap calls it thousands of times.
-    """
-    n = x.shape[0]
-    lo = int(0.25 * n)
-    hi = n - lo
-    return np.mean(np.partition(x, (lo, hi - 1), axis=0)[lo:hi], axis=0)
+#: The IQM of each column (trial) of a ``(seeds, trials)`` matrix: :func:`dolc_gym.results.stats.iqm_columns`.
+_iqm_axis0 = stats.iqm_columns
 
 
 def _interval(scores: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """IQM per column of ``scores (S, T)`` and its 95 % stratified-bootstrap CI (rliable)."""
-    point = _iqm_axis0(scores)
+    """IQM per column of ``scores (S, T)`` and its 95 % stratified-bootstrap CI (:mod:`~dolc_gym.results.stats`:
+    each column resampled on its own, ``RandomState(seed)``; rliable's draws)."""
+    point = stats.iqm_columns(scores)
     if scores.shape[0] < 2 or np.all(np.ptp(scores, axis=0) == 0):
         return point, point.copy(), point.copy()
-    from rliable import library as rly
-
-    with seeded_rliable(seed):
-        _, ci = rly.get_interval_estimates({"m": scores}, _iqm_axis0, reps=BOOTSTRAP_REPS,
-                                           random_state=np.random.RandomState(seed))
-    return point, ci["m"][0], ci["m"][1]
-
-
-@contextmanager
-def seeded_rliable(seed: int) -> Iterator[None]:
-    """A block of rliable bootstraps with reproducible resamples: rliable 1.2's StratifiedBootstrap
-    draws from NumPy's *global* generator whatever ``random_state`` says, so seed that and give the
-    caller's state back; arch's notice about its future default generator is silenced."""
-    import warnings
-
-    state = np.random.get_state()
-    try:
-        np.random.seed(seed)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", FutureWarning)
-            yield
-    finally:
-        np.random.set_state(state)
+    ci = stats.stratified_bootstrap_ci(scores, stats.iqm_columns, BOOTSTRAP_REPS, np.random.RandomState(seed))
+    return point, ci[0], ci[1]
 
 
 def _p_beats(x: np.ndarray, y: np.ndarray) -> float:
-    """P(x < y) for errors over seed pairs (rliable's probability of improvement, negated scores)."""
-    from rliable import metrics
-
-    return float(metrics.probability_of_improvement(-x[:, None], -y[:, None]))
+    """P(x < y) for errors over seed pairs (the probability of improvement of the negated errors)."""
+    return stats.probability_of_improvement(-x[:, None], -y[:, None])
 
 
 def _scores(g, column: str) -> tuple[list[int], np.ndarray]:
@@ -369,7 +342,7 @@ def table_parts(records: list[dict[str, Any]],
         "",
         f"RMS@k: Cartesian RMS error (mm, true tip positions) of the k-th reported trial as the arm executed it "
         f"(exploration included), interquartile mean over seeds with its 95 % stratified-bootstrap CI in brackets "
-        f"(rliable, {BOOTSTRAP_REPS} reps); \"one realisation\": every seed gave the same numbers. protocol: "
+        f"(percentile, {BOOTSTRAP_REPS} reps, as rliable); \"one realisation\": every seed gave the same numbers. protocol: "
         f"hardware (learns only from its own executions and measured signals) or sim (privileged copies of the "
         f"plant, each counted), with the RL reward's source (docs/protocol.md). greedy@{n_max}: an evaluation never "
         f"executed (the deterministic policy on a shadow copy of trial {n_max}) for methods that explore. "
@@ -382,7 +355,7 @@ def table_parts(records: list[dict[str, Any]],
     ]
     if reference:
         legend.append(f"P(beats {reference})@{p_at}: probability that the method's trial-{p_at} RMS is below "
-                      f"{reference}'s, over seed pairs (rliable).")
+                      f"{reference}'s, over seed pairs (Mann-Whitney U, as rliable's probability of improvement).")
     return rows, align, legend
 
 

@@ -7,13 +7,17 @@ From the per-trial rows of a run over several tracks (:func:`dolc_gym.results.re
 * **Normalised score** of a run (one seed on one track): ``1 - RMS_method@k / RMS_baseline@k``,
   the fraction of the baseline's error (feedback + DOB, ``fb_dob``, on the same track, seed and
   trial) that the method removes: 1 is perfect tracking, 0 no better than feedback + DOB, below 0
-  worse. Its **IQM over all runs of all tracks** with a 95 % stratified-bootstrap CI (rliable:
-  seeds resampled within each track).
+  worse. Its **IQM over all runs of all tracks** with a 95 % stratified-bootstrap CI (seeds
+  resampled within each track, as rliable's ``get_interval_estimates``).
 * **Performance profile**: the fraction of runs (seeds x tracks) whose RMS@k is at or below a
-  threshold, for thresholds from 1 um to 100 mm (rliable's ``create_performance_profile`` on the
-  negated errors); the table gives it at 1 mm and 0.1 mm.
+  threshold, for thresholds from 1 um to 100 mm, with its stratified-bootstrap CI (rliable's
+  ``create_performance_profile`` on the negated errors); the table gives it at 1 mm and 0.1 mm.
 * **Probability of improvement** ``P(X > Y)`` between two methods' normalised scores, averaged over
-  tracks (rliable's ``probability_of_improvement``).
+  tracks (the Mann-Whitney U statistic over seed pairs, rliable's ``probability_of_improvement``).
+
+The statistics are :mod:`dolc_gym.results.stats`: rliable's methods, and its draws: one
+``RandomState(0)`` feeds the profiles (method by method) and then the score CIs, in the order of the
+rliable calls this module made under NumPy's global seed 0.
 """
 
 from __future__ import annotations
@@ -25,7 +29,8 @@ import numpy as np
 
 from dolc_gym.io import write_atomic, write_json_atomic
 
-from .report import BOOTSTRAP_REPS, _iqm_axis0, _mm, seeded_rliable
+from . import stats
+from .report import BOOTSTRAP_REPS, _mm
 
 __all__ = ["BASELINE", "PROFILE_THRESHOLDS_M", "suite_summary", "suite_parts", "write_suite"]
 
@@ -66,9 +71,6 @@ def suite_summary(df, trial: int | None = None, baseline: str = BASELINE) -> dic
     (``thresholds_m``, ``fraction``, ``ci_low``, ``ci_high``) and ``p_improvement``
     ``{x: {y: P(score_x > score_y)}}``.
     """
-    from rliable import library as rly
-    from rliable import metrics
-
     tracks = _tracks(df)
     methods = list(dict.fromkeys(df["method"]))
     if trial is None:
@@ -82,26 +84,25 @@ def suite_summary(df, trial: int | None = None, baseline: str = BASELINE) -> dic
     out: dict[str, Any] = {
         "trial": trial, "tracks": [list(t) for t in tracks], "methods": methods, "seeds": seeds, "baseline": base,
         "limited_seeds": {m: _limited(df, m, tracks, trial) for m in methods},
-        "complete": list(full), "rms_iqm_m": {m: [float(_iqm_axis0(x[:, j][:, None])[0]) if np.isfinite(x[:, j]).all()
+        "complete": list(full), "rms_iqm_m": {m: [float(stats.iqm_columns(x[:, j][:, None])[0]) if np.isfinite(x[:, j]).all()
                                                   else None for j in range(len(tracks))] for m, x in rms.items()},
     }
-    with seeded_rliable(0):
-        neg = {m: -x for m, x in full.items()}
-        tau = -PROFILE_THRESHOLDS_M
-        prof, prof_ci = rly.create_performance_profile(neg, tau, reps=BOOTSTRAP_REPS)
-        out["profile"] = {m: {"thresholds_m": PROFILE_THRESHOLDS_M.tolist(),
-                              # fraction with -rms > -tau is the fraction with rms < tau
-                              "fraction": np.asarray(prof[m]).tolist(), "ci_low": np.asarray(prof_ci[m][0]).tolist(),
-                              "ci_high": np.asarray(prof_ci[m][1]).tolist()} for m in full}
-        if base is not None:
-            scores = {m: 1.0 - x / full[base] for m, x in full.items() if m != base}
-            point, ci = rly.get_interval_estimates(
-                scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=BOOTSTRAP_REPS,
-                random_state=np.random.RandomState(0))
-            out["score"] = {m: {"iqm": float(point[m][0]), "ci_low": float(ci[m][0, 0]), "ci_high": float(ci[m][1, 0])}
-                            for m in scores}
-            out["p_improvement"] = {x: {y: float(metrics.probability_of_improvement(scores[x], scores[y]))
-                                        for y in scores if y != x} for x in scores}
+    rng = np.random.RandomState(0)  # one stream: the profiles, then the score CIs (module docstring)
+    tau = -PROFILE_THRESHOLDS_M
+    out["profile"] = {}
+    for m, x in full.items():
+        # the fraction with -rms > -tau is the fraction with rms < tau
+        prof, prof_ci = stats.performance_profile(-x, tau, BOOTSTRAP_REPS, rng)
+        out["profile"][m] = {"thresholds_m": PROFILE_THRESHOLDS_M.tolist(), "fraction": prof.tolist(),
+                             "ci_low": prof_ci[0].tolist(), "ci_high": prof_ci[1].tolist()}
+    if base is not None:
+        scores = {m: 1.0 - x / full[base] for m, x in full.items() if m != base}
+        out["score"] = {}
+        for m, x in scores.items():
+            point, ci = stats.interval_estimate(x, lambda s: np.array([stats.iqm(s)]), BOOTSTRAP_REPS, rng)
+            out["score"][m] = {"iqm": float(point[0]), "ci_low": float(ci[0, 0]), "ci_high": float(ci[1, 0])}
+        out["p_improvement"] = {x: {y: stats.probability_of_improvement(scores[x], scores[y])
+                                    for y in scores if y != x} for x in scores}
     return out
 
 
@@ -138,7 +139,7 @@ def suite_parts(summary: dict[str, Any]) -> list[tuple[str, list[dict[str, str]]
     legend = [f"score: 1 - RMS@{k} / RMS@{k} of {base or 'fb_dob (absent from this run)'} on the same track, seed "
               f"and trial (1 = perfect, 0 = no better than feedback + DOB, < 0 worse); IQM over all "
               f"{len(summary['seeds'])} seeds x {len(summary['tracks'])} tracks, 95 % stratified-bootstrap CI "
-              f"(rliable, {BOOTSTRAP_REPS} reps). runs <= x: the performance profile, the fraction of those runs "
+              f"(percentile, {BOOTSTRAP_REPS} reps, as rliable). runs <= x: the performance profile, the fraction of those runs "
               "whose RMS is at or below x."]
     parts.append((f"Aggregate over {len(summary['tracks'])} tracks at trial {k}", agg,
                   ["left"] + ["right"] * (len(agg[0]) - 1 if agg else 0), legend))
@@ -148,7 +149,7 @@ def suite_parts(summary: dict[str, Any]) -> list[tuple[str, list[dict[str, str]]
         rows = [{"P(row > column)": x, **{y: ("" if x == y else f"{pi[x][y]:.2f}") for y in names}} for x in names]
         parts.append(("Probability of improvement (normalised score)", rows, ["left"] + ["right"] * len(names),
                       ["P(X > Y): the probability that method X's normalised score on a track beats method Y's, "
-                       "over seed pairs, averaged over tracks (rliable)."]))
+                       "over seed pairs, averaged over tracks (Mann-Whitney U, as rliable)."]))
     return parts
 
 
