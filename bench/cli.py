@@ -76,7 +76,7 @@ RESET_MODES = ("identical", "continuous")
 LIMITS = {"benchmark": "BENCHMARK_LIMITS", "paper": "PAPER_LITERAL_LIMITS"}
 
 
-def _limits(name: str) -> dict[str, Any]:
+def limits_of(name: str) -> dict[str, Any]:
     from dolc_gym import sim
 
     return getattr(sim, LIMITS[name])
@@ -306,7 +306,7 @@ def resolve(args: argparse.Namespace) -> dict[str, Any]:
         check_name(name)
     except FolderError as exc:
         raise UsageError(str(exc)) from None
-    env_kwargs = {"time_law": args.time_law, "reset_mode": args.reset_mode, **_limits(args.limits),
+    env_kwargs = {"time_law": args.time_law, "reset_mode": args.reset_mode, **limits_of(args.limits),
                   "protocol": args.protocol, "reward_source": args.reward_source}
     return {
         "protocol": args.protocol, "reward_source": args.reward_source,

@@ -39,7 +39,7 @@ from dolc_gym.cli import UsageError, make_parser, run
 from dolc_gym.protocol import DEFAULT_PROTOCOL, PROTOCOLS
 from dolc_gym.results.report import per_trial_frame, write_report
 
-from .cli import LIMITS, execute, method_legend, per_trial_rows
+from .cli import LIMITS, execute, limits_of, method_legend, per_trial_rows
 from .units import FolderError, FolderLock, prepare_folder
 
 LAWS = ("smooth", "constant")
@@ -56,7 +56,7 @@ def _cfg(methods: tuple[str, ...], law: str, reset_mode: str, trials: int, seed:
             "scenarios": ["nominal"], "tasks": {"circle": {}}, "tracks": ["nominal"], "seeds": [seed],
             "trials": trials, "time_law": law, "reset_mode": reset_mode,
             "frame_skip": 1, "limits": limits, "protocol": protocol, "reward_source": "measured",
-            "env_kwargs": {"time_law": law, "reset_mode": reset_mode, **LIMITS[limits], "protocol": protocol,
+            "env_kwargs": {"time_law": law, "reset_mode": reset_mode, **limits_of(limits), "protocol": protocol,
                            "reward_source": "measured"},
             "pretrained": None, "workers": workers, "name": name}
 
@@ -86,7 +86,7 @@ def series_of_rlc(law: str, trials: int, seed: int, limits: str):
     import dolc_gym
     from baselines import RepetitiveLearningController, run_trials
 
-    env = gym.make(dolc_gym.ENV_ID, time_law=law, **LIMITS[limits], protocol=DEFAULT_PROTOCOL)
+    env = gym.make(dolc_gym.ENV_ID, time_law=law, **limits_of(limits), protocol=DEFAULT_PROTOCOL)
     log = run_trials(env, RepetitiveLearningController(), trials, seed=seed, record_series=True)
     env.close()
     return log
