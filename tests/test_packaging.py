@@ -147,7 +147,7 @@ def test_python_m_dolc_gym_checks_the_env_alone():
     assert p.returncode == 0, p.stderr
     assert "--seed" in p.stdout and "--version" in p.stdout
     p = run(sys.executable, "-m", "dolc_gym", "--version")
-    assert (p.returncode, p.stdout.strip()) == (0, f"dolc_gym {dolc_gym.__version__}")
+    assert (p.returncode, p.stdout.strip()) == (0, f"python -m dolc_gym {dolc_gym.__version__}")
 
 
 #: what the env package must work without (the `report` and `rl` extras, plotting)
