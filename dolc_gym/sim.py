@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import sys
 import threading
 import time
@@ -76,8 +77,61 @@ _LIMIT_ACCEPTS = "None or positive (inf: no bound), in N m"
 #: Names of the per-joint info entries in the order of an info row (offsets 0, 2, 4, ...).
 INFO_NAMES = tuple(name for name, _ in sorted(INFO_PAIRS, key=lambda p: p[1]))
 assert sorted(i for _, i in INFO_PAIRS) == list(range(0, 2 * len(INFO_PAIRS), 2))
-#: Batch size from which the kernel runs threaded by default (``BatchSim(threads=None)``).
+#: Batch size from which the kernel may run threaded by default (``BatchSim(threads=None)``).
 PARALLEL_MIN_BATCH = 64
+#: With ``threads=None``, the arm-steps of one kernel call from which it runs threaded: below, waking
+#: the threads costs more than they save (a 64-arm block is one thread's work; ~200 ns per arm-step).
+THREADED_MIN_ARM_STEPS = 4096
+
+
+class FreeCpus:
+    """CPUs of this process's affinity that other processes left free over the last ~0.5 s, from
+    ``/proc/stat`` (Linux; elsewhere every usable CPU), refreshed at most every ``every_s`` seconds.
+
+    The threaded kernel beside a busy process waits for its preempted threads at every call (4.4x
+    slower than one thread, issue 23); with ``threads=None`` it runs only when 2 or more are free."""
+
+    def __init__(self, every_s: float = 0.5) -> None:
+        from .results.provenance import usable_cpus
+
+        self.every_s, self.usable = every_s, usable_cpus()
+        self._t, self._busy, self._own = time.perf_counter(), *self._read()
+        self.free = self.usable
+
+    @staticmethod
+    def _read() -> tuple[float, float]:
+        """CPU seconds all cores spent busy since boot, and this process since it started (NaN if unknown)."""
+        try:
+            with open("/proc/stat") as f:
+                v = [int(x) for x in f.readline().split()[1:8]]
+            with open("/proc/self/stat") as f:
+                own = f.read().rsplit(")", 1)[1].split()
+        except (OSError, ValueError, IndexError):
+            return math.nan, math.nan
+        tick = float(os.sysconf("SC_CLK_TCK"))
+        return (v[0] + v[1] + v[2] + v[5] + v[6]) / tick, (int(own[11]) + int(own[12])) / tick
+
+    def count(self) -> int:
+        """The free CPUs (at least 1)."""
+        now = time.perf_counter()
+        if now - self._t >= self.every_s:
+            busy, own = self._read()
+            other = (busy - self._busy - (own - self._own)) / (now - self._t)
+            if math.isfinite(other):
+                self.free = max(1, min(self.usable, self.usable - int(round(max(other, 0.0)))))
+            self._t, self._busy, self._own = now, busy, own
+        return self.free
+
+
+_FREE_CPUS: FreeCpus | None = None
+
+
+def free_cpus() -> int:
+    """:meth:`FreeCpus.count` of the process's one meter."""
+    global _FREE_CPUS
+    if _FREE_CPUS is None:
+        _FREE_CPUS = FreeCpus()
+    return _FREE_CPUS.count()
 # rows of the parameter vector (ArmParams.to_vector) holding the Coulomb/Stribeck friction levels
 _COULOMB_ROWS = slice(11, 15)
 
@@ -397,10 +451,11 @@ class BatchSim:
         params: per-arm nominal parameters (before the scenario), default ``settings.params`` for all.
         record: keep every arm's trial time series (memory ``num * (N+1) * 21`` floats).
         threads: threads of the compiled kernel. ``None`` (default): the serial kernel below
-            :data:`PARALLEL_MIN_BATCH` arms, from there the threaded one on numba's thread count
-            (``numba.get_num_threads()``: every core unless ``NUMBA_NUM_THREADS`` or
-            ``numba.set_num_threads`` says otherwise); ``1``: always the serial kernel (e.g. when
-            other processes hold the cores); ``k > 1``: the threaded kernel on ``k`` threads.
+            :data:`PARALLEL_MIN_BATCH` arms; from there, per call, the threaded one when the call is
+            big enough (:data:`THREADED_MIN_ARM_STEPS`) and 2 or more CPUs are free of other
+            processes' work (:func:`free_cpus`), on at most that many of numba's threads
+            (``numba.get_num_threads()``), else the serial one; ``1``: always the serial kernel;
+            ``k > 1``: always the threaded kernel on ``k`` threads.
             Results are bit-identical for every choice.
     """
 
@@ -639,9 +694,10 @@ class BatchSim:
         obs = self.obs.copy()
         args = (self._kernel_pv(), self._state_k, self.tau_ff, self.ref, self.dist, self.filt, self.cfg, n_sub,
                 self._out_k, obs, self.rec, self.record and n_sub > 0, self.status, self._scratch_k)
-        kernel = self._kernel.step_coulomb if self._coulomb else self._kernel.step
+        kernels, threads = self._kernels_for(self.num * max(n_sub, 1))
+        kernel = kernels.step_coulomb if self._coulomb else kernels.step
         try:
-            _call_kernel(kernel, args, self.threads if self.threads is not None and self.threads > 1 else None)
+            _call_kernel(kernel, args, threads)
         finally:
             if saved is not None:
                 self.status[hold] = saved
@@ -667,14 +723,32 @@ class BatchSim:
         g = np.zeros((B, 2)) if gain is None else np.ascontiguousarray(np.broadcast_to(gain, (B, 2)), dtype=np.float64)
         logbuf = np.zeros((B, n + 1, 4)) if log else np.zeros((1, 1, 4))
         obs = self.obs.copy()
-        threaded = self._kernel is L.run_substeps_parallel
-        kernel = self._kernel.fused_coulomb if self._coulomb else self._kernel.fused
+        kernels, threads = self._kernels_for(B * n * self.settings.frame_skip)
+        kernel = kernels.fused_coulomb if self._coulomb else kernels.fused
         args = (self._kernel_pv(), self._state_k, table, g, literal, self.ref, self.dist, self.filt, self.cfg,
                 self.settings.frame_skip, self._out_k, obs, self.rec, self.record, self.status, logbuf, log,
                 self._scratch_k)
-        _call_kernel(kernel, args, self.threads if threaded and self.threads is not None else None)
+        _call_kernel(kernel, args, threads)
         self.obs = obs
         return logbuf if log else None
+
+    def _kernels_for(self, arm_steps: int) -> tuple[L.Kernels, int | None]:
+        """The kernels of a call of ``arm_steps`` arm-steps and the threads to run them on (``None``:
+        as they are). ``threads=None`` with a threaded batch: the threaded kernel only for calls of
+        :data:`THREADED_MIN_ARM_STEPS` or more while :func:`free_cpus` finds 2 or more CPUs free, on
+        that many threads at most; otherwise the serial one (the same numbers either way)."""
+        if self.threads is not None:
+            return self._kernel, (self.threads if self.threads > 1 else None)
+        if self._kernel is L.run_substeps:
+            return self._kernel, None
+        if arm_steps < THREADED_MIN_ARM_STEPS:
+            return L.run_substeps, None
+        free = free_cpus()
+        if free < 2:
+            return L.run_substeps, None
+        import numba
+
+        return self._kernel, (min(free, numba.get_num_threads()) if free < numba.get_num_threads() else None)
 
     # --------------------------------------------------------------- accessors
     def set_feedforward(self, tau_ff: ArrayLike, b: Any = slice(None)) -> None:

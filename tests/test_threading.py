@@ -22,7 +22,7 @@ import json, os
 import dolc_gym.loop as L
 import numba, numpy as np, gymnasium as gym, dolc_gym
 env = {k: os.environ.get(k) for k in L.OPENMP_DEFAULTS}
-venv = gym.make_vec(dolc_gym.ENV_ID, num_envs=64, vectorization_mode="vector_entry_point")
+venv = gym.make_vec(dolc_gym.ENV_ID, num_envs=64, vectorization_mode="vector_entry_point", threads=2)
 venv.reset(seed=0)
 venv.step(np.zeros((64, 2)))
 print(json.dumps({"env": env, "layer": numba.threading_layer(), "threads": numba.get_num_threads(),
@@ -61,7 +61,7 @@ def test_openmp_wait_defaults_reach_the_runtime():
 
 def test_pip_tbb_is_used_when_installed():
     """A pip-installed oneTBB off the loader's path is loaded, so numba picks its TBB layer."""
-    venv = gym.make_vec(dolc_gym.ENV_ID, num_envs=PARALLEL_MIN_BATCH, vectorization_mode="vector_entry_point")
+    venv = gym.make_vec(dolc_gym.ENV_ID, num_envs=PARALLEL_MIN_BATCH, vectorization_mode="vector_entry_point", threads=2)
     venv.reset(seed=0)
     venv.step(np.zeros((PARALLEL_MIN_BATCH, 2)))
     if loop.TBB_LOADED is None:
@@ -118,3 +118,46 @@ def test_serial_and_threaded_kernels_agree_bit_for_bit():
     assert out_ser.tobytes() == out_def.tobytes() == out_two.tobytes()
     assert st_ser.tobytes() == st_def.tobytes() == st_two.tobytes()
     assert np.isfinite(out_ser).all()
+
+
+def test_auto_threads_run_small_calls_and_a_busy_machine_serially(monkeypatch):
+    """threads=None on a threaded batch: a call under THREADED_MIN_ARM_STEPS arm-steps, or any call
+    while fewer than 2 CPUs are free of other processes' work, runs the serial kernel; a big call with
+    2 free CPUs the threaded one. The numbers are the same whichever runs."""
+    from dolc_gym import sim as S
+
+    venv = gym.make_vec(dolc_gym.ENV_ID, num_envs=PARALLEL_MIN_BATCH, vectorization_mode="vector_entry_point")
+    bs = venv.unwrapped.sim
+    monkeypatch.setattr(S, "free_cpus", lambda: 2)
+    assert bs._kernels_for(S.THREADED_MIN_ARM_STEPS - 1) == (loop.run_substeps, None)
+    kernels, _ = bs._kernels_for(S.THREADED_MIN_ARM_STEPS)
+    assert kernels is loop.run_substeps_parallel
+    monkeypatch.setattr(S, "free_cpus", lambda: 1)
+    assert bs._kernels_for(10 * S.THREADED_MIN_ARM_STEPS) == (loop.run_substeps, None)
+    # an explicit thread count is obeyed whatever the load
+    fixed = gym.make_vec(dolc_gym.ENV_ID, num_envs=PARALLEL_MIN_BATCH, vectorization_mode="vector_entry_point",
+                         threads=2).unwrapped.sim
+    assert fixed._kernels_for(1) == (loop.run_substeps_parallel, 2)
+
+
+def test_free_cpus_sees_a_busy_process():
+    """FreeCpus counts the CPUs other processes leave free: one spinning process on a 2-CPU machine
+    leaves one (Linux /proc/stat)."""
+    import subprocess
+    import sys
+    import time
+
+    from dolc_gym.sim import FreeCpus
+
+    meter = FreeCpus(every_s=0.3)
+    if meter.usable != 2 or not os.path.exists("/proc/stat"):
+        pytest.skip("written for a 2-CPU Linux machine")
+    spin = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.4)
+        meter.count()
+        time.sleep(0.6)
+        assert meter.count() == 1
+    finally:
+        spin.kill()
+        spin.wait()
