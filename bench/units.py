@@ -20,6 +20,7 @@ dolc-bench made it (``--overwrite`` deletes nothing else) and, while a run write
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import re
@@ -127,7 +128,7 @@ def check_name(name: str) -> str:
 
 
 class FolderLock:
-    """An exclusive OS lock for the lifetime of a run on the results folder ``parent/name``.
+    """An exclusive OS lock (:mod:`filelock`) for the lifetime of a run on the results folder ``parent/name``.
 
     The lock file is the sibling ``parent/.name.dolc-bench.lock``, outside the folder, so it
     exists before the folder is made and survives ``--overwrite`` deleting it: take the lock
@@ -138,37 +139,31 @@ class FolderLock:
         folder = Path(folder).resolve()  # one lock per folder, however it is spelt (symlinks, "..")
         self.folder = folder
         self.path = folder.parent / f".{folder.name}{LOCK}"
-        self._fh = None
+        self._lock: Any = None
 
     def acquire(self) -> "FolderLock":
         """Take the lock or raise :class:`FolderError` if another run holds it."""
+        import filelock
+
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh = open(self.path, "a+")
+            lock = filelock.FileLock(self.path, timeout=0)
+            lock.acquire()
+        except filelock.Timeout:
+            raise FolderError(f"{self.folder} is in use by another dolc-bench run (lock {self.path})") from None
         except OSError as exc:  # e.g. --results-dir is a file, or not writable
             raise FolderError(f"cannot make the results folder {self.folder} (lock file {self.path}): "
                               f"{exc.strerror or exc}") from None
-        try:
-            import fcntl
-
-            fcntl.flock(self._fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except ImportError:  # no fcntl (Windows): the lock is advisory only
-            pass
-        except OSError:
-            self._fh.close()
-            self._fh = None
-            raise FolderError(f"{self.folder} is in use by another dolc-bench run (lock {self.path})") from None
-        self._fh.seek(0)
-        self._fh.truncate()
-        self._fh.write(f"{os.getpid()}\n")
-        self._fh.flush()
+        self._lock = lock
+        with contextlib.suppress(OSError):  # who holds it, for a person looking (not needed by the lock)
+            self.path.write_text(f"{os.getpid()}\n")
         return self
 
     def release(self) -> None:
         """Release the lock (the file stays; it is harmless)."""
-        if self._fh is not None:
-            self._fh.close()
-            self._fh = None
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
     def __enter__(self) -> "FolderLock":
         return self.acquire()
