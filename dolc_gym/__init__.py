@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 
-from .registration import DEFAULT_MAX_EPISODE_STEPS, ENV_ID, make_env
+from .registration import DEFAULT_MAX_EPISODE_STEPS, ENV_ID, make_env  # noqa: F401  (DEFAULT_MAX_EPISODE_STEPS: kept for importers)
 
 if TYPE_CHECKING:
     from .control import DisturbanceObserver, DOBConfig, FeedbackGains
@@ -42,15 +42,15 @@ def __getattr__(name: str) -> Any:
 
 __version__ = "0.1.0"
 
-# max_episode_steps: the default trial (2000 agent steps); for other trial lengths see
-# dolc_gym.registration (make_env fits the TimeLimit to the trial). The vector entry point accepts
-# the max_episode_steps that gym.make_vec passes on.
+# No registered max_episode_steps: the entry point (dolc_gym.registration.make_trial_env) wraps the env
+# in a TimeLimit of its own trial's length, so env.spec.max_episode_steps follows frame_skip, period_s,
+# sim_dt and task; an explicit gym.make(..., max_episode_steps=N) still wins (see dolc_gym.registration).
+# The vector entry point accepts the max_episode_steps that gym.make_vec passes on.
 if ENV_ID not in gym.registry:
     gym.register(
         id=ENV_ID,
-        entry_point="dolc_gym.envs.two_link_dob:TwoLinkDOBEnv",
+        entry_point="dolc_gym.registration:make_trial_env",
         vector_entry_point="dolc_gym.registration:make_vector_env",
-        max_episode_steps=DEFAULT_MAX_EPISODE_STEPS,
     )
 
 __all__ = [

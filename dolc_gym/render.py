@@ -7,6 +7,19 @@ size and box-downsampled (2x2 supersampling, antialiased), the text is drawn at 
 :func:`draw_frame` is the one-call pure form. :class:`SimView` renders one arm of a
 :class:`~dolc_gym.sim.BatchSim` (used by both environments).
 
+**Cost.** ``gymnasium.wrappers.RecordVideo`` on a ``render_mode="rgb_array"`` env takes a frame after
+every agent step and plays them at the agent-step rate (real time, see :mod:`dolc_gym.registration`):
+2001 frames for a 2 s trial at 1 kHz, so the frame's cost matters. A frame draws only what changes at
+2x: the box around the traced path and the arm, the inset and the error plot are drawn on crops of
+the 2x background, reduced and pasted on the background already reduced to the final size (the
+crops lie on the 2x2 grid and whole-pixel offsets are exact, so the pixels are those of the frame
+drawn whole, which is what happens when the arm reaches the error plot or leaves the frame); the
+inset's grid is kept per half-width; and the glyph masks of the labels that repeat (scenario, inset
+and plot labels) are kept and pasted, so only the changing line of the text bar is rasterised. At
+768x432 on the 2-core reference machine (loaded): 7.0 -> 4.4 ms per frame (min of 5 x 200 frames,
+process CPU time), the same pixels. For long recordings ``render_mode="rgb_array_list"`` is still
+20x cheaper at 1 kHz: it draws a frame every ``render_every`` steps (50 per simulated second).
+
 Frame content: a text bar (trial, time, ``|x - x_d|`` in mm, scenario, optional label); the
 workspace view (grid every 0.1 m, base, grey desired path, red traced path, the arm, green ring at
 the desired tip point, red dot at the actual tip); an inset centred on the desired point, half-width
@@ -69,6 +82,7 @@ def _font(px: int) -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
         return ImageFont.load_default()
 
 
+@lru_cache(maxsize=512)
 def _fit_font(text: str, px: float, width: float):
     """The font of size ``px`` or smaller (down to 60 %) for ``text`` to fit in ``width`` pixels."""
     f = _font(round(px))
@@ -77,6 +91,20 @@ def _fit_font(text: str, px: float, width: float):
         if n > width:
             f = _font(round(max(0.6 * px, px * width / n)))
     return f
+
+
+def _text_mask(text: str, font: Any, xy: tuple[float, float], anchor: str | None) -> tuple[Image.Image, tuple[int, int]]:
+    """The coverage mask ("L") of ``text`` drawn at ``xy`` and where to paste it: ``ImageDraw.text``'s
+    own rasterisation (same glyph start fraction), so pasting ``fill`` through it gives the same pixels."""
+    from PIL import Image, ImageDraw
+
+    x, y = xy
+    fx, fy = math.modf(x)[0], math.modf(y)[0]
+    l, t, r, b = font.getbbox(text, anchor=anchor)
+    ox, oy = 2 - math.floor(l), 2 - math.floor(t)  # margin for the fractional start and the bbox rounding
+    mask = Image.new("L", (math.ceil(r) - math.floor(l) + 5, math.ceil(b) - math.floor(t) + 5), 0)
+    ImageDraw.Draw(mask).text((ox + fx, oy + fy), text, fill=255, font=font, anchor=anchor)
+    return mask, (int(x) - ox, int(y) - oy)
 
 
 Box = tuple[int, int, int, int]  # x0, y0, x1, y1 (pixels, x1/y1 exclusive)
@@ -282,6 +310,9 @@ class ArmRenderer:
                    "joint": max(2.5, 6.5 * k), "tip": max(2.0, 3.5 * k), "ring": max(4.0, 8 * k)}
         self._plot_ymax = 1.0
         self._bg = self._background()
+        self._bg1 = self._bg.reduce(_SS)  # the background at the final size: the frame's unchanging part
+        self._text_cache: dict[tuple, tuple[Image.Image, tuple[int, int]]] = {}  # see _text
+        self._inset_grids: dict[tuple[int, float], Image.Image] = {}  # see _inset_image
 
     # -------------------------------------------------------------- static
     def _background(self) -> Image.Image:
@@ -349,19 +380,70 @@ class ArmRenderer:
         """
         from PIL import ImageDraw
 
-        lay, F, C, w = self.layout, _SS, COLORS, self._w
+        lay, F = self.layout, _SS
         joints = np.asarray(joints_xy, dtype=np.float64).reshape(3, 2)
         tip = joints[2]
         xd = tip if desired_xy is None else np.asarray(desired_xy, dtype=np.float64).reshape(2)
         err = tip - xd
         err_mm = 1e3 * float(math.hypot(err[0], err[1]))
-        img = self._bg.copy()
-        d = ImageDraw.Draw(img)
+        tr_px = None
         if traced_path_xy is not None and len(traced_path_xy) > 1:
-            tr = np.asarray(traced_path_xy, dtype=np.float64).reshape(-1, 2)
-            d.line(_pts(lay.to_px(_decimate(tr, 600), F)), fill=C["traced_path"], width=max(1, round(w["path"] * F)))
+            tr_px = lay.to_px(_decimate(np.asarray(traced_path_xy, dtype=np.float64).reshape(-1, 2), 600), F)
         j = lay.to_px(joints, F)
         pd_ = lay.to_px(xd, F)
+        hw = self.inset_half_width_mm(err_mm)
+        sub = self._inset_image(xd, tip, hw, traced_path_xy)
+        x0, y0 = lay.inset_box[:2]
+        box = self._moving_box(tr_px, j, pd_)
+        if box is None:  # the whole frame at 2x (the arm near a panel or out of the frame)
+            img = self._bg.copy()
+            self._draw_arm(ImageDraw.Draw(img), tr_px, j, pd_)
+            img.paste(sub, ((x0 + 1) * F, (y0 + 1) * F))
+            if lay.plot_box is not None and error_trace is not None:
+                self._draw_plot(img, lay.plot_box, error_trace)
+            out = img.reduce(F)
+        else:  # only the boxes that change at 2x, on the reduced background: the same pixels
+            out = self._bg1.copy()
+            img = self._bg.crop(box)
+            self._draw_arm(ImageDraw.Draw(img), tr_px, j, pd_, box[:2])
+            out.paste(img.reduce(F), (box[0] // F, box[1] // F))
+            out.paste(sub.reduce(F), (x0 + 1, y0 + 1))
+            if lay.plot_box is not None and error_trace is not None:
+                pb = lay.plot_box
+                img = self._bg.crop((pb[0] * F, pb[1] * F, pb[2] * F, pb[3] * F))
+                self._draw_plot(img, pb, error_trace, (pb[0] * F, pb[1] * F))
+                out.paste(img.reduce(F), pb[:2])
+        self._draw_text(out, trial, time_s, err_mm, scenario, label, hw, error_trace)
+        return np.array(out)
+
+    def _moving_box(self, tr_px: np.ndarray | None, j: np.ndarray, pd_: np.ndarray) -> Box | None:
+        """The box (2x pixels, on the 2x2 grid) holding the traced path and the arm, or ``None`` when it
+        leaves the frame or meets the error plot (drawn over them) and the frame is drawn whole."""
+        F, W, H = _SS, self.size[0] * _SS, self.size[1] * _SS
+        pts = [j, pd_.reshape(1, 2)] + ([tr_px] if tr_px is not None else [])
+        allp = np.concatenate(pts)
+        pad = max(self._w.values()) * F + 2 * F  # the widest line or marker, plus its rounding
+        lo, hi = allp.min(axis=0) - pad, allp.max(axis=0) + pad
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            return None
+        bx0, by0 = int(lo[0] // F) * F, int(lo[1] // F) * F
+        bx1, by1 = int(-(-hi[0] // F)) * F, int(-(-hi[1] // F)) * F
+        if bx0 < 0 or by0 < 0 or bx1 > W or by1 > H:
+            return None
+        pb = self.layout.plot_box
+        if pb is not None and bx0 < pb[2] * F and pb[0] * F < bx1 and by0 < pb[3] * F and pb[1] * F < by1:
+            return None
+        return (bx0, by0, bx1, by1)
+
+    def _draw_arm(self, d: Any, tr_px: np.ndarray | None, j: np.ndarray, pd_: np.ndarray,
+                  origin: tuple[int, int] = (0, 0)) -> None:
+        """The traced path, the desired-point ring and the arm (2x pixels, less ``origin``: a box of the
+        frame; the subtraction of whole pixels is exact, so the box holds the frame's own pixels)."""
+        F, C, w = _SS, COLORS, self._w
+        o = np.asarray(origin, dtype=np.float64)
+        if tr_px is not None:
+            d.line(_pts(tr_px - o), fill=C["traced_path"], width=max(1, round(w["path"] * F)))
+        j, pd_ = j - o, pd_ - o
         r = w["ring"] * F
         d.ellipse([pd_[0] - r, pd_[1] - r, pd_[0] + r, pd_[1] + r], outline=C["desired"], width=max(2, round(0.3 * r)))
         d.line([tuple(j[0]), tuple(j[1])], fill=C["link1"], width=round(w["link1"] * F))
@@ -370,35 +452,33 @@ class ArmRenderer:
                             (j[2], w["link2"] * 0.5, C["link2"]), (j[2], w["tip"], C["actual"])):
             rr = rad * F
             d.ellipse([p[0] - rr, p[1] - rr, p[0] + rr, p[1] + rr], fill=col)
-        hw = self.inset_half_width_mm(err_mm)
-        self._draw_inset(img, xd, tip, hw, traced_path_xy)
-        if lay.plot_box is not None and error_trace is not None:
-            self._draw_plot(img, lay.plot_box, error_trace)
-        out = img.reduce(F)
-        self._draw_text(out, trial, time_s, err_mm, scenario, label, hw, error_trace)
-        return np.array(out)
 
-    def _draw_inset(self, img: Image.Image, xd: np.ndarray, tip: np.ndarray, hw: float,
-                    traced: np.ndarray | None) -> None:
+    def _inset_image(self, xd: np.ndarray, tip: np.ndarray, hw: float, traced: np.ndarray | None) -> Image.Image:
+        """The inset's inside (2x pixels), pasted at the inset box's corner within its 1-px border."""
         from PIL import Image, ImageDraw
 
         lay, F, C = self.layout, _SS, COLORS
         x0, y0, x1, y1 = lay.inset_box
         n = (x1 - x0 - 2) * F  # inside the 1-px border
-        sub = Image.new("RGB", (n, n), C["background"])
-        d = ImageDraw.Draw(sub)
         ppm = n / (2.0 * hw * 1e-3)  # px per m (supersampled)
+        g = hw / 5.0  # grid: 5 cells per half-width
+        grid = self._inset_grids.get((n, hw))
+        if grid is None:  # the grid is centred on the desired point: the same for every frame at this hw
+            grid = Image.new("RGB", (n, n), C["background"])
+            dg = ImageDraw.Draw(grid)
+            for i in range(-5, 6):
+                c = n / 2 + i * g * 1e-3 * ppm
+                col = C["axis"] if i == 0 else C["grid"]
+                dg.line([(c, 0), (c, n)], fill=col, width=F)
+                dg.line([(0, c), (n, c)], fill=col, width=F)
+            self._inset_grids[(n, hw)] = grid
+        sub = grid.copy()
+        d = ImageDraw.Draw(sub)
 
         def to(p: np.ndarray) -> np.ndarray:
             p = np.asarray(p, dtype=np.float64)
             return np.stack([n / 2 + (p[..., 0] - xd[0]) * ppm, n / 2 - (p[..., 1] - xd[1]) * ppm], axis=-1)
 
-        g = hw / 5.0  # grid: 5 cells per half-width
-        for i in range(-5, 6):
-            c = n / 2 + i * g * 1e-3 * ppm
-            col = C["axis"] if i == 0 else C["grid"]
-            d.line([(c, 0), (c, n)], fill=col, width=F)
-            d.line([(0, c), (n, c)], fill=col, width=F)
         reach = 1.5 * hw * 1e-3
 
         def near(path: np.ndarray, centre: np.ndarray) -> np.ndarray:
@@ -436,9 +516,11 @@ class ArmRenderer:
         bar = g * 1e-3 * ppm
         by = n - 0.07 * n
         d.line([(0.06 * n, by), (0.06 * n + bar, by)], fill=C["text"], width=max(2, round(1.5 * F)))
-        img.paste(sub, ((x0 + 1) * F, (y0 + 1) * F))
+        return sub
 
-    def _draw_plot(self, img: Image.Image, plot_box: Box, error_trace: tuple[np.ndarray, np.ndarray]) -> None:
+    def _draw_plot(self, img: Image.Image, plot_box: Box, error_trace: tuple[np.ndarray, np.ndarray],
+                   origin: tuple[int, int] = (0, 0)) -> None:
+        """The error plot on ``img`` (2x pixels, less ``origin``: the frame or the plot box's crop)."""
         from PIL import ImageDraw
 
         F, C = _SS, COLORS
@@ -452,11 +534,32 @@ class ArmRenderer:
         py0, py1 = (y0 + 0.3 * (y1 - y0)) * F, (y1 - 4) * F  # the top 30 % holds the labels
         pts = _decimate(np.stack([px0 + (px1 - px0) * np.clip(t / self.period_s, 0, 1),
                                   py1 - (py1 - py0) * np.clip(e / ymax, 0, 1)], axis=1), 400)
+        ox, oy = origin
         d = ImageDraw.Draw(img)
-        d.line([(px0, py1), (px1, py1)], fill=C["axis"], width=F)
-        d.line([(px0, py0), (px1, py0)], fill=C["grid"], width=F)
-        d.line(_pts(pts), fill=C["plot"], width=max(1, round(1.5 * F)))
+        d.line([(px0 - ox, py1 - oy), (px1 - ox, py1 - oy)], fill=C["axis"], width=F)
+        d.line([(px0 - ox, py0 - oy), (px1 - ox, py0 - oy)], fill=C["grid"], width=F)
+        d.line(_pts(pts - np.array(origin, dtype=np.float64)), fill=C["plot"], width=max(1, round(1.5 * F)))
         self._plot_ymax = ymax
+
+    def _text(self, out: Image.Image, xy: tuple[float, float], text: str, font: Any, fill: tuple[int, int, int],
+              anchor: str | None = None) -> None:
+        """``ImageDraw.Draw(out).text(xy, text, fill, font, anchor)``, with the glyph mask of a text seen
+        before reused (the labels repeat every frame; rasterising them was half the frame's cost)."""
+        if not text:
+            return
+        if not hasattr(font, "getbbox") or not hasattr(font, "size"):  # the fixed bitmap font: draw directly
+            from PIL import ImageDraw
+
+            ImageDraw.Draw(out).text(xy, text, fill=fill, font=font, anchor=anchor)
+            return
+        key = (text, font.size, float(xy[0]), float(xy[1]), anchor)
+        hit = self._text_cache.get(key)
+        if hit is None:
+            if len(self._text_cache) >= 256:  # a long run of changing labels: start again
+                self._text_cache.clear()
+            hit = self._text_cache[key] = _text_mask(text, font, xy, anchor)
+        mask, at = hit
+        out.paste(fill, (at[0], at[1], at[0] + mask.width, at[1] + mask.height), mask)
 
     def _draw_text(self, out: Image.Image, trial, time_s, err_mm, scenario, label, hw, error_trace) -> None:
         from PIL import ImageDraw
@@ -476,22 +579,21 @@ class ArmRenderer:
             extra = ([f"scenario: {scenario}"] if scenario else []) + ([label] if label else [])
             d.text((x0 + 0.25 * tb, y0 + 0.08 * tb), "   ".join(parts), font=_fit_font("   ".join(parts), 0.4 * tb, avail),
                    fill=C["text"])
-            d.text((x0 + 0.25 * tb, y0 + 0.58 * tb), "   ".join(extra),
-                   font=_fit_font("   ".join(extra), 0.29 * tb, avail), fill=C["text_dim"])
+            self._text(out, (x0 + 0.25 * tb, y0 + 0.58 * tb), "   ".join(extra),
+                       _fit_font("   ".join(extra), 0.29 * tb, avail), C["text_dim"])
         else:
             line = " · ".join(parts + [v for v in (scenario, label) if v])
             d.text((x0 + 0.2 * tb, y0 + 0.18 * tb), line, font=_fit_font(line, 0.55 * tb, avail), fill=C["text"])
         ix0, iy0, ix1, iy1 = lay.inset_box
         fs = _font(max(8, round(0.075 * (ix1 - ix0))))
-        d.text((ix0 + 4, iy0 + 3), f"tip ±{hw:g} mm", font=fs, fill=C["text_dim"])
+        self._text(out, (ix0 + 4, iy0 + 3), f"tip ±{hw:g} mm", fs, C["text_dim"])
         n = ix1 - ix0 - 2
-        d.text((ix0 + 1 + 0.06 * n, iy1 - 1 - 0.07 * n - 3), f"{hw / 5:g} mm", font=fs, fill=C["text"],
-               anchor="lb")
+        self._text(out, (ix0 + 1 + 0.06 * n, iy1 - 1 - 0.07 * n - 3), f"{hw / 5:g} mm", fs, C["text"], anchor="lb")
         if lay.plot_box is not None and error_trace is not None and len(np.ravel(error_trace[0])) >= 2:
             px0, py0, px1, py1 = lay.plot_box
             fp = _font(max(8, round(min(0.14 * (py1 - py0), 0.07 * (px1 - px0)))))
-            d.text((px0 + 4, py0 + 3), f"|x - x_d| (0-{self._plot_ymax:g} mm)", font=fp, fill=C["text_dim"])
-            d.text((px1 - 4, py1 - 3), f"{self.period_s:g} s", font=fp, fill=C["text_dim"], anchor="rb")
+            self._text(out, (px0 + 4, py0 + 3), f"|x - x_d| (0-{self._plot_ymax:g} mm)", fp, C["text_dim"])
+            self._text(out, (px1 - 4, py1 - 3), f"{self.period_s:g} s", fp, C["text_dim"], anchor="rb")
 
 
 def draw_frame(joints_xy: np.ndarray, desired_path_xy: np.ndarray, traced_path_xy: np.ndarray | None = None,

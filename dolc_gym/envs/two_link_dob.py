@@ -96,11 +96,15 @@ frame at each reset and every ``render_every`` agent steps, and ``render()`` han
 ``metadata["render_fps"]`` (per instance) is ``1 / (control_dt * render_every)``, so those frames play
 in real time (``render_every`` defaults to 50 frames per simulated second: 20 at 1 kHz).
 
-``gymnasium.wrappers.RecordVideo`` takes a frame after every step: use ``"rgb_array_list"`` and its
+``gymnasium.wrappers.RecordVideo`` takes a frame after every step. With ``"rgb_array_list"`` its
 videos play in real time (it warns, once, "Trying to capture render frame ..." on the steps without a
 new frame: harmless; it also keeps the frames in its ``render_history`` until the wrapper's
-``render()`` is called, so call that after each recorded episode in long runs). With ``"rgb_array"``,
-RecordVideo is real time only if ``render_every == 1`` (agent at 50 Hz or slower, e.g. ``frame_skip=20``).
+``render()`` is called, so call that after each recorded episode in long runs): the cheap way, a frame
+every ``render_every`` steps. With ``"rgb_array"`` through ``gym.make`` (and no ``render_every``), the
+made env's ``metadata["render_fps"]`` is the agent-step rate ``1 / control_dt`` (1000 at 1 kHz), so
+RecordVideo's one frame per step also plays in real time (a frame per step to draw and encode: about
+25 s per 1 kHz trial at 768x432 on a 2-core machine, 3 s at ``frame_skip=10``); this class's own ``metadata["render_fps"]`` stays ``1 / (control_dt *
+render_every)`` (see :mod:`dolc_gym.registration`).
 The renderer (``env.render_view``) is built only with a render mode; without one, ``step`` has no
 rendering cost.
 
