@@ -123,15 +123,17 @@ def test_native_arms_under_reference_shift_is_refused_naming_the_setting(tmp_pat
 
 
 def test_zoo_wrapper_refuses_a_time_limit_that_cuts_the_trial():
-    """The zoo builds its env with the registration's 2000-step TimeLimit: rose at 1 kHz (5000 steps) would be
-    cut at 2 s; the wrapper says which env_kwargs setting fixes it, and accepts it."""
-    env = gym.make(dolc_gym.ENV_ID, task="rose", disable_env_checker=True)
+    """A zoo config with a 2000-step TimeLimit (max_episode_steps: 2000 in its env_kwargs) would cut rose at 1 kHz
+    (5000 steps) at 2 s; the wrapper says which setting fixes it, and accepts it; without one the env's own trial
+    limit fits."""
+    env = gym.make(dolc_gym.ENV_ID, task="rose", max_episode_steps=2000, disable_env_checker=True)
     with pytest.raises(ValueError, match="max_episode_steps: 5000"):
         zoo_residual_wrapper(env)
     ok = zoo_residual_wrapper(gym.make(dolc_gym.ENV_ID, task="rose", max_episode_steps=5000,
                                        disable_env_checker=True))
     assert ok.unwrapped.steps_per_trial == 5000
     zoo_residual_wrapper(gym.make(dolc_gym.ENV_ID, task="rose", frame_skip=10, disable_env_checker=True))
+    assert zoo_residual_wrapper(gym.make(dolc_gym.ENV_ID, task="rose", disable_env_checker=True)).unwrapped.steps_per_trial == 5000
 
 
 @pytest.mark.slow

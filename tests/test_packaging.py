@@ -41,13 +41,21 @@ def run(*args, **kw):
 
 
 # ---------------------------------------------------------------- registration and TimeLimit
-def test_registration_has_the_default_trial_as_max_episode_steps():
-    spec = gym.spec(dolc_gym.ENV_ID)
-    assert spec.max_episode_steps == DEFAULT_MAX_EPISODE_STEPS == 2000
-    assert TwoLinkDOBEnv().steps_per_trial == 2000 == trial_steps()
+def test_the_made_env_is_limited_to_its_own_trial():
+    """The registration names no limit; gym.make's env carries a TimeLimit of its own trial (2000 steps
+    by default), which is env.spec.max_episode_steps."""
+    assert gym.spec(dolc_gym.ENV_ID).max_episode_steps is None
+    assert TwoLinkDOBEnv().steps_per_trial == 2000 == trial_steps() == DEFAULT_MAX_EPISODE_STEPS
     env = gym.make(dolc_gym.ENV_ID)
     assert env.spec.max_episode_steps == 2000
-    assert isinstance(env, gym.wrappers.TimeLimit)
+    limits = [w for w in _wrappers(env) if isinstance(w, gym.wrappers.TimeLimit)]
+    assert len(limits) == 1 and limits[0]._max_episode_steps == 2000
+
+
+def _wrappers(env):
+    while isinstance(env, gym.Wrapper):
+        yield env
+        env = env.env
 
 
 @pytest.mark.parametrize("normalize_time", [False, True])
@@ -89,19 +97,18 @@ def test_make_env_fits_the_time_limit_to_the_trial():
     assert dolc_gym.make_env(max_episode_steps=50, frame_skip=10).spec.max_episode_steps == 50
 
 
-def test_longer_trials_need_a_fitted_limit():
-    """Gymnasium takes the TimeLimit from the registration, not from the env kwargs (documented)."""
-    kw = dict(period_s=4.0, frame_skip=2)  # 2000 agent steps: the registered limit coincides
+def test_longer_trials_are_limited_to_their_own_length():
+    """gym.make fits the TimeLimit to the trial the kwargs describe; an explicit max_episode_steps wins."""
+    kw = dict(period_s=4.0, frame_skip=2)  # 2000 agent steps
     assert [k for k, _, _ in episode_lengths(gym.make(dolc_gym.ENV_ID, **kw), 1)] == [2000]
     kw = dict(period_s=4.0)  # 4000 agent steps
-    (k, info, truncated), = episode_lengths(gym.make(dolc_gym.ENV_ID, **kw), 1)
-    assert (k, truncated) == (2000, True) and "trial_metrics" not in info  # cut by the registered TimeLimit
-    env = dolc_gym.make_env(**kw)
+    env = gym.make(dolc_gym.ENV_ID, **kw)
     assert env.spec.max_episode_steps == 4000
     (k, info, truncated), = episode_lengths(env, 1)
     assert (k, truncated) == (4000, True) and "trial_metrics" in info
-    (k, info, _), = episode_lengths(gym.make(dolc_gym.ENV_ID, max_episode_steps=4000, **kw), 1)
-    assert k == 4000 and "trial_metrics" in info
+    assert dolc_gym.make_env(**kw).spec.max_episode_steps == 4000
+    (k, info, truncated), = episode_lengths(gym.make(dolc_gym.ENV_ID, max_episode_steps=1500, **kw), 1)
+    assert (k, truncated) == (1500, True) and "trial_metrics" not in info  # the user's shorter limit cuts it
 
 
 def test_vector_entry_point_accepts_the_registered_limit():
@@ -129,7 +136,7 @@ def test_string_form_registers_without_import_in_a_fresh_interpreter():
         "import sys, gymnasium as gym, numpy as np\n"
         "assert 'dolc_gym' not in sys.modules\n"
         "env = gym.make('dolc_gym:dolc_gym/TwoLinkDOB-v0', frame_skip=100)\n"
-        "assert 'dolc_gym' in sys.modules and env.spec.max_episode_steps == 2000\n"
+        "assert 'dolc_gym' in sys.modules and env.spec.max_episode_steps == 20\n"
         "env.reset(seed=0)\n"
         "n = 0\n"
         "while not any(env.step(np.zeros(2))[2:4]):\n"
