@@ -694,7 +694,7 @@ def zoo_residual_wrapper(env: gym.Env, **wrapper_kwargs: Any) -> ResidualWrapper
         limit = e._max_episode_steps if isinstance(e, gym.wrappers.TimeLimit) else None
         e = e.env
     longest = _dob_env(env).settings.max_steps_per_trial
-    if limit is not None and limit < longest:  # the registration's 2000 steps cut a longer trial
+    if limit is not None and limit < longest:  # a shorter max_episode_steps (env_kwargs) cuts the trial
         raise ValueError(f"the env's TimeLimit of {limit} steps ends the trial before its {longest} steps (task "
                          f"{_dob_env(env).settings.task.label}, frame_skip {_dob_env(env).frame_skip}); add "
                          f"max_episode_steps: {longest} to env_kwargs")
