@@ -125,7 +125,7 @@ try:  # ahead of numba's own (NUMBA_CACHE_DIR's, then __pycache__'s); another nu
 except AttributeError:
     warnings.warn("numba's cache locators moved: kernels are cached by loop.py's own hash only", stacklevel=1)
 
-# numba's inliner (``inline="always"``, used for the physics so that the loops over arms vectorise)
+# numba's inliner (``inline="always"``, used for some physics helpers; the others LLVM inlines)
 # trips its own internal "pedantic" IR check, which asks to be reported upstream; the compiled code
 # is unaffected (every kernel is tested bit for bit against the step API and the NumPy physics).
 warnings.filterwarnings("ignore", message=r"variable '.*' is not in scope",
@@ -251,8 +251,9 @@ def _lane_params(p, i):
             p[10 * ROW + i], p[11 * ROW + i], p[12 * ROW + i], p[13 * ROW + i], p[14 * ROW + i], p[15 * ROW + i], p[16 * ROW + i])
 
 
-#: The compiled inner passes over one block (``control``, ``integrate``, ``measure``, ``record_rows``)
-#: without (``False``) and with (``True``) Coulomb friction, for profiling them one by one
+#: The compiled inner passes over one block (``control``, ``integrate``, ``check``, ``measure_*``,
+#: ``measured_reward``, ``account_*``, ``record_rows``) without (``False``) and with (``True``)
+#: Coulomb friction, by name, for profiling them one by one
 #: (benchmarks/kernel_profile.py).
 INNER_PASSES: dict[bool, dict[str, Any]] = {}
 
@@ -316,10 +317,11 @@ def _make_control(coulomb: bool):
 
 
 def _make_gated(every: bool):
-    """The passes that write only the arms that step (``control``, ``measure``, ``account``), for a
-    block where every arm steps (``every=True``: plain stores) or not (a select per row). LLVM makes
-    ``a[i] = x if ok else a[i]`` a masked store, which AMD's AVX2 cores run microcoded, ~10x slower
-    than a store (docs/kernel_notes.md, "Masked stores"); ``every`` is a compile-time constant."""
+    """The passes that write only the arms that step (``measure``, ``account``; and ``measured_reward``,
+    which writes every arm), for a block where every arm steps (``every=True``: plain stores) or not (a
+    select per row). LLVM makes ``a[i] = x if ok else a[i]`` a masked store, which AMD's AVX2 cores run
+    microcoded, ~10x slower than a store (docs/kernel_notes.md, "Portable speed", item 1); ``every``
+    is a compile-time constant."""
 
     def measure(lo, hi, st, o, p, sc, tau_ff, ref, filt, cfg, rec, status):
         """Pass 3 (written to vectorise): the measurement at t_k+1, committed with the new state."""
