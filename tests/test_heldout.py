@@ -156,3 +156,28 @@ def test_a_residual_trained_on_the_circle_is_evaluated_on_held_out_tasks(tmp_pat
     # frozen and deterministic on a repeating task: every trial the same
     for _, g in pre.groupby("task"):
         assert g["cartesian_rms_m"].nunique() == 1
+
+
+def test_zoo_wrapper_pins_torch_to_one_thread(monkeypatch, capsys):
+    """The zoo's process gets dolc-train's thread setting (torch on 1 thread) from the wrapper, said once on
+    stderr, unless OMP_NUM_THREADS is set."""
+    import torch
+
+    import train.wrappers as W
+
+    before = torch.get_num_threads()
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setattr(W, "_ZOO_PINNED", False)
+    torch.set_num_threads(2)
+    try:
+        zoo_residual_wrapper(gym.make(dolc_gym.ENV_ID, disable_env_checker=True))
+        assert torch.get_num_threads() == 1
+        zoo_residual_wrapper(gym.make(dolc_gym.ENV_ID, disable_env_checker=True))
+        assert capsys.readouterr().err.count("torch pinned to 1 thread") == 1
+        monkeypatch.setattr(W, "_ZOO_PINNED", False)
+        monkeypatch.setenv("OMP_NUM_THREADS", "2")
+        torch.set_num_threads(2)
+        zoo_residual_wrapper(gym.make(dolc_gym.ENV_ID, disable_env_checker=True))
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

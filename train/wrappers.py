@@ -675,6 +675,28 @@ def make_residual_env(
     return ResidualWrapper(TrialSequenceWrapper(env, rank, n_envs), **wrapper_kwargs)
 
 
+_ZOO_PINNED = False
+
+
+def _pin_zoo_threads() -> None:
+    """The zoo's process at dolc-train's thread settings, once: torch on 1 thread (``--torch-threads``'
+    default; on 2 cores more threads slow the steps), unless ``OMP_NUM_THREADS`` says otherwise."""
+    global _ZOO_PINNED
+    if _ZOO_PINNED:
+        return
+    _ZOO_PINNED = True
+    import os
+    import sys
+
+    import torch
+
+    if "OMP_NUM_THREADS" in os.environ:
+        return
+    torch.set_num_threads(1)
+    print("dolc_gym: torch pinned to 1 thread in this zoo run, as dolc-train does (OMP_NUM_THREADS=N to choose)",
+          file=sys.stderr, flush=True)
+
+
 def zoo_residual_wrapper(env: gym.Env, **wrapper_kwargs: Any) -> ResidualWrapper:
     """``env_wrapper`` of rl-baselines3-zoo: ``ResidualWrapper(TrialSequenceWrapper(env), **wrapper_kwargs)``.
 
@@ -687,8 +709,10 @@ def zoo_residual_wrapper(env: gym.Env, **wrapper_kwargs: Any) -> ResidualWrapper
               base: {agent: ZeroFeedforward}
 
     With one env the trial sequence is the seeded one of ``train.residual`` (``n_envs > 1`` in the
-    zoo gives every env its own seed, ``seed + rank``).
+    zoo gives every env its own seed, ``seed + rank``). The first call pins torch to one thread, as
+    ``dolc-train`` does (:func:`_pin_zoo_threads`).
     """
+    _pin_zoo_threads()
     limit, e = None, env
     while limit is None and hasattr(e, "env"):
         limit = e._max_episode_steps if isinstance(e, gym.wrappers.TimeLimit) else None
