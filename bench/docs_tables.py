@@ -63,7 +63,7 @@ BLOCKS: dict[str, Block] = {
     **{name: Block("bench", _SUITE, "suite.md", nth=k) for k, name in enumerate(("suite", "suite-aggregate",
                                                                                  "suite-improvement"))},
 }
-FILES = ("README.md", "train/README.md", "docs/tasks.md")
+FILES = ("README.md", "train/README.md", "docs/tasks.md", "docs/reproduce.md")
 _RUNS: dict[tuple[str, tuple[str, ...], str], Path] = {}  # (tool, argv, results) -> folder: blocks of one run share it
 
 
