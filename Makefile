@@ -14,8 +14,8 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install -q --upgrade pip
 	@echo "== make: installing $(TORCH_SPEC) (the CPU build; override with TORCH_SPEC=...)"
 	$(BIN)/pip install -q "$(TORCH_SPEC)"
-	@echo "== make: installing dolc_gym[dev] editable: numpy, scipy, numba, gymnasium, pandas, rliable,"
-	@echo "   plotly, pillow, stable-baselines3, matplotlib, ray, pytest, hypothesis, moviepy (about a minute)"
+	@echo "== make: installing dolc_gym[dev] editable: numpy, scipy, numba, gymnasium, pandas, torch,"
+	@echo "   plotly, pillow, stable-baselines3, matplotlib, ray, pytest, hypothesis, moviepy (1.5-2 min)"
 	$(BIN)/pip install -q -e ".[dev]"
 	@echo "== make: compiling the simulation kernels once (cached by numba)"
 	$(BIN)/python -c "import dolc_gym.warmup as w; w.compile_kernels()"
@@ -50,7 +50,7 @@ speed: $(BIN)/.installed
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
 
-# regenerate every result table of README.md and train/README.md from the committed code (bench/docs_tables.py;
+# regenerate every result table of README.md, train/README.md, docs/tasks.md and docs/reproduce.md from the committed code (bench/docs_tables.py;
 # the race block takes ~30 min on 2 cores); `make docs-tables TABLES=reproduce` for some
 docs-tables: $(BIN)/.installed
 	$(BIN)/python -m bench.docs_tables $(TABLES)

@@ -1,4 +1,4 @@
-"""Regenerate the result tables of README.md, train/README.md and docs/tasks.md from the committed code
+"""Regenerate the result tables of README.md, train/README.md, docs/tasks.md and docs/reproduce.md from the committed code
 (``make docs-tables``).
 
 Each table in a README sits between two markers naming a block of :data:`BLOCKS`::
