@@ -8,8 +8,9 @@ machine, then beside ``python -c "while True: pass"`` on another core:
 2. a first env step in a fresh process with a warm numba cache: ``import gymnasium, dolc_gym``,
    ``gym.make``, ``reset``, ``step`` (target <= 1.5 s);
 3. with ``--cold`` (minutes): a tiny ``dolc-bench`` run of the default methods and scenarios (1 seed,
-   1 trial, 1 worker) with an empty numba cache, its wall time and each kernel's compile seconds as
-   the run prints them (target: what the default run needs compiled in <= 45 s on 2 cores).
+   1 trial, the default workers) with an empty numba cache: its wall time, the compile of what it
+   needs (``compile_kernels`` before the workers start, as the run prints it) and each kernel's
+   compile seconds (target: <= 45 s on 2 cores).
 
 Prints the CPU line, then one table per condition and the targets. A measurement script: no
 assertions (``tests/test_cli.py`` checks the 1 s answer of ``--help``/``--version``).
@@ -71,19 +72,20 @@ def measure(rounds: int) -> list[tuple[str, float, float]]:
     return rows
 
 
-def cold_bench() -> tuple[float, list[tuple[str, int]]]:
-    """A tiny default ``dolc-bench`` run with an empty numba cache: wall seconds and the compile lines."""
+def cold_bench() -> tuple[float, float, list[tuple[str, int]]]:
+    """A tiny default ``dolc-bench`` run with an empty numba cache: wall seconds, the seconds of its
+    kernel compile (``nan`` if it printed none) and the per-kernel compile lines."""
     with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
         t0 = time.perf_counter()
-        p = subprocess.run([os.path.join(BIN, "dolc-bench"), "--seeds", "1", "--trials", "1", "--workers", "1",
-                            "--results-dir", out, "--no-plots", "--quiet"], capture_output=True, text=True, env=env,
-                           timeout=3600)
+        p = subprocess.run([os.path.join(BIN, "dolc-bench"), "--seeds", "1", "--trials", "1", "--results-dir", out,
+                            "--no-plots"], capture_output=True, text=True, env=env, timeout=3600)
         wall = time.perf_counter() - t0
     kernels = [(m.group(1), int(m.group(2))) for m in re.finditer(r"dolc_gym: (\w+) kernel ready in (\d+) s", p.stderr)]
+    ready = re.search(r"simulation kernels ready in ([\d.]+) s", p.stderr)
     if p.returncode != 0:
         print(p.stderr[-2000:], file=sys.stderr)
-    return wall, kernels
+    return wall, float(ready.group(1)) if ready else float("nan"), kernels
 
 
 def _cpu() -> str:
@@ -109,14 +111,12 @@ def main() -> None:
     for (what, q, target), (_, b, _) in zip(quiet, loaded):
         print(f"| {what} | {q:.2f} | {b:.2f} | <= {target:g} | {'yes' if max(q, b) <= target else 'no'} |")
     if args.cold:
-        wall, kernels = cold_bench()
-        compile_s = sum(s for _, s in kernels)
-        print(f"\ncold: a default dolc-bench run (1 seed, 1 trial, 1 worker) with an empty numba cache took "
-              f"{wall:.0f} s, of which the kernels' compiles {compile_s} s (target <= 45 s: "
-              f"{'met' if compile_s <= 45 else 'missed'}):")
+        wall, compile_s, kernels = cold_bench()
+        print(f"\ncold: a default dolc-bench run (1 seed, 1 trial, default workers) with an empty numba cache took "
+              f"{wall:.0f} s; its kernel compile {compile_s:.0f} s (target <= 45 s: "
+              f"{'met' if compile_s <= 45 else 'missed'}); per kernel, as they ran side by side:")
         for name, s in kernels:
             print(f"- {name}: {s} s")
-
 
 if __name__ == "__main__":
     main()
