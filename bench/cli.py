@@ -477,6 +477,9 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
                 invocations=history + [{"code_hash": code, "provenance": prov, "resume": resume}])
     write_json_atomic(cfg_path, meta)
 
+    if resume and not quiet and units.is_dir():
+        print(f"dolc-bench: checking {sum(1 for _ in units.glob('*.json'))} stored units (identity, checksum) ...",
+              file=sys.stderr, flush=True)
     valid, invalid = verify_units(cfg, units, None if allow_version_change else code,
                                   None if allow_version_change else prov["versions"])
     if invalid:  # a warning about discarded results, printed even with --quiet
@@ -552,6 +555,9 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
         legend += ("\n\n**Failed units** (tracebacks in `failures/`; their rows have fewer seeds):\n"
                    + "\n".join(f"- {label} / {scenario} / seed {s}: {why}" for (label, scenario, s), why in failed.items()))
     if valid:
+        if not quiet:
+            print(f"dolc-bench: writing the report ({'tables, figures and report.html' if plots else 'tables'}) ...",
+                  file=sys.stderr, flush=True)
         df = per_trial_frame(per_trial_rows(cfg, valid))
         reference = next((label for label in cfg["methods"] if label.split("@")[0] == "rlc"), None)
         suite: list = []

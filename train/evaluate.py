@@ -267,6 +267,8 @@ def run_cli(a: Any) -> None:
     """The work of ``dolc-evaluate`` (:func:`train.cli.evaluate_main`) once its flags parsed. A missing
     or broken run directory is a :class:`dolc_gym.cli.UsageError` naming it (exit 2); refusing to
     un-pickle an old ``model.zip`` raises :class:`train.agents.UnsafeCheckpointError`."""
+    import sys
+
     from baselines.agent import CheckpointError
     from dolc_gym.cli import UsageError
 
@@ -274,6 +276,9 @@ def run_cli(a: Any) -> None:
 
     try:
         load_run_config(a.run_dir)
+        if a.progress:
+            print(f"dolc-evaluate: loading {a.run_dir} (its config, policy and base) and evaluating {a.trials} trials ...",
+                  file=sys.stderr, flush=True)
         log = evaluate(a.run_dir, a.trials, a.seed, freeze_base=a.base_learning == "frozen", compare=a.compare,
                        progress=a.progress, trust_pickle=a.trust_pickle)
     except UnsafeCheckpointError:
