@@ -411,6 +411,10 @@ class SimSettings:
 ANNOUNCE_AFTER_S = 2.0
 
 
+#: The kernels already called in this process.
+_CALLED: set[Any] = set()
+
+
 def _call_kernel(kernel: Any, args: tuple, threads: int | None) -> None:
     """``kernel(*args)`` (on ``threads`` threads if given). Its first call in this process, if it lasts
     over :data:`ANNOUNCE_AFTER_S`, is announced on stderr, and its end too: a newcomer's first run
@@ -421,7 +425,11 @@ def _call_kernel(kernel: Any, args: tuple, threads: int | None) -> None:
         else:
             kernel(*args)
 
-    if kernel.signatures:  # compiled or loaded in this process already
+    if kernel in _CALLED:  # compiled or loaded in this process already (a set: .signatures costs 6 us)
+        call()
+        return
+    if kernel.signatures:
+        _CALLED.add(kernel)
         call()
         return
     name, t0, said = kernel.py_func.__name__, time.perf_counter(), threading.Event()
@@ -436,6 +444,7 @@ def _call_kernel(kernel: Any, args: tuple, threads: int | None) -> None:
     timer.start()
     try:
         call()
+        _CALLED.add(kernel)
     finally:
         timer.cancel()
         if said.is_set():
