@@ -11,11 +11,11 @@ Importing the package registers ``dolc_gym/TwoLinkDOB-v0`` with Gymnasium::
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 
+from ._lazy import lazy_getattr
 from .registration import DEFAULT_MAX_EPISODE_STEPS, ENV_ID, make_env  # noqa: F401  (DEFAULT_MAX_EPISODE_STEPS: kept for importers)
 
 if TYPE_CHECKING:
@@ -32,12 +32,7 @@ _LAZY = {"DisturbanceObserver": "control", "DOBConfig": "control", "FeedbackGain
          "make_scenario": "scenarios", "CircleTask": "task"}
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __version__ = "0.1.0"

@@ -26,8 +26,9 @@ a slice act side by side through :class:`baselines.composite.ArmGroups`.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from dolc_gym._lazy import lazy_getattr
 
 from .cli import main
 from .grid import DEFAULT_GRID, DEFAULTS, PRESETS, SEED, GridError, expand, load_grid, validate_grid
@@ -44,12 +45,7 @@ _LAZY = {"PRED_GROWTH_BINS": "stats", "divergence_scores": "stats", "growth_by_p
          "trial_statistics": "stats", "summary_markdown": "summary", "build_slice": "worker", "run_slice": "worker"}
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = ["main", "run_slice", "build_slice", "load_grid", "validate_grid", "expand", "plan_slices",
