@@ -162,6 +162,19 @@ def _chromium() -> str:
     pytest.skip("no chromium binary found (apt-get install chromium, or set DOLC_CHROMIUM): browser test skipped")
 
 
+def _screenshot_colours(shot: Path, window: tuple[int, int], min_colours: int, min_drawn: float) -> dict:
+    """Pixel count per RGB colour of a screenshot, after checking it is a PNG of the ``window``, not blank:
+    more than ``min_colours`` colours, more than ``min_drawn`` of the pixels not white."""
+    from PIL import Image
+
+    with Image.open(shot) as im:
+        assert im.format == "PNG" and im.size == window
+        colours = im.convert("RGB").getcolors(maxcolors=1 << 20)
+    assert len(colours) > min_colours
+    assert sum(n for n, c in colours if c != (255, 255, 255)) > min_drawn * window[0] * window[1]
+    return {c: n for n, c in colours}
+
+
 def _browse(page: Path, tmp: Path, screenshot: Path | None = None, window: tuple[int, int] = WINDOW) -> str:
     """The DOM of ``page`` after its scripts ran (headless chromium, no network, virtual time)."""
     cmd = [_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -301,16 +314,7 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
 
     # the screenshot: a PNG of the window, not blank, with the traces' colours drawn, rlc@1kHz's too
     # (beneath TWIN's dashes)
-    from PIL import Image
-
-    with Image.open(shot) as im:
-        assert im.format == "PNG" and im.size == WINDOW
-        rgb = im.convert("RGB")
-    colours = rgb.getcolors(maxcolors=1 << 20)
-    assert len(colours) > 100
-    nonwhite = sum(n for n, c in colours if c != (255, 255, 255))
-    assert nonwhite > 0.02 * WINDOW[0] * WINDOW[1]
-    counts = {c: n for n, c in colours}
+    counts = _screenshot_colours(shot, WINDOW, min_colours=100, min_drawn=0.02)
     for hex_colour in COLOURS[:3]:
         c = tuple(int(hex_colour[i:i + 2], 16) for i in (1, 3, 5))
         assert counts.get(c, 0) > 30, hex_colour
@@ -379,16 +383,7 @@ def test_layout_fits_1400px(wide, tmp_path):
     assert ids[:2] == ["comparison", "comparison-details"], ids
     assert len(probe["plots"]) == 4 and max(probe["plots"]) <= probe["innerWidth"], probe["plots"]
 
-    from PIL import Image
-
-    with Image.open(shot) as im:
-        assert im.format == "PNG" and im.size == LAYOUT_WINDOW
-        rgb = im.convert("RGB")
-    colours = rgb.getcolors(maxcolors=1 << 20)
-    assert len(colours) > 50
-    nonwhite = sum(n for n, c in colours if c != (255, 255, 255))
-    assert nonwhite > 0.05 * LAYOUT_WINDOW[0] * LAYOUT_WINDOW[1]
-    counts = {c: n for n, c in colours}
+    counts = _screenshot_colours(shot, LAYOUT_WINDOW, min_colours=50, min_drawn=0.05)
     assert counts.get((0xf3, 0xf3, 0xf3), 0) > 0.1 * 1200 * 40  # the header row of the main table, in view
 
 
