@@ -69,8 +69,8 @@ def _label(coulomb: bool) -> str:
 def compile_kernels(verbose: bool = True, threaded: bool = True, processes: int | None = None) -> float:
     """Compile (or load from numba's cache) the step and fused kernels of both friction variants,
     serial and, if ``threaded``, threaded; the variants in ``processes`` processes side by side
-    (default: 2 if this process may use 2 CPUs: this one and a spawned one). ``verbose``: a line on stderr as the work starts and
-    as each variant is ready. Returns the wall seconds (about a minute cold on 2 cores, about a
+    (default: 2 if this process may use 2 CPUs: this one and a spawned one). ``verbose``: a line on
+    stderr as the work starts and as each variant is ready. Returns the wall seconds (about a minute cold on 2 cores, about a
     second warm)."""
     import multiprocessing as mp
 
@@ -102,9 +102,10 @@ def compile_kernels(verbose: bool = True, threaded: bool = True, processes: int 
                 try:
                     coulomb, secs, error = results.get(timeout=0.5)
                     break
-                except queue.Empty:
-                    if child.exitcode not in (None, 0):
-                        raise RuntimeError(f"the kernel compile process died (exit code {child.exitcode})") from None
+                except queue.Empty:  # still at work, unless it ended without a word (killed, or orphaned)
+                    if child.exitcode is not None:
+                        raise RuntimeError(f"the kernel compile process ended (exit code {child.exitcode}) "
+                                           "without its result") from None
             if error is not None:
                 raise RuntimeError(f"compiling the kernels {_label(coulomb)} Coulomb friction failed:\n{error}")
             say(f"kernels {_label(coulomb)} Coulomb friction ready in {secs:.0f} s")
