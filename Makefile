@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 # CPU build available from local disk here; override elsewhere, e.g. TORCH_SPEC="torch>=2.3".
 TORCH_SPEC ?= torch==2.13.0
 
-.PHONY: install test test-all typecheck bench reproduce demo speed clean docs-tables
+.PHONY: install test test-all typecheck bench reproduce demo speed clean docs-tables quickstart
 
 $(BIN)/.installed: pyproject.toml
 	@echo "== make: creating $(VENV) (first use only)"
@@ -50,7 +50,13 @@ speed: $(BIN)/.installed
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
 
-# regenerate every result table of README.md, train/README.md, docs/tasks.md and docs/reproduce.md from the committed code (bench/docs_tables.py;
-# the race block takes ~30 min on 2 cores); `make docs-tables TABLES=reproduce` for some
+# regenerate every result table of README.md, train/README.md, docs/tasks.md and docs/reproduce.md from the committed code, and the
+# figures blocks of README.md and docs/install.md from docs/measurements/ (bench/docs_tables.py; the race block takes ~30 min on
+# 2 cores); `make docs-tables TABLES=reproduce` for some, `TABLES=quickstart` for the quick-start timings alone
 docs-tables: $(BIN)/.installed
 	$(BIN)/python -m bench.docs_tables $(TABLES)
+
+# time make install, make bench and make test from a fresh clone of HEAD into docs/measurements/quickstart-quiet.json
+# (BUSY=1: beside a busy process, quickstart-busy.json); bench/quickstart.py, ~15 min; then make docs-tables TABLES=quickstart
+quickstart: $(BIN)/.installed
+	$(BIN)/python -m bench.quickstart $(if $(BUSY),--busy)
