@@ -175,3 +175,88 @@ def test_sb3_conversions():
 def test_parse_override_splits_path():
     assert parse_override("policy_kwargs.net_arch=[4, 4]") == (["policy_kwargs", "net_arch"], [4, 4])
     assert parse_override("a=b=c") == (["a"], "b=c")
+
+
+# Merge and override semantics (issue 23, item 8): expectations written out by hand from the files.
+
+
+def test_dotted_override_reaches_the_nested_key_and_creates_missing_mappings():
+    cfg = load_hyperparams("sac", "nominal", ["policy_kwargs.optimizer_kwargs.eps=1e-5", "env.frame_skip=20"])
+    assert cfg["policy_kwargs"] == {"net_arch": [256, 256, 256], "optimizer_kwargs": {"eps": 1e-5}}
+    assert isinstance(cfg["policy_kwargs"]["optimizer_kwargs"]["eps"], float)  # 1e-3 style: a float, not a string
+    assert cfg["env"] == {"frame_skip": 20}
+
+
+def test_an_int_for_a_float_key_comes_back_a_float():
+    cfg = load_hyperparams("sac", "nominal", ["gamma=1", "learning_rate=1", "start.initial_std=1"])
+    for value in (cfg["gamma"], cfg["learning_rate"], cfg["start"]["initial_std"]):
+        assert value == 1.0 and type(value) is float
+    assert type(load_hyperparams("sac", "nominal", ["batch_size=64"])["batch_size"]) is int
+
+
+def test_a_list_override_replaces_the_whole_list():
+    cfg = load_hyperparams("sac", "nominal", ["policy_kwargs.net_arch=[16]", "wrapper.residual_scale_nm=[10.0, 5.0]"])
+    assert cfg["policy_kwargs"]["net_arch"] == [16]  # not [16, 256, 256]
+    assert cfg["wrapper"]["residual_scale_nm"] == [10.0, 5.0]
+    cfg = load_hyperparams("crossq", "nominal", ["policy_kwargs.net_arch=[64, 64]"])
+    assert cfg["policy_kwargs"]["net_arch"] == [64, 64]  # a list over crossq.yml's {pi: ..., qf: ...}
+
+
+def test_a_mapping_override_replaces_the_mapping_and_overrides_apply_in_order():
+    cfg = load_hyperparams("sac", "nominal", ["base={agent: RepetitiveLearningController}"], variant="hybrid")
+    assert cfg["base"] == {"agent": "RepetitiveLearningController"}  # hybrid's memory_filter_hz is gone
+    cfg = load_hyperparams("sac", "nominal", ["wrapper.reward_scale=0.2", "wrapper={reward_scale: 0.3}",
+                                              "learning_starts=100", "learning_starts=150"])
+    assert cfg["wrapper"] == {"reward_scale": 0.3}
+    assert cfg["learning_starts"] == 150
+    cfg = load_hyperparams("sac", "nominal", ["env.task_kwargs={radius_m: 0.1}"])
+    assert cfg["env"] == {"frame_skip": 10, "task_kwargs": {"radius_m": 0.1}}
+
+
+def test_env_settings_are_set_after_the_overrides():
+    cfg = load_hyperparams("sac", "nominal", ["env.frame_skip=20"],
+                           env={"frame_skip": 5, "max_joint_error_rad": float("inf")})
+    assert cfg["env"] == {"frame_skip": 5, "max_joint_error_rad": float("inf")}
+
+
+def test_the_sac_hybrid_variant_resolves_to_its_hand_merged_form():
+    cfg = load_hyperparams("sac", variant="hybrid")
+    assert cfg["gradient_steps"] == 1 and cfg["policy_kwargs"] == {"net_arch": [256, 256]}
+    assert cfg["wrapper"] == {"residual_scale_nm": [10.0, 5.0], "include_reference": True, "normalize_obs": True,
+                              "reward_scale": 0.01, "base_learning": "separated", "residual_penalty": 0.5,
+                              "residual_gate": "evidence"}
+    assert cfg["base"] == {"agent": "RepetitiveLearningController", "kwargs": {"memory_filter_hz": 20.0}}
+    assert cfg["start"] == {"zero_init": True, "initial_std": 0.041, "warmup": "policy"}
+    assert cfg["env"] == {"frame_skip": 10} and cfg["scenario"] == "nominal"
+    assert cfg["learning_rate"] == 1.76e-3 and cfg["gamma"] == 0.9 and cfg["tau"] == 0.005
+
+
+def test_a_variant_merges_mappings_key_by_key_and_replaces_lists_and_the_base(tmp_path):
+    f = _write(tmp_path / "sac.yml", {
+        ENV_ID: {"policy_kwargs": {"net_arch": [8, 8], "n_critics": 3},
+                 "env_wrapper": [{WRAPPER_CALLABLE: {"base": {"agent": "PDTypeILC", "kwargs": {"lead": 1}}}}]},
+        "short": {"policy_kwargs": {"net_arch": [4]}},
+        "split": {"policy_kwargs": {"net_arch": {"pi": [4], "qf": [16, 16]}}},
+        "nobase": {"env_wrapper": [{WRAPPER_CALLABLE: {"base": None}}]},
+        "plain": {"env_wrapper": [{WRAPPER_CALLABLE: {"base": {"agent": "ZeroFeedforward"}}}]}})
+    assert load_hyperparams("sac", path=f, variant="short")["policy_kwargs"] == {"net_arch": [4], "n_critics": 3}
+    assert load_hyperparams("sac", path=f, variant="split")["policy_kwargs"] == {
+        "net_arch": {"pi": [4], "qf": [16, 16]}, "n_critics": 3}  # a mapping over a list: the variant's wins
+    assert "base" not in load_hyperparams("sac", path=f, variant="nobase")
+    assert load_hyperparams("sac", path=f, variant="plain")["base"] == {"agent": "ZeroFeedforward"}  # no lead: 1
+
+
+@pytest.mark.parametrize("item, names", [
+    ("wrapper.reward_scal=1", r"\['reward_scal'\] \(did you mean 'reward_scale'\?\)"),
+    ("policy_kwargs.net_arc=[4]", r"\['net_arc'\] \(did you mean 'net_arch'\?\)"),
+    ("env.frame_skp=5", r"\['frame_skp'\] \(did you mean 'frame_skip'\?\)"),
+    ("policy_kwargs.net_arch[0]=32", r"\['net_arch\[0\]'\] \(did you mean 'net_arch'\?\)"),
+    ("gamma=[1, 2", r"override 'gamma=\[1, 2': cannot parse value"),
+    ("learning_rate", r"override 'learning_rate' must look like key=value"),
+    ("a..b=1", r"override 'a..b=1' has an empty key"),
+    ("policy_kwargs.net_arch.pi=[4]", r"policy_kwargs.net_arch is not a mapping; cannot set policy_kwargs.net_arch.pi"),
+])
+def test_errors_are_one_line_naming_the_field(item, names):
+    with pytest.raises(ConfigError, match=names) as info:
+        load_hyperparams("sac", "nominal", [item])
+    assert "\n" not in str(info.value)

@@ -206,7 +206,11 @@ def validate_config(algo: str, cfg: dict[str, Any]) -> None:
 
 
 def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    """``base`` updated by ``over``; nested dicts merge key by key (copies, inputs untouched)."""
+    """``base`` updated by ``over``; nested dicts merge key by key (copies, inputs untouched).
+
+    Not ``OmegaConf.merge`` (tried for issue 23): it raises on a list over a mapping or a mapping over a list (a
+    variant's ``net_arch: {pi: [...], qf: [...]}`` over ``[256, 256]``), and the adapter is as long as this function.
+    """
     out = copy.deepcopy(base)
     for k, v in over.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
@@ -297,7 +301,10 @@ def parse_override(item: str) -> tuple[list[str], Any]:
     path = key.strip().split(".")
     if not all(path):
         raise ConfigError(f"override {item!r} has an empty key")
-    return path, parse_value(text)
+    try:
+        return path, parse_value(text)
+    except ConfigError as exc:
+        raise ConfigError(f"override {item!r}: {exc}") from None
 
 
 def _coerce_like(old: Any, new: Any, key: str) -> Any:
@@ -314,7 +321,11 @@ def _coerce_like(old: Any, new: Any, key: str) -> Any:
 
 
 def apply_override(cfg: dict[str, Any], path: list[str], value: Any) -> None:
-    """Set ``cfg[path[0]][path[1]]... = value`` in place, creating nested dicts as needed."""
+    """Set ``cfg[path[0]][path[1]]... = value`` in place, creating nested dicts as needed.
+
+    Not ``OmegaConf.update``: it silently replaces a non-mapping on the path by a mapping and reads ``a[0]`` as a
+    list index; here both are errors (an unknown key, with the closest valid one).
+    """
     node = cfg
     for i, k in enumerate(path[:-1]):
         nxt = node.get(k)
