@@ -9,6 +9,7 @@ end :mod:`dolc_gym.cli` (:class:`UsageError`, :class:`Parser`, :func:`make_parse
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import time
 from collections.abc import Iterator
@@ -22,6 +23,8 @@ from .signals import install_signal_handlers, raise_if_signalled
 
 __all__ = ["UsageError", "Parser", "make_parser", "version_text", "execution_workers", "Progress", "UnitProgress",
            "Interrupted", "interruptible"]
+
+logger = logging.getLogger(__name__)
 
 
 def execution_workers(args: argparse.Namespace) -> int:
@@ -39,7 +42,8 @@ def execution_workers(args: argparse.Namespace) -> int:
 
 
 class Progress:
-    """Work done out of a total: a tqdm bar on a terminal, one plain line per finished item otherwise.
+    """Work done out of a total: a tqdm bar on a terminal, one plain line per finished item otherwise
+    (an INFO record of this module's logger: ``<prog>: [done/total ...] ...`` on a tool's stderr).
 
     A subclass names the tool, the counted thing (``unit`` on the bar, ``noun`` in the line) and, in
     :meth:`describe`, how many an item counts and what it is called.
@@ -70,8 +74,8 @@ class Progress:
             self.bar.update(n)
             self.bar.set_postfix_str(short + ("" if ok else " FAILED"))
         elif not self.quiet:
-            print(f"[{self.done}/{self.total} {self.noun}, {time.perf_counter() - self.t0:.0f} s] {what}: "
-                  f"{'done' if ok else 'FAILED'} in {outcome.wall_s:.1f} s", file=sys.stderr, flush=True)
+            logger.info("[%d/%d %s, %.0f s] %s: %s in %.1f s", self.done, self.total, self.noun,
+                     time.perf_counter() - self.t0, what, "done" if ok else "FAILED", outcome.wall_s)
 
     def close(self) -> None:
         if self.bar is not None:

@@ -38,12 +38,14 @@ Outputs in ``results/<name>/`` (:mod:`dolc_gym.results.report`): ``table.md`` (a
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import time
 import traceback
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
+from dolc_gym.cli import run
 from dolc_gym.io import read_json, write_json_atomic
 from dolc_gym.protocol import DEFAULT_PROTOCOL, PROTOCOLS, REWARD_SOURCES
 from dolc_gym.results.provenance import provenance
@@ -66,6 +68,8 @@ from .units import (
     unit_path,
     unit_record,
 )
+
+logger = logging.getLogger(__name__)
 
 DEFAULT_SCENARIOS = ("nominal", "payload+coulomb", "nonrepeating+sensor_noise")
 DEFAULT_SEEDS = 10
@@ -478,24 +482,23 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
     write_json_atomic(cfg_path, meta)
 
     if resume and not quiet and units.is_dir():
-        print(f"dolc-bench: checking {sum(1 for _ in units.glob('*.json'))} stored units (identity, checksum) ...",
-              file=sys.stderr, flush=True)
+        logger.info("checking %d stored units (identity, checksum) ...", sum(1 for _ in units.glob("*.json")))
     valid, invalid = verify_units(cfg, units, None if allow_version_change else code,
                                   None if allow_version_change else prov["versions"])
-    if invalid:  # a warning about discarded results, printed even with --quiet
-        print(f"re-running {len(invalid)} invalid unit(s):", file=sys.stderr)
-        for (label, scenario, seed), why in invalid.items():
-            print(f"  {unit_path(units, label, scenario, seed).name}: {why}", file=sys.stderr)
+    if invalid:  # a warning about discarded results, shown even with --quiet
+        logger.warning("re-running %d invalid unit(s):%s", len(invalid),
+                    "".join(f"\n  {unit_path(units, label, scenario, seed).name}: {why}"
+                            for (label, scenario, seed), why in invalid.items()))
     todo = plan(cfg, valid)
     n_units = sum(len(i[2]) for i in todo)
     total = len(cfg["methods"]) * len(cfg["tracks"]) * len(cfg["seeds"])
     n_tasks = len(cfg.get("tasks", ())) or 1
     if not quiet:
-        print(f"dolc-bench: {n_units} of {total} units to run ({len(cfg['methods'])} methods x "
-              f"{f'{n_tasks} tasks x ' if n_tasks > 1 else ''}"
-              f"{len(cfg['scenarios'])} scenario{'s' if len(cfg['scenarios']) > 1 else ''} x "
-              f"{len(cfg['seeds'])} seed{'s' if len(cfg['seeds']) > 1 else ''}; one unit = one method on one "
-              f"scenario and seed, {cfg['trials']} trials) with {cfg['workers']} worker(s)", file=sys.stderr)
+        logger.info(f"{n_units} of {total} units to run ({len(cfg['methods'])} methods x "
+                 f"{f'{n_tasks} tasks x ' if n_tasks > 1 else ''}"
+                 f"{len(cfg['scenarios'])} scenario{'s' if len(cfg['scenarios']) > 1 else ''} x "
+                 f"{len(cfg['seeds'])} seed{'s' if len(cfg['seeds']) > 1 else ''}; one unit = one method on one "
+                 f"scenario and seed, {cfg['trials']} trials) with {cfg['workers']} worker(s)")
     failed: dict[tuple[str, str, int], str] = {}
     progress = Progress(n_units, quiet)
 
@@ -505,7 +508,7 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
             failures.mkdir(exist_ok=True)
             (failures / unit_path(units, label, scenario, s).with_suffix(".txt").name).write_text(error)
         except OSError as exc:  # the failure is still in the table and the exit status
-            print(f"dolc-bench: cannot record the failure of {label}/{scenario}/seed {s}: {exc}", file=sys.stderr)
+            logger.warning("cannot record the failure of %s/%s/seed %d: %s", label, scenario, s, exc)
 
     def on_done(item: Item, outcome: Outcome) -> None:
         label, scenario, seeds = item
@@ -537,12 +540,12 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
             # of seeds that run threaded
             compile_kernels(verbose=not quiet, threaded=len(cfg["seeds"]) >= PARALLEL_MIN_BATCH)
             if not quiet and cfg.get("backend", "process") == "process":
-                print(f"dolc-bench: starting {cfg['workers']} worker processes (each imports the methods and loads "
-                      "the kernels, a few seconds; a line per finished unit follows) ...", file=sys.stderr, flush=True)
+                logger.info("starting %d worker processes (each imports the methods and loads the kernels, a few "
+                         "seconds; a line per finished unit follows) ...", cfg["workers"])
             elif not quiet:
                 where = f"connecting to the Ray cluster at {cfg['address']}" if cfg.get("address") else \
                     f"starting a local Ray with {cfg['workers']} CPUs (about 5 s)"
-                print(f"dolc-bench: {where}; a line per finished unit follows ...", file=sys.stderr, flush=True)
+                logger.info("%s; a line per finished unit follows ...", where)
         run_items(todo, cfg, cfg["workers"], on_done, backend=cfg.get("backend", "process"), address=cfg.get("address"))
     finally:
         progress.close()
@@ -556,8 +559,7 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
                    + "\n".join(f"- {label} / {scenario} / seed {s}: {why}" for (label, scenario, s), why in failed.items()))
     if valid:
         if not quiet:
-            print(f"dolc-bench: writing the report ({'tables, figures and report.html' if plots else 'tables'}) ...",
-                  file=sys.stderr, flush=True)
+            logger.info("writing the report (%s) ...", "tables, figures and report.html" if plots else "tables")
         df = per_trial_frame(per_trial_rows(cfg, valid))
         reference = next((label for label in cfg["methods"] if label.split("@")[0] == "rlc"), None)
         suite: list = []
@@ -577,6 +579,10 @@ def execute(cfg: dict[str, Any], out: Path, resume: bool = False, allow_version_
 
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; returns the process exit code."""
+    return run("dolc-bench", _main, argv)
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
     ap = build_parser()
     try:
         args = ap.parse_args(argv)

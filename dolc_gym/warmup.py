@@ -9,6 +9,7 @@ side in two processes and says so as it goes.
 
 from __future__ import annotations
 
+import logging
 import os
 import queue
 import signal
@@ -44,9 +45,12 @@ def _compile_variant(coulomb: bool, threaded: bool) -> float:
     return time.perf_counter() - t0
 
 
-def _child(coulomb: bool, threaded: bool, parent: int, results: Any) -> None:
-    """A compile process: ignores Ctrl-C (the parent stops it) and dies with its parent."""
+def _child(coulomb: bool, threaded: bool, parent: int, results: Any, verbose: bool = True) -> None:
+    """A compile process: ignores Ctrl-C (the parent stops it) and dies with its parent; not
+    ``verbose``: its kernel announcements (:func:`dolc_gym.sim._call_kernel`) unsaid, as the parent's."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if not verbose:
+        logging.getLogger("dolc_gym").setLevel(logging.WARNING)
     if sys.platform.startswith("linux"):
         try:
             import ctypes
@@ -69,16 +73,20 @@ def _label(coulomb: bool) -> str:
 def compile_kernels(verbose: bool = True, threaded: bool = True, processes: int | None = None) -> float:
     """Compile (or load from numba's cache) the step and fused kernels of both friction variants,
     serial and, if ``threaded``, threaded; the variants in ``processes`` processes side by side
-    (default: 2 if this process may use 2 CPUs: this one and a spawned one). ``verbose``: a line on
-    stderr as the work starts and as each variant is ready. Returns the wall seconds (about a minute cold on 2 cores, about a
-    second warm)."""
+    (default: 2 if this process may use 2 CPUs: this one and a spawned one). ``verbose``: a line as
+    the work starts and as each variant is ready (INFO records of this module's logger, on stderr
+    unless the application configured logging: :func:`dolc_gym.cli.status_logger`). Returns the wall
+    seconds (about a minute cold on 2 cores, about a second warm)."""
     import multiprocessing as mp
 
+    from .cli import status_logger
     from .results.provenance import usable_cpus
+
+    logger = status_logger(__name__)
 
     def say(text: str) -> None:
         if verbose:
-            print(f"dolc_gym: {text}", file=sys.stderr, flush=True)
+            logger.info("%s", text)
 
     t0 = time.perf_counter()
     variants = (False, True)
@@ -93,7 +101,7 @@ def compile_kernels(verbose: bool = True, threaded: bool = True, processes: int 
     else:  # the variant with Coulomb friction in a second process, the other one here meanwhile
         ctx = mp.get_context("spawn")
         results = ctx.Queue()
-        child = ctx.Process(target=_child, args=(True, threaded, os.getpid(), results), daemon=True)
+        child = ctx.Process(target=_child, args=(True, threaded, os.getpid(), results, verbose), daemon=True)
         child.start()
         try:
             secs = _compile_variant(False, threaded)

@@ -158,13 +158,16 @@ def test_a_residual_trained_on_the_circle_is_evaluated_on_held_out_tasks(tmp_pat
         assert g["cartesian_rms_m"].nunique() == 1
 
 
-def test_zoo_wrapper_pins_torch_to_one_thread(monkeypatch, capsys):
-    """The zoo's process gets dolc-train's thread setting (torch on 1 thread) from the wrapper, said once on
-    stderr, unless OMP_NUM_THREADS is set."""
+def test_zoo_wrapper_pins_torch_to_one_thread(monkeypatch, caplog):
+    """The zoo's process gets dolc-train's thread setting (torch on 1 thread) from the wrapper, said once
+    (train.wrappers' logger: on stderr unless the application configured logging), unless OMP_NUM_THREADS is set."""
+    import logging
+
     import torch
 
     import train.wrappers as W
 
+    caplog.set_level(logging.INFO, logger="train")
     before = torch.get_num_threads()
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     monkeypatch.setattr(W, "_ZOO_PINNED", False)
@@ -173,7 +176,7 @@ def test_zoo_wrapper_pins_torch_to_one_thread(monkeypatch, capsys):
         zoo_residual_wrapper(gym.make(dolc_gym.ENV_ID, disable_env_checker=True))
         assert torch.get_num_threads() == 1
         zoo_residual_wrapper(gym.make(dolc_gym.ENV_ID, disable_env_checker=True))
-        assert capsys.readouterr().err.count("torch pinned to 1 thread") == 1
+        assert [r.name for r in caplog.records if "torch pinned to 1 thread" in r.getMessage()] == ["train.wrappers"]
         monkeypatch.setattr(W, "_ZOO_PINNED", False)
         monkeypatch.setenv("OMP_NUM_THREADS", "2")
         torch.set_num_threads(2)

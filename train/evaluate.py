@@ -37,6 +37,7 @@ a few tens of trials at 100 Hz), the same is done for it with the 20 Hz zero-pha
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +54,8 @@ from .agents import FrozenLearner, ResidualPolicyAgent
 from .runinfo import write_json
 
 __all__ = ["evaluate", "compare_baselines", "load_run_config", "make_eval_env", "main"]
+
+logger = logging.getLogger(__name__)
 
 
 
@@ -267,8 +270,6 @@ def run_cli(a: Any) -> None:
     """The work of ``dolc-evaluate`` (:func:`train.cli.evaluate_main`) once its flags parsed. A missing
     or broken run directory is a :class:`dolc_gym.cli.UsageError` naming it (exit 2); refusing to
     un-pickle an old ``model.zip`` raises :class:`train.agents.UnsafeCheckpointError`."""
-    import sys
-
     from baselines.agent import CheckpointError
     from dolc_gym.cli import UsageError
 
@@ -277,8 +278,7 @@ def run_cli(a: Any) -> None:
     try:
         load_run_config(a.run_dir)
         if a.progress:
-            print(f"dolc-evaluate: loading {a.run_dir} (its config, policy and base) and evaluating {a.trials} trials ...",
-                  file=sys.stderr, flush=True)
+            logger.info("loading %s (its config, policy and base) and evaluating %d trials ...", a.run_dir, a.trials)
         log = evaluate(a.run_dir, a.trials, a.seed, freeze_base=a.base_learning == "frozen", compare=a.compare,
                        progress=a.progress, trust_pickle=a.trust_pickle)
     except UnsafeCheckpointError:

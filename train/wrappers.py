@@ -686,15 +686,16 @@ def _pin_zoo_threads() -> None:
         return
     _ZOO_PINNED = True
     import os
-    import sys
 
     import torch
+
+    from dolc_gym.cli import status_logger
 
     if "OMP_NUM_THREADS" in os.environ:
         return
     torch.set_num_threads(1)
-    print("dolc_gym: torch pinned to 1 thread in this zoo run, as dolc-train does (OMP_NUM_THREADS=N to choose)",
-          file=sys.stderr, flush=True)
+    status_logger(__name__).info("torch pinned to 1 thread in this zoo run, as dolc-train does (OMP_NUM_THREADS=N "
+                                 "to choose)")
 
 
 def zoo_residual_wrapper(env: gym.Env, **wrapper_kwargs: Any) -> ResidualWrapper:

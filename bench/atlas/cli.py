@@ -16,11 +16,14 @@ Exit status: 0 ok, 1 a slice failed, 2 bad arguments or grid, 130 after SIGINT, 
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
+
+from dolc_gym.cli import run as run_tool
 
 from .._cli import Interrupted, Progress, UsageError, execution_workers, interruptible, make_parser
 from ..executor import Outcome, run_items
@@ -28,6 +31,8 @@ from .grid import DEFAULTS, PD_LEAD, PD_LP_PER_KL, PERIOD_S, PRESETS, SEED, Grid
 from .plan import env_kwargs, plan_slices
 
 __all__ = ["main", "build_parser", "resolve", "OUTPUT_FILES"]
+
+logger = logging.getLogger(__name__)
 
 #: The files an atlas writes (an earlier atlas's are replaced only once a new one is complete).
 OUTPUT_FILES = ("atlas.csv", "per_trial.csv", "heatmap_*.png", "growth.png", "summary.md", "config.json",
@@ -160,9 +165,8 @@ def _announce(run: dict[str, Any], est: float) -> None:
             busy = est * (load + run["workers"]) / cpus
             note += (f"; other processes keep the {cpus} CPU(s) busy (load average {load:.1f}): "
                      f"expect up to {busy:.0f} s")
-    print(f"dolc-atlas: {len(run['configs'])} configurations in {len(slices)} slices x {run['trials']} trials "
-          f"({arm_steps:.3g} arm-steps) on {run['workers']} worker(s) ({run['backend']}); {note}",
-          file=sys.stderr, flush=True)
+    logger.info(f"{len(run['configs'])} configurations in {len(slices)} slices x {run['trials']} trials "
+             f"({arm_steps:.3g} arm-steps) on {run['workers']} worker(s) ({run['backend']}); {note}")
 
 
 def simulate(run: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
@@ -228,6 +232,10 @@ def _metadata(run: dict[str, Any], argv: list[str], sim: dict[str, Any], wall_s:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the atlas; returns the exit status (0 ok, 1 a slice failed, 2 bad arguments or grid, 130/143 interrupted)."""
+    return run_tool("dolc-atlas", _main, argv)
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
     t_start = time.perf_counter()
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
