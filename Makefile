@@ -15,7 +15,7 @@ $(BIN)/.installed: pyproject.toml
 	@echo "== make: installing $(TORCH_SPEC) (the CPU build; override with TORCH_SPEC=...)"
 	$(BIN)/pip install -q "$(TORCH_SPEC)"
 	@echo "== make: installing dolc_gym[dev] editable: numpy, scipy, numba, gymnasium, pandas, torch,"
-	@echo "   plotly, pillow, stable-baselines3, matplotlib, ray, pytest, hypothesis, moviepy (1.5-2 min)"
+	@echo "   pillow, stable-baselines3, matplotlib, ray, pytest, hypothesis, moviepy (1.5-2 min)"
 	$(BIN)/pip install -q -e ".[dev]"
 	@echo "== make: compiling the simulation kernels once (cached by numba)"
 	$(BIN)/python -c "import dolc_gym.warmup as w; w.compile_kernels()"

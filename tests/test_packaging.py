@@ -158,7 +158,7 @@ def test_python_m_dolc_gym_checks_the_env_alone():
 
 
 #: what the env package must work without (the `report` and `rl` extras, plotting)
-_EXTRAS_ONLY = ("pandas", "plotly", "torch", "tabulate", "tqdm", "threadpoolctl", "matplotlib",
+_EXTRAS_ONLY = ("pandas", "torch", "tabulate", "tqdm", "threadpoolctl", "matplotlib",
                 "stable_baselines3", "yaml", "ray")
 
 
@@ -258,7 +258,7 @@ def test_every_command_has_version(module, prog):
 
 @pytest.mark.slow
 def test_pip_install_without_extras_is_the_env_alone(tmp_path):
-    """A fresh venv, ``pip install .``: the env imports and steps; pandas, plotly, torch are absent."""
+    """A fresh venv, ``pip install .``: the env imports and steps; pandas, matplotlib, torch are absent."""
     venv = tmp_path / "venv"
     assert subprocess.run([sys.executable, "-m", "venv", str(venv)], timeout=300).returncode == 0
     py = venv / "bin" / "python"
@@ -266,9 +266,9 @@ def test_pip_install_without_extras_is_the_env_alone(tmp_path):
                        timeout=1800, cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     code = ("import importlib.util as u, numpy as np, gymnasium as gym, dolc_gym\n"
-            "print('absent', *[m for m in ('pandas', 'plotly', 'torch') if u.find_spec(m) is None])\n"
+            "print('absent', *[m for m in ('pandas', 'matplotlib', 'torch') if u.find_spec(m) is None])\n"
             "env = gym.make(dolc_gym.ENV_ID); env.reset(seed=0)\n"
             "print('reward', env.step(np.zeros(2))[1] < 0)\n")
     p = subprocess.run([str(py), "-c", code], capture_output=True, text=True, timeout=1800, cwd=tmp_path)
     assert p.returncode == 0, p.stderr
-    assert p.stdout.split("\n")[:2] == ["absent pandas plotly torch", "reward True"], p.stdout
+    assert p.stdout.split("\n")[:2] == ["absent pandas matplotlib torch", "reward True"], p.stdout

@@ -1,13 +1,15 @@
 """report.html: a self-contained page, checked in a real headless browser (Debian's chromium).
 
-The browser test loads the page from file:// with name resolution disabled, lets plotly's inlined JS
-run (virtual time), and checks the rendered DOM (the comparison table cell for cell, split into its main
-and its details table, plotly's ``.js-plotly-plot`` divs and ``svg.main-svg`` elements with drawn lines,
-dashed where curves coincide, the legend entries), a hover label made by plotly itself, and a screenshot
-(a non-blank PNG with the traces' colours). The layout test renders the page of a wide run (13 methods,
-tasks, CIs) at 1400 x 900 px and measures it in the page (a probe script): neither the page nor any
-table scrolls sideways. Browser tests are skipped when no chromium binary is found, except under CI
-(``CI=true``), where .ci/run installs one.
+The learning curves are matplotlib's figures, those of the PNG files, inlined as SVG (no script). The
+static tests read the SVG of the page as written (one curve per method, its CI band, the greedy line, the
+legend's texts, log axis in mm, coinciding curves told apart by dashes and open markers, a large legend
+outside the axes) and the PNG (the curve beneath a coinciding one still shows). The browser test loads
+the page from file:// with name resolution disabled and checks the rendered DOM (the comparison table
+cell for cell, split into its main and its details table, the figures' drawn curves and legend texts) and
+a screenshot (a non-blank PNG with the curves' colours). The layout test renders the page of a wide run
+(13 methods, tasks, CIs) at 1400 x 900 px and measures it in the page (a probe script): neither the page
+nor any table scrolls sideways, nor does a figure. Browser tests are skipped when no chromium binary is
+found, except under CI (``CI=true``), where .ci/run installs one.
 """
 
 from __future__ import annotations
@@ -17,13 +19,25 @@ import os
 import re
 import shutil
 import subprocess
+import xml.etree.ElementTree as ET
 from html.parser import HTMLParser
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from dolc_gym.results.report import per_trial_frame, table_parts, write_report
-from dolc_gym.results.report_html import COLOURS, DASHES, SYMBOLS, curve_figures, curve_styles, family, header
+from dolc_gym.results.report import (
+    COLOURS,
+    DASHES,
+    GREEDY_DASH,
+    SYMBOLS,
+    curve_styles,
+    family,
+    per_trial_frame,
+    table_parts,
+    write_report,
+)
+from dolc_gym.results.report_html import header
 
 #: A method name that would be markup if it were not escaped.
 TRICKY = 'x<i>y</i>&"q"@100Hz'
@@ -73,44 +87,159 @@ def test_page_is_self_contained_and_escaped(report):
     assert "report.html" in files
     page = (out / "report.html").read_text(encoding="utf-8")
     size = len(page.encode())
-    assert 3e6 < size < 8e6, size  # plotly.js (~4.8 MB) once, and the data
-    assert not re.search(r"<script[^>]*\ssrc=", page) and not re.search(r"<link\b", page)  # nothing fetched
-    assert page.count("Plotly.newPlot(") == len(curve_figures(records)) == 2
+    assert size < 300_000, size  # two figures as SVG and the data (plotly.js alone was 4.8 MB)
+    assert "<script" not in page and not re.search(r"<link\b", page)  # nothing run
+    assert not re.search(r'\s(src|href)="(?!#)', page)  # nothing fetched: every link is within the page
+    assert len(_figures(page)) == 2  # one per scenario
     assert TRICKY not in page and "<script>alert(1)" not in page
     assert html_escape(TRICKY) in page
     assert "0123456789abcdef0123456789abcdef01234567" in page and "iqm" in page  # provenance, definitions
 
 
-def test_curve_figures_mm_log_ci_and_greedy(report):
-    records = [r for r in report[1] if r["scenario"] == "nominal"]
-    (title, fig), = curve_figures(records)
-    assert title == "nominal" and fig["layout"]["yaxis"]["type"] == "log"
-    names = [t.get("name") for t in fig["data"] if t.get("showlegend", True)]
-    assert names == ["rlc@1kHz", html_escape(TRICKY, quote=False),
-                     html_escape(TRICKY, quote=False) + " (greedy, not executed)", TWIN]
-    line = next(t for t in fig["data"] if t.get("name") == "rlc@1kHz")
-    assert line["y"][0] == pytest.approx(1e3 * records[0]["curve"]["iqm"][0], rel=1e-5)  # mm
-    assert "%{fullData.name}" in line["hovertemplate"] and "trial %{x}" in line["hovertemplate"]
-    bands = [t for t in fig["data"] if t.get("fill") == "tonexty"]
-    assert len(bands) == 3  # one CI band per method
-    greedy = [t for t in fig["data"] if t.get("line", {}).get("dash") == "dot"]
-    assert len(greedy) == 1  # only the noisy method
+# -- the figures' SVG, as written ---------------------------------------------------------------------------
+
+SVG = "{http://www.w3.org/2000/svg}"
+
+
+def _figures(page: str) -> list[ET.Element]:
+    """The inline ``<svg>`` figures of a page, parsed as XML (comments kept: matplotlib's tick labels)."""
+    found = re.findall(r'<div class="plot" id="curves-\d+">(<svg\b.*?</svg>)\s*</div>', page, re.S)
+    return [ET.fromstring(f, parser=ET.XMLParser(target=ET.TreeBuilder(insert_comments=True))) for f in found]
+
+
+def _groups(svg: ET.Element, kind: str) -> dict[int, ET.Element]:
+    """The figure's groups of one kind of artist (``curve``, ``band``, ``greedy``), by method index."""
+    out = {}
+    for g in svg.iter(SVG + "g"):
+        m = re.fullmatch(rf"c\d+-{kind}-(\d+)", g.get("id") or "")
+        if m:
+            out[int(m[1])] = g
+    return out
+
+
+def _style(el: ET.Element) -> dict[str, str]:
+    return dict(tuple(x.strip() for x in kv.split(":", 1)) for kv in (el.get("style") or "").split(";") if ":" in kv)
+
+
+def _line(g: ET.Element) -> ET.Element:
+    """A line group's stroked path (the curve; its markers are <use> elements)."""
+    path, = [p for p in g.iter(SVG + "path") if p.get("id") is None]
+    return path
+
+
+def _vertices(path: ET.Element) -> np.ndarray:
+    return np.array(re.findall(r"[ML] (-?[\d.]+) (-?[\d.]+)", path.get("d")), dtype=float)
+
+
+def _texts(el: ET.Element) -> list[str]:
+    return ["".join(t.itertext()).strip() for t in el.iter(SVG + "text")]
+
+
+def _legend(svg: ET.Element) -> ET.Element:
+    legend, = [g for g in svg.iter(SVG + "g") if re.fullmatch(r"c\d+-legend_1", g.get("id") or "")]
+    return legend
+
+
+def _box(path: ET.Element) -> tuple[float, float, float, float]:
+    v = _vertices(path)
+    return v[:, 0].min(), v[:, 1].min(), v[:, 0].max(), v[:, 1].max()
+
+
+def _axes_box(svg: ET.Element) -> tuple[float, float, float, float]:
+    """The plot area: the axes' background rectangle (the first patch of the axes group)."""
+    axes, = [g for g in svg.iter(SVG + "g") if re.fullmatch(r"c\d+-axes_1", g.get("id") or "")]
+    return _box(next(axes.iter(SVG + "path")))
+
+
+def _decades(svg: ET.Element) -> dict[int, float]:
+    """The y axis' major ticks: ``{exponent: y}`` of the labels 10^e (the tick marks' positions)."""
+    out = {}
+    for g in svg.iter(SVG + "g"):
+        if not re.fullmatch(r"c\d+-ytick_\d+", g.get("id") or ""):
+            continue
+        label = [c.text for c in g.iter(ET.Comment) if c.text and "10^" in c.text]
+        if label:
+            e = int(re.search(r"10\^\{(-?\d+)\}", label[0])[1])
+            out[e] = float(next(u for u in g.iter(SVG + "use")).get("y"))
+    return out
+
+
+def test_figures_show_each_method_in_mm_on_a_log_axis(report):
+    """Per scenario: one line per method (its IQM at every trial), a CI band each, one dotted greedy line for
+    the method that explores; legend texts are the method names; the y axis is logarithmic in mm: each
+    curve's points sit where the records' IQM (mm) falls between the axis' decade ticks."""
+    out, records, _ = report
+    page = (out / "report.html").read_text(encoding="utf-8")
+    figures = _figures(page)
+    assert len(figures) == 2
+    for svg, scenario in zip(figures, ("nominal", "payload+coulomb")):
+        group = [r for r in records if r["scenario"] == scenario]
+        assert [r["method"] for r in group] == ["rlc@1kHz", TRICKY, TWIN]
+        assert _texts(_legend(svg)) == ["rlc@1kHz", TRICKY, TRICKY + " (greedy, not executed)", TWIN]
+        texts = _texts(svg)
+        assert "Cartesian RMS error (mm)" in texts and "trial" in texts
+        assert f"{scenario}: executed trials, IQM over seeds, 95 % CI" in texts
+        curves, bands, greedy = _groups(svg, "curve"), _groups(svg, "band"), _groups(svg, "greedy")
+        assert sorted(curves) == sorted(bands) == [0, 1, 2] and sorted(greedy) == [1]
+        decades = _decades(svg)
+        assert len(decades) >= 2
+        (e0, y0), (e1, y1) = sorted(decades.items())[:2]
+        per_decade = (y0 - y1) / (e1 - e0)  # px per decade (SVG y grows downwards)
+        for k, r in enumerate(group):
+            v = _vertices(_line(curves[k]))
+            assert len(v) == r["n_trials"] == 12
+            assert np.allclose(np.diff(v[:, 0]), np.diff(v[:, 0])[0])  # trials 1..12, evenly spaced
+            mm = 1e3 * np.asarray(r["curve"]["iqm"])
+            assert np.allclose(v[:, 1], y0 - (np.log10(mm) - e0) * per_decade, atol=0.01), r["method"]
+        g = _style(_line(greedy[1]))
+        assert g["stroke-dasharray"] == "1,2" and float(g.get("stroke-width", 1)) == 1  # dotted, thin (SVG's default)
+        assert float(_style(_line(curves[1]))["stroke-width"]) == 1.5
+        assert g["stroke"] == _style(_line(curves[1]))["stroke"]  # the method's colour
+        gv = _vertices(_line(greedy[1]))
+        assert np.all(gv[:, 1] > _vertices(_line(curves[1]))[:, 1])  # greedy = 0.7 x executed: below it
 
 
 def test_coinciding_curves_have_distinct_styles(report):
     """rlc@1kHz and TWIN draw the same numbers: their lines differ in dash and marker (TWIN's dashes let
-    rlc@1kHz's line show through), and no two executed lines of a plot share colour, dash and marker."""
-    for title, fig in curve_figures(report[1]):
-        lines = {t["name"]: t for t in fig["data"] if t.get("showlegend", True) and "greedy" not in t["name"]}
-        a, b = lines["rlc@1kHz"], lines[TWIN]
-        assert a["y"] == b["y"] and a["x"] == b["x"], title  # drawn exactly on top of each other
-        dash = {n: t["line"].get("dash", "solid") for n, t in lines.items()}
-        symbol = {n: (t.get("marker") or {}).get("symbol") for n, t in lines.items()}
-        assert dash["rlc@1kHz"] == "solid" and dash[TWIN] not in ("solid", "dot"), (title, dash)
-        assert symbol["rlc@1kHz"] != symbol[TWIN], (title, symbol)
-        looks = [(t["line"]["color"], dash[n], symbol[n]) for n, t in lines.items()]
+    rlc@1kHz's line show through), and no two executed lines of a figure share colour, dash and marker."""
+    out, _, _ = report
+    figures = _figures((out / "report.html").read_text(encoding="utf-8"))
+    assert len(figures) == 2
+    for svg in figures:
+        curves = _groups(svg, "curve")
+        a, b = _line(curves[0]), _line(curves[2])  # rlc@1kHz, TWIN
+        assert a.get("d") == b.get("d")  # drawn exactly on top of each other
+        sa, sb = _style(a), _style(b)
+        assert "stroke-dasharray" not in sa and sb["stroke-dasharray"] == "6,12", (sa, sb)
+        assert not list(curves[0].iter(SVG + "use")) and len(list(curves[2].iter(SVG + "use"))) == 12  # open markers
+
+        def look(g):
+            s = _style(_line(g))
+            marker = [p.get("d") for p in g.iter(SVG + "path") if p.get("id")]
+            return s["stroke"], s.get("stroke-dasharray"), s.get("stroke-dashoffset"), tuple(marker)
+
+        looks = [look(g) for g in curves.values()]
         assert len(set(looks)) == len(looks), looks
-        assert [t["line"]["dash"] for t in fig["data"] if "greedy" in (t.get("name") or "")] == ["dot"]
+        for g in curves.values():
+            for u in g.iter(SVG + "use"):
+                assert _style(u)["fill-opacity"] == "0"  # open
+
+
+def test_png_shows_coinciding_curves(report, tmp_path):
+    """The PNG is the same figure: rlc@1kHz's line shows beneath TWIN's (the same numbers, drawn after it):
+    hundreds of pixels of its colour, where before only its legend sample had it (24 pixels)."""
+    from PIL import Image
+
+    out, records, _ = report
+    write_report(per_trial_frame(_rows()), tmp_path, {}, reference="rlc@1kHz", plots=True)
+    with Image.open(tmp_path / "learning_curves_nominal.png") as im:
+        size = im.size
+        counts = {c: n for n, c in im.convert("RGB").getcolors(maxcolors=1 << 20)}
+    for hex_colour in COLOURS[:3]:
+        assert counts.get(tuple(int(hex_colour[i:i + 2], 16) for i in (1, 3, 5)), 0) > 300, (hex_colour, counts)
+    svg = _figures((out / "report.html").read_text(encoding="utf-8"))[0]
+    assert abs(float(svg.get("width")) - size[0]) <= 0.03 * size[0]  # shown at the PNG's size
+    assert abs(float(svg.get("height")) - size[1]) <= 0.03 * size[1]
 
 
 def test_curve_styles_by_family_and_order():
@@ -126,7 +255,7 @@ def test_curve_styles_by_family_and_order():
     assert styles[12] == 1  # ppo_residual: rlc@1kHz's colour, so not its solid line
     looks = [(COLOURS[k % len(COLOURS)], DASHES[s], SYMBOLS[s]) for k, s in enumerate(styles)]
     assert len(set(looks)) == len(looks)
-    assert "dot" not in DASHES and DASHES[0] == "solid" and SYMBOLS[0] is None
+    assert GREEDY_DASH not in DASHES and DASHES[0] == "solid" and SYMBOLS[0] is None
 
 
 def test_headers_carry_units(report):
@@ -190,7 +319,7 @@ def _browse(page: Path, tmp: Path, screenshot: Path | None = None, window: tuple
 
 
 class _Dom(HTMLParser):
-    """What the test reads of the dumped DOM: the comparison tables, plotly's elements, legend and hover texts."""
+    """What the test reads of the dumped DOM: the comparison tables, the figures' curves and legend texts."""
 
     TABLES = ("comparison", "comparison-details")
 
@@ -200,10 +329,9 @@ class _Dom(HTMLParser):
         self.tables: dict[str, list[list[tuple[str, str]]]] = {t: [] for t in self.TABLES}  # rows of (text, class)
         self.columns: dict[str, list[str]] = {t: [] for t in self.TABLES}  # the headers' data-col
         self.table_tags: set[str] = set()
-        self.plot_divs = self.main_svgs = self.lines = 0
-        self.dashes: list[str] = []  # stroke-dasharray of the drawn lines
+        self.plot_divs = self.svgs = self.lines = 0
+        self.dashes: list[str] = []  # stroke-dasharray of the drawn curves ("" for solid)
         self.legend: list[str] = []
-        self.hover: list[str] = []
         self.tags: list[str] = []
 
     @property
@@ -228,9 +356,10 @@ class _Dom(HTMLParser):
                 self.tables[table].append([])
             if tag == "th":
                 self.columns[table].append(a.get("data-col"))
-        self.plot_divs += tag == "div" and "js-plotly-plot" in cls
-        self.main_svgs += tag == "svg" and "main-svg" in cls
-        if tag == "path" and "js-line" in cls and re.search(r"\d", a.get("d") or ""):
+        self.plot_divs += tag == "div" and "plot" in cls
+        self.svgs += tag == "svg" and self._in(lambda t, at: t == "div" and "plot" in at["class"])
+        curve = self._in(lambda t, at: t == "g" and re.fullmatch(r"c\d+-curve-\d+", at.get("id") or ""))
+        if tag == "path" and curve and not a.get("id") and re.search(r"\d", a.get("d") or ""):
             self.lines += 1
             m = re.search(r"stroke-dasharray:\s*([^;]+)", a.get("style") or "")
             self.dashes.append(m.group(1).strip() if m else "")
@@ -253,10 +382,9 @@ class _Dom(HTMLParser):
         if table and self._in(lambda t, at: t in ("td", "th")):
             text, cls = self.tables[table][-1][-1]
             self.tables[table][-1][-1] = (text + data, cls)
-        if self._in(lambda t, at: t == "text" and "legendtext" in at["class"]):
-            self.legend.append(data)
-        if self._in(lambda t, at: t == "g" and "hovertext" in at["class"]):
-            self.hover.append(data)
+        if (data.strip() and self._in(lambda t, at: t == "text")
+                and self._in(lambda t, at: t == "g" and re.fullmatch(r"c\d+-legend_1", at.get("id") or ""))):
+            self.legend.append(data.strip())
 
 
 def _cells(dom: _Dom) -> list[dict[str, str]]:
@@ -305,11 +433,12 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
     iqm = next(r for r in records if r["method"] == "rlc@1kHz")["trials"]["12"]["iqm"]
     assert any(c.startswith(f"{1e3 * iqm:.3f} [") for c, _ in dom.table[1])  # an IQM cell in mm
 
-    # plotly ran: one plot per scenario, its SVG layers, drawn lines (TWIN's dashed) and the legend
-    assert dom.plot_divs == 2
-    assert dom.main_svgs >= 2 * dom.plot_divs
-    assert dom.lines >= 2 * 4  # per plot: 3 executed lines and 1 greedy evaluation
-    assert sum(d.replace(" ", "") == DASHES[1].replace(" ", "") for d in dom.dashes) >= 2, dom.dashes
+    # the figures: one per scenario, an inline SVG each, a drawn curve per method (TWIN's dashed) and the
+    # legend's texts (TRICKY's as text)
+    assert dom.plot_divs == dom.svgs == 2
+    assert dom.lines == 2 * 3, dom.lines  # per figure: 3 executed curves
+    dashes = [d.replace(" ", "") for d in dom.dashes]
+    assert dashes == 2 * ["", "", "6,12"], dom.dashes  # solid rlc@1kHz and TRICKY (another family), dashed TWIN
     assert dom.legend == 2 * ["rlc@1kHz", TRICKY, TRICKY + " (greedy, not executed)", TWIN]
 
     # the screenshot: a PNG of the window, not blank, with the traces' colours drawn, rlc@1kHz's too
@@ -349,7 +478,7 @@ def wide(tmp_path_factory):
     return out, records
 
 
-#: Measures the page once plotly has drawn, every <details> open, into <pre id="probe"> (JSON).
+#: Measures the page once loaded, every <details> open, into <pre id="probe"> (JSON).
 PROBE = """<script>window.addEventListener("load", function () { setTimeout(function () {
   document.querySelectorAll("details").forEach(function (d) { d.open = true; });
   var e = document.documentElement, r = {scrollWidth: e.scrollWidth, innerWidth: window.innerWidth, boxes: [], plots: []};
@@ -357,14 +486,32 @@ PROBE = """<script>window.addEventListener("load", function () { setTimeout(func
     var t = b.querySelector("table");
     r.boxes.push({id: t.id, scrollWidth: b.scrollWidth, clientWidth: b.clientWidth,
                   right: t.getBoundingClientRect().right}); });
-  document.querySelectorAll(".js-plotly-plot").forEach(function (p) { r.plots.push(p.getBoundingClientRect().right); });
+  document.querySelectorAll(".plot svg").forEach(function (p) { r.plots.push(p.getBoundingClientRect().right); });
   var pre = document.createElement("pre"); pre.id = "probe"; pre.textContent = JSON.stringify(r);
   document.body.appendChild(pre); }, 1000); });</script></body>"""
 
 
+def test_large_legend_is_outside_the_axes(report, wide):
+    """A legend of more than a few entries (the wide run's 13 methods) sits right of the
+    plot area, in the figure; a small one (4 entries) inside it."""
+    for out, entries, outside in ((report[0], 4, False), (wide[0], 13, True)):
+        figures = _figures((out / "report.html").read_text(encoding="utf-8"))
+        assert len(figures) == (2 if out == report[0] else 4)
+        for svg in figures:
+            legend = _legend(svg)
+            assert len(_texts(legend)) == entries
+            lx0, ly0, lx1, ly1 = _box(next(legend.iter(SVG + "path")))  # the legend's frame
+            ax0, ay0, ax1, ay1 = _axes_box(svg)
+            width = float(svg.get("viewBox").split()[2])
+            if outside:
+                assert ax1 < lx0 and lx1 <= width, (ax1, lx0, lx1, width)
+            else:
+                assert ax0 < lx0 < lx1 < ax1 and ay0 < ly0 < ly1 < ay1
+
+
 def test_layout_fits_1400px(wide, tmp_path):
     """At 1400 x 900 px the page of a wide run does not scroll sideways, nor does any of its tables (the
-    comparison's main and details tables fit the page), and the screenshot is not blank."""
+    comparison's main and details tables fit the page) or figures, and the screenshot is not blank."""
     import html
 
     out, records = wide
@@ -385,19 +532,3 @@ def test_layout_fits_1400px(wide, tmp_path):
 
     counts = _screenshot_colours(shot, LAYOUT_WINDOW, min_colours=50, min_drawn=0.05)
     assert counts.get((0xf3, 0xf3, 0xf3), 0) > 0.1 * 1200 * 40  # the header row of the main table, in view
-
-
-def test_hover_shows_method_trial_and_value(report, tmp_path):
-    """plotly's own hover label (Plotly.Fx.hover on the page's first plot) names method, trial and value."""
-    out, records, _ = report
-    page = (out / "report.html").read_text(encoding="utf-8")
-    fig = curve_figures(records)[0][1]
-    k = next(i for i, t in enumerate(fig["data"]) if t.get("name") == html_escape(TRICKY, quote=False))
-    probe = ('<script>setTimeout(function () { Plotly.Fx.hover("curves-0", [{curveNumber: %d, pointNumber: 4}]); }, 500);'
-             "</script></body>" % k)
-    (tmp_path / "hover.html").write_text(page.replace("</body>", probe), encoding="utf-8")
-    dom = _Dom()
-    dom.feed(_browse(tmp_path / "hover.html", tmp_path))
-    rec = next(r for r in records if r["method"] == TRICKY and r["scenario"] == "nominal")
-    value = float(f"{1e3 * rec['curve']['iqm'][4]:.6g}")
-    assert dom.hover[:3] == [TRICKY, "trial 5", f"executed IQM {value:.4g} mm"], json.dumps(dom.hover)

@@ -21,8 +21,7 @@ __all__ = ["versions", "git_commit", "cpu", "provenance", "usable_cpus"]
 
 _REPO = Path(__file__).resolve().parents[2]
 #: Distributions whose installed versions are recorded (when installed).
-_LIBRARIES = ("numpy", "scipy", "gymnasium", "numba", "pandas", "plotly", "stable-baselines3", "sb3-contrib",
-              "torch", "ray")
+_LIBRARIES = ("numpy", "scipy", "gymnasium", "numba", "pandas", "stable-baselines3", "sb3-contrib", "torch", "ray")
 #: The ISA features :func:`cpu` reports when the host has them: those that change what LLVM may emit
 #: for floating point (wider vectors, fused multiply-add).
 CPU_FEATURES = ("sse4.2", "avx", "avx2", "fma", "avx512f", "avx512dq", "avx512vl", "neon", "sve")

@@ -8,7 +8,8 @@ Every comparison of the project (``dolc-bench``, the paper reproduction, ``train
 ``summary.json``    one record per method and scenario (:func:`summarise`) and the definitions
 ``table.md``        the comparison table (:func:`markdown_table`) and its legend
 ``config.json``     the run's settings and :func:`dolc_gym.results.provenance.provenance`
-``*.png``           learning curves per scenario and the final-trial bar chart
+``report.html``     the table, learning curves (inline SVG), definitions, provenance (:mod:`.report_html`)
+``*.png``           the same learning curves (:func:`plot_curves`) and the final-trial bar chart
 ==================  ==========================================================================
 
 Definitions (also written into ``summary.json``):
@@ -56,7 +57,7 @@ from .report_html import write_html
 
 __all__ = ["per_trial_frame", "summarise", "markdown_table", "write_report", "plot_curves", "report_trials",
            "table_parts", "LIMIT_COLUMNS", "LEARNING_DIVERGENCE", "BOOTSTRAP_REPS", "DEFINITIONS", "rate_label",
-           "TARGET_M"]
+           "TARGET_M", "curve_figure", "curve_styles", "family", "COLOURS", "DASHES", "SYMBOLS"]
 
 #: Columns whose non-zero value marks a trial as limited (see the module docstring).
 LIMIT_COLUMNS = ("ff_saturated_steps", "torque_saturated_steps", "terminated", "memory_restored",
@@ -365,17 +366,144 @@ def _protocol_label(r: dict[str, Any]) -> str:
     return label + (", true reward" if r.get("reward_source") == "true" else "")
 
 
-def plot_curves(df, records: list[dict[str, Any]], out: Path) -> list[str]:
-    """Learning curves per scenario (executed IQM and 95 % CI; dotted: greedy evaluation), against trials and, where
-    a method used more than one execution per trial, against executions too; and a final-trial bar chart."""
+#: Line colours (matplotlib's default cycle, tab10), cycled over the methods of a figure.
+COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
+           "#17becf")
+#: Line styles of a family's executed curves, in method order (:func:`curve_styles`), as matplotlib dash
+#: patterns in points, ``(offset, (on, off, ...))``; dotted (:data:`GREEDY_DASH`) is left to the greedy
+#: evaluations. The first member is solid; the second and third dash in turn along an 18 pt period (6 pt of
+#: the second, 6 pt of the third, 6 pt gap): three curves drawn exactly on top of each other show as a line of
+#: their three colours in turn, and each shows beside its marker in the legend's sample.
+DASHES: tuple[Any, ...] = ("solid", (0, (6, 12)), (12, (6, 12)), (0, (15, 5)), (0, (15, 4, 3, 4)), (0, (9, 3, 3, 3)),
+                           (0, (12, 3, 3, 3, 3, 3)))
+#: The greedy evaluations' line (thin, dotted).
+GREEDY_DASH = (0, (1, 2))
+#: Marker symbols of the same members, drawn open (equal markers on top of each other both show); none for
+#: the first member.
+SYMBOLS = (None, "s", "D", "^", "x", "+", "*")
+#: Markers drawn per curve at most: a few, evenly spread.
+MAX_MARKERS = 12
+#: Resolution of the PNG figures (dots per inch); report.html shows the same figures at the same size.
+PNG_DPI = 120
+#: Legend entries beyond which the legend goes outside the plot area (on its right).
+LEGEND_INSIDE = 5
+
+
+def _rc():
+    """matplotlib's settings of every figure, drawn and saved (a context): dashes in points whatever the line
+    width; SVG text as text (crisp, searchable, the browser's font) and reproducible ids (no random salt)."""
     import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    return matplotlib.rc_context({"lines.scale_dashes": False, "svg.fonttype": "none", "svg.hashsalt": "dolc_gym",
+                                  "font.size": 9})
+
+
+def family(method: str) -> str:
+    """A method's family: its name before the first ``_`` or ``@`` (``rlc_filtered@1kHz`` -> ``rlc``)."""
+    return re.split(r"[_@]", method, maxsplit=1)[0]
+
+
+def curve_styles(methods: list[str]) -> list[int]:
+    """The style (an index into :data:`DASHES` and :data:`SYMBOLS`) of each of ``methods`` (a figure's, in
+    order; the k-th has colour ``COLOURS[k % len(COLOURS)]``): the method's rank in its :func:`family`,
+    moved on to the next style while an earlier method has the same colour and style (colours repeat
+    after ten methods), so no two curves of a figure look alike."""
+    seen: dict[str, int] = {}
+    used: set[tuple[int, int]] = set()
+    out = []
+    for k, m in enumerate(methods):
+        f = family(m)
+        style = seen.get(f, 0)
+        seen[f] = style + 1
+        while (k % len(COLOURS), style % len(DASHES)) in used and len(used) < len(COLOURS) * len(DASHES):
+            style += 1
+        used.add((k % len(COLOURS), style % len(DASHES)))
+        out.append(style % len(DASHES))
+    return out
+
+
+def _text(s: str) -> str:
+    """A run's name as matplotlib text: a ``$`` stays a dollar sign (never mathtext)."""
+    return s.replace("$", r"\$")
+
+
+def _mm_log(values: Iterable[float]) -> np.ndarray:
+    """Metres -> mm; non-finite and non-positive values -> NaN, a gap (a log axis cannot show them)."""
+    mm = 1e3 * np.asarray(values, dtype=np.float64)
+    return np.where(np.isfinite(mm) & (mm > 0), mm, np.nan)
+
+
+def curve_figure(group: list[dict[str, Any]], title: str, x_axis: str = "trial"):
+    """One learning-curve figure (a :class:`matplotlib.figure.Figure`) of ``group``, the records of one task,
+    scenario and time law in method order: each method's executed IQM over seeds (its :func:`curve_styles`
+    line and open markers) with its 95 % CI band, and a dotted line for the greedy evaluation (never executed)
+    of methods that explore; log y axis in mm, against trials or (``x_axis="executions"``) plant executions.
+    Call it under :func:`_rc`. Artists carry ids for the SVG: ``curve-k``, ``band-k``,
+    ``greedy-k`` (k: the method's index)."""
+    from matplotlib.figure import Figure
     from matplotlib.ticker import MaxNLocator
 
-    files = []
-    groups = list(dict.fromkeys((r["task"], r["scenario"], r["time_law"]) for r in records))
+    entries = sum(1 + (r["greedy_curve"] is not None) for r in group)
+    outside = entries > LEGEND_INSIDE
+    fig = Figure(figsize=(8.0, max(4.8, 1.0 + 0.19 * entries) if outside else 4.8))
+    ax = fig.subplots()
+    for k, (r, style) in enumerate(zip(group, curve_styles([r["method"] for r in group]))):
+        colour = COLOURS[k % len(COLOURS)]
+        t = np.arange(1, r["n_trials"] + 1) if x_axis == "trial" else np.asarray(r["executions_curve"])
+        c = r["curve"]
+        lo, hi = _mm_log(c["ci_low"]), _mm_log(c["ci_high"])
+        if not np.array_equal(lo, hi, equal_nan=True):
+            ax.fill_between(t, lo, hi, color=colour, alpha=0.2, linewidth=0, gid=f"band-{k}")
+        step = max(1, -(-len(t) // MAX_MARKERS))  # a marker every `step` trials, staggered along the family
+        markers: dict[str, Any] = {} if SYMBOLS[style] is None else {
+            "marker": SYMBOLS[style], "markersize": 6, "markerfacecolor": "none", "markeredgewidth": 1.2,
+            "markevery": ((style - 1) % step, step)}
+        ax.plot(t, _mm_log(c["iqm"]), color=colour, linewidth=1.5, linestyle=DASHES[style], label=_text(r["method"]),
+                gid=f"curve-{k}", **markers)
+        if r["greedy_curve"] is not None:
+            ax.plot(t, _mm_log(r["greedy_curve"]["iqm"]), color=colour, linewidth=1, linestyle=GREEDY_DASH,
+                    label=_text(f"{r['method']} (greedy, not executed)"), gid=f"greedy-{k}")
+    ax.set_yscale("log")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("trial" if x_axis == "trial" else "plant executions (median over seeds; replays included)")
+    ax.set_ylabel("Cartesian RMS error (mm)")
+    ax.set_title(_text(f"{title}: executed trials, IQM over seeds, 95 % CI"))
+    ax.grid(True, which="both", alpha=0.3)
+    if outside:
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    else:
+        ax.legend(fontsize=8)
+    return fig
+
+
+def _svg(fig, prefix: str) -> str:
+    """``fig`` as an inline ``<svg>`` element (no XML prolog) of the PNG's size in pixels (:data:`PNG_DPI`),
+    whose ids, and the references to them, start with ``prefix``: unique in a page of several figures. Only
+    tags are rewritten (text has no raw ``<``)."""
+    import io
+
+    buf = io.StringIO()
+    fig.savefig(buf, format="svg", bbox_inches="tight", metadata={"Date": None})
+    svg = buf.getvalue()
+    svg = svg[svg.index("<svg"):]
+    svg = re.sub(r'(?<=\s)(width|height)="([0-9.]+)pt"', lambda m: f'{m[1]}="{float(m[2]) * PNG_DPI / 72:.0f}"', svg,
+                 count=2)
+    ids = re.compile(r'(\sid="|url\(#|href="#)')
+    return re.sub(r"<[^<>]+>", lambda m: ids.sub(lambda i: i.group(1) + prefix, m.group(0)), svg)
+
+
+def plot_curves(records: list[dict[str, Any]], out: Path | None = None) -> tuple[list[tuple[str, str]], list[str]]:
+    """Draw the figures once, with matplotlib, for both outputs.
+
+    Returns ``(svgs, files)``: ``svgs``, the learning curves (:func:`curve_figure`) per task, scenario and time
+    law against trials as ``(title, inline <svg>)`` for ``report.html``; ``files``, the PNG files written to
+    ``out`` (none when ``out`` is ``None``): those same figures, the curves against executions too where a
+    method used more than one execution per trial, and a final-trial bar chart.
+    """
+    from matplotlib.figure import Figure
+
+    key = lambda r: (r["task"], r["scenario"], r["time_law"])  # noqa: E731
+    groups = list(dict.fromkeys(key(r) for r in records))
     multi_law = len({law for _, _, law in groups}) > 1
     tasks = {task for task, _, _ in groups} != {"circle"}  # name the task unless every row is the paper's circle
     replaying = any(r["executions_curve"] != list(range(1, r["n_trials"] + 1)) for r in records)
@@ -383,59 +511,50 @@ def plot_curves(df, records: list[dict[str, Any]], out: Path) -> list[str]:
     def group_name(task: str, scenario: str, law: str) -> str:
         return f"{f'{task}, ' if tasks else ''}{scenario}{f', {law} law' if multi_law else ''}"
 
-    for (task, scenario, law), x_axis in [(g, x) for g in groups for x in (("trial", "executions") if replaying
-                                                                            else ("trial",))]:
-        fig, ax = plt.subplots(figsize=(8, 4.8))
-        for r in (r for r in records if (r["task"], r["scenario"], r["time_law"]) == (task, scenario, law)):
-            t = np.arange(1, r["n_trials"] + 1) if x_axis == "trial" else np.asarray(r["executions_curve"])
-            c = r["curve"]
-            line, = ax.semilogy(t, 1e3 * np.asarray(c["iqm"]), label=r["method"])
-            ax.fill_between(t, 1e3 * np.asarray(c["ci_low"]), 1e3 * np.asarray(c["ci_high"]), color=line.get_color(),
-                            alpha=0.2, linewidth=0)
-            if r["greedy_curve"] is not None:
-                ax.semilogy(t, 1e3 * np.asarray(r["greedy_curve"]["iqm"]), ":", color=line.get_color(),
-                            linewidth=1, label=f"{r['method']} (greedy, not executed)")
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set_xlabel("trial" if x_axis == "trial" else "plant executions (median over seeds; replays included)")
-        ax.set_ylabel("Cartesian RMS error (mm)")
-        ax.set_title(f"{group_name(task, scenario, law)}: executed trials, IQM over seeds, 95 % CI")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7, ncol=2)
+    svgs: list[tuple[str, str]] = []
+    files: list[str] = []
+    with _rc():
+        for g in groups:
+            group = [r for r in records if key(r) == g]
+            stem = re.sub(r"[^A-Za-z0-9._-]+", "_", f"{f'{g[0]}_' if tasks else ''}{g[1].replace('+', '_')}")
+            stem = f"learning_curves_{stem}{f'_{g[2]}' if multi_law else ''}"
+            for x_axis in ("trial", "executions") if replaying and out is not None else ("trial",):
+                fig = curve_figure(group, group_name(*g), x_axis)
+                if x_axis == "trial":
+                    svgs.append((group_name(*g), _svg(fig, f"c{len(svgs)}-")))
+                if out is not None:
+                    name = f"{stem}{'_vs_executions' if x_axis == 'executions' else ''}.png"
+                    fig.savefig(out / name, dpi=PNG_DPI, bbox_inches="tight")
+                    files.append(name)
+        if out is None:
+            return svgs, files
+        methods = list(dict.fromkeys(r["method"] for r in records))
+        fig = Figure(figsize=(max(7.0, 0.55 * len(methods) * len(groups)), 4.5))
+        ax = fig.subplots()
+        width = 0.8 / max(1, len(groups))
+        for k, (task, scenario, law) in enumerate(groups):
+            vals: list[float] = []
+            err: list[list[float]] = [[], []]
+            for m in methods:
+                rec = next((r for r in records if (r["method"], *key(r)) == (m, task, scenario, law)), None)
+                c = rec["trials"][str(rec["n_trials"])] if rec else None
+                v = 1e3 * c["iqm"] if c else np.nan
+                vals.append(v)
+                err[0].append(v - 1e3 * c["ci_low"] if c else 0.0)
+                err[1].append(1e3 * c["ci_high"] - v if c else 0.0)
+            ax.bar(np.arange(len(methods)) + (k - (len(groups) - 1) / 2) * width, vals, width, yerr=err, capsize=2,
+                   label=_text(group_name(task, scenario, law)))
+        ax.set_yscale("log")
+        ax.set_xticks(np.arange(len(methods)))
+        ax.set_xticklabels([_text(m) for m in methods], rotation=30, ha="right", fontsize=8)
+        ax.set_ylabel("last-trial Cartesian RMS error (mm)")
+        ax.set_title("Last trial as executed, IQM over seeds and 95 % CI")
+        ax.legend(fontsize=8)
+        ax.grid(True, axis="y", which="both", alpha=0.3)
         fig.tight_layout()
-        stem = re.sub(r"[^A-Za-z0-9._-]+", "_", f"{f'{task}_' if tasks else ''}{scenario.replace('+', '_')}")
-        name = (f"learning_curves_{stem}{f'_{law}' if multi_law else ''}"
-                f"{'_vs_executions' if x_axis == 'executions' else ''}.png")
-        fig.savefig(out / name, dpi=120)
-        plt.close(fig)
-        files.append(name)
-    methods = list(dict.fromkeys(r["method"] for r in records))
-    fig, ax = plt.subplots(figsize=(max(7.0, 0.55 * len(methods) * len(groups)), 4.5))
-    width = 0.8 / max(1, len(groups))
-    for k, (task, scenario, law) in enumerate(groups):
-        vals: list[float] = []
-        err: list[list[float]] = [[], []]
-        for m in methods:
-            rec = next((r for r in records if (r["method"], r["task"], r["scenario"], r["time_law"])
-                        == (m, task, scenario, law)), None)
-            c = rec["trials"][str(rec["n_trials"])] if rec else None
-            v = 1e3 * c["iqm"] if c else np.nan
-            vals.append(v)
-            err[0].append(v - 1e3 * c["ci_low"] if c else 0.0)
-            err[1].append(1e3 * c["ci_high"] - v if c else 0.0)
-        ax.bar(np.arange(len(methods)) + (k - (len(groups) - 1) / 2) * width, vals, width, yerr=err, capsize=2,
-               label=group_name(task, scenario, law))
-    ax.set_yscale("log")
-    ax.set_xticks(np.arange(len(methods)))
-    ax.set_xticklabels(methods, rotation=30, ha="right", fontsize=8)
-    ax.set_ylabel("last-trial Cartesian RMS error (mm)")
-    ax.set_title("Last trial as executed, IQM over seeds and 95 % CI")
-    ax.legend(fontsize=8)
-    ax.grid(True, axis="y", which="both", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "final_rms.png", dpi=120)
-    plt.close(fig)
+        fig.savefig(out / "final_rms.png", dpi=PNG_DPI)
     files.append("final_rms.png")
-    return files
+    return svgs, files
 
 
 def write_report(df, out: str | os.PathLike, config: dict[str, Any], reference: str | None = None,
@@ -449,7 +568,8 @@ def write_report(df, out: str | os.PathLike, config: dict[str, Any], reference: 
         config: the run's settings and provenance, written as ``config.json`` and into ``summary.json``.
         reference: method label of the ``P(beats ...)`` column.
         marks: trials the table reports (plus the last).
-        plots: also draw the PNG figures (needs matplotlib).
+        plots: also write the PNG figures (:func:`plot_curves`; ``report.html`` shows the same learning curves,
+            drawn once, as inline SVG either way).
         title: a heading for ``table.md``.
         legend: extra Markdown after the table (e.g. the method names).
         suite: the task suite's table parts (:func:`dolc_gym.results.suite.write_suite`) for the HTML page.
@@ -468,9 +588,8 @@ def write_report(df, out: str | os.PathLike, config: dict[str, Any], reference: 
     write_atomic(out / "table.md", text)
     write_json_atomic(out / "config.json", config)
     files = ["per_trial.csv", "summary.json", "table.md", "config.json"]
-    files.append(write_html(records, config, out / "report.html", table_parts(records, marks), DEFINITIONS,
+    svgs, pngs = plot_curves(records, out if plots else None)
+    files.append(write_html(svgs, config, out / "report.html", table_parts(records, marks), DEFINITIONS,
                             title=title, legend=legend, suite=suite or []).name)
-    if plots:
-        files += plot_curves(df, records, out)
-    return records, table, files
+    return records, table, files + pngs
 

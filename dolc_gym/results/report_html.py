@@ -1,4 +1,4 @@
-"""``report.html``: the report as one self-contained page (no network: plotly.js and the data inlined).
+"""``report.html``: the report as one self-contained page (no network, no script: figures and data inline).
 
 Written by :func:`dolc_gym.results.report.write_report` beside ``table.md``; it shows
 
@@ -8,18 +8,18 @@ Written by :func:`dolc_gym.results.report.write_report` beside ``table.md``; it 
   (a ``<details>``), the other columns (seeds, executions, torque, wall time) of the same rows; every
   header names its unit (:func:`header`); a cell's CI may wrap under its value; a table still wider than
   the page scrolls in its own box, its first column sticky; then its legend and the run's legend;
-* the learning curves, one interactive plot (plotly) per scenario and time law: the executed IQM over
-  seeds of every method with its 95 % CI band, a dotted line for the greedy evaluation (never executed) of
-  noisy methods; log y axis in mm; hovering a point shows method, trial and value. Methods of one family
-  (:func:`family`: ``rlc@1kHz``, ``rlc@100Hz``, ``rlc_filtered@1kHz``) get distinct line styles and
-  markers in method order (:func:`curve_styles`), so curves that coincide still show (the dashes let the
-  line below through) and tell apart in the legend;
+* the learning curves, one figure per task, scenario and time law: the figures of the PNG files, drawn once
+  by :func:`dolc_gym.results.report.plot_curves` (matplotlib) and inlined as SVG (text as text, no script):
+  the executed IQM over seeds of every method with its 95 % CI band, a dotted line for the greedy
+  evaluation (never executed) of noisy methods; log y axis in mm. Methods of one family
+  (:func:`~dolc_gym.results.report.family`: ``rlc@1kHz``, ``rlc@100Hz``, ``rlc_filtered@1kHz``) get
+  distinct dashes and open markers in method order (:func:`~dolc_gym.results.report.curve_styles`), so
+  curves that coincide still show (the dashes let the line below through) and tell apart in the legend;
 * the definitions (those of ``summary.json``), the provenance (``config["provenance"]``: versions,
   git commit, machine, CPU) and the whole configuration (``config.json``).
 
 Every text that comes from the run (method and scenario names, the legend, the configuration) is
-escaped with :func:`html.escape`; in the plots it goes through plotly as escaped entities, which plotly
-shows as plain text. The page holds plotly.js once (about 4.8 MB), inline.
+escaped with :func:`html.escape`; in the figures, by matplotlib's SVG writer.
 """
 
 from __future__ import annotations
@@ -29,17 +29,11 @@ import json
 import os
 import re
 from pathlib import Path
-from typing import Any, Iterable
-
-import numpy as np
+from typing import Any
 
 from dolc_gym.io import to_jsonable, write_atomic
 
-__all__ = ["write_html", "curve_figures"]
-
-#: Trace colours (plotly's default qualitative sequence), cycled over the methods of a plot.
-COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
-           "#17becf")
+__all__ = ["write_html", "header"]
 
 _CSS = """
 body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; margin: 1.5em auto; max-width: 1400px;
@@ -62,6 +56,7 @@ tbody tr:nth-child(even) td:not(.limited) { background: #fafafa; }
 details.more { margin: 0.6em 0; } details.more > summary { cursor: pointer; color: #0645ad; }
 .legend { font-size: 0.85em; color: #444; max-width: 100em; }
 .plot { margin: 1em 0; border: 1px solid #eee; }
+.plot svg { display: block; max-width: 100%; height: auto; }
 pre { background: #f7f7f7; padding: 0.8em; overflow-x: auto; font-size: 0.8em; }
 dt { font-weight: bold; margin-top: 0.5em; } dd { margin-left: 1.5em; }
 code { background: #f3f3f3; padding: 0 0.2em; }
@@ -214,128 +209,10 @@ def _suite_units(heading: str, rows: list[dict[str, str]], align: list[str]) -> 
     return units
 
 
-def _mm_list(values: Iterable[float]) -> list[float | None]:
-    """Metres -> mm, 6 significant digits (keeps the page small); non-finite and non-positive -> null
-    (a log axis cannot show them)."""
-    out: list[float | None] = []
-    for v in values:
-        v = None if v is None else float(v)
-        out.append(float(f"{1e3 * v:.6g}") if v is not None and np.isfinite(v) and v > 0 else None)
-    return out
-
-
-def _rgba(hex_colour: str, alpha: float) -> str:
-    r, g, b = (int(hex_colour[i:i + 2], 16) for i in (1, 3, 5))
-    return f"rgba({r},{g},{b},{alpha})"
-
-
-#: Line styles of a family's executed curves, in method order (:func:`curve_styles`); "dot" is left to the
-#: greedy evaluations. The first member is solid; the second and third are dashes in turn along an 18 px
-#: period (6 px of the second, 6 px of the third, 6 px gap): three curves drawn exactly on top of each
-#: other show as a line of their three colours in turn, and each shows beside its marker in the legend's
-#: 30 px sample; the later members have plotly's dashes.
-DASHES = ("solid", "6px,12px", "0px,6px,6px,6px", "longdash", "longdashdot", "dashdot", "12px,3px,3px,3px")
-#: Marker symbols of the same members (open: equal markers drawn on top of each other both show);
-#: none for the first member.
-SYMBOLS = (None, "square-open", "diamond-open", "triangle-up-open", "x-thin-open", "cross-thin-open",
-           "star-open")
-#: Markers drawn per curve at most (plotly's ``marker.maxdisplayed``): a few, evenly spread.
-MAX_MARKERS = 12
-
-
-def family(method: str) -> str:
-    """A method's family: its name before the first ``_`` or ``@`` (``rlc_filtered@1kHz`` -> ``rlc``)."""
-    return re.split(r"[_@]", method, maxsplit=1)[0]
-
-
-def curve_styles(methods: list[str]) -> list[int]:
-    """The style (an index into :data:`DASHES` and :data:`SYMBOLS`) of each of ``methods`` (a plot's, in
-    order; the k-th has colour ``COLOURS[k % len(COLOURS)]``): the method's rank in its :func:`family`,
-    moved on to the next style while an earlier method has the same colour and style (colours repeat
-    after ten methods), so no two curves of a plot look alike."""
-    seen: dict[str, int] = {}
-    used: set[tuple[int, int]] = set()
-    out = []
-    for k, m in enumerate(methods):
-        f = family(m)
-        style = seen.get(f, 0)
-        seen[f] = style + 1
-        while (k % len(COLOURS), style % len(DASHES)) in used and len(used) < len(COLOURS) * len(DASHES):
-            style += 1
-        used.add((k % len(COLOURS), style % len(DASHES)))
-        out.append(style % len(DASHES))
-    return out
-
-
-def _height(data: list[dict[str, Any]]) -> int:
-    """A plot's height (px): 480, or taller so that its legend (30 px an entry) needs no scrolling."""
-    return max(480, 100 + 30 * sum(bool(t.get("showlegend", True)) for t in data))
-
-
-def curve_figures(records: list[dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
-    """The learning-curve figures as plotly figure dicts, one per task, scenario and time law: ``(title, fig)``."""
-    key = lambda r: (r.get("task", "circle"), r["scenario"], r["time_law"])  # noqa: E731
-    groups = list(dict.fromkeys(key(r) for r in records))
-    multi_law = len({law for _, _, law in groups}) > 1
-    tasks = {task for task, _, _ in groups} != {"circle"}
-    figures = []
-    for task, scenario, law in groups:
-        data: list[dict[str, Any]] = []
-        group = [r for r in records if key(r) == (task, scenario, law)]
-        styles = curve_styles([r["method"] for r in group])
-        for k, r in enumerate(group):
-            colour = COLOURS[k % len(COLOURS)]
-            style = styles[k]
-            name = html.escape(r["method"], quote=False)  # plotly shows &lt; &gt; &amp; as text: never markup
-            t = list(range(1, r["n_trials"] + 1))
-            c = r["curve"]
-            lo, hi = _mm_list(c["ci_low"]), _mm_list(c["ci_high"])
-            lg = f"m{k}"
-            if lo != hi:
-                data.append({"type": "scatter", "x": t, "y": hi, "mode": "lines", "line": {"width": 0},
-                             "legendgroup": lg, "showlegend": False, "hoverinfo": "skip"})
-                data.append({"type": "scatter", "x": t, "y": lo, "mode": "lines", "line": {"width": 0},
-                             "fill": "tonexty", "fillcolor": _rgba(colour, 0.2), "legendgroup": lg,
-                             "showlegend": False, "hoverinfo": "skip"})
-            trace: dict[str, Any] = {
-                "type": "scatter", "x": t, "y": _mm_list(c["iqm"]), "mode": "lines", "name": name, "legendgroup": lg,
-                "line": {"color": colour, "width": 2, "dash": DASHES[style]},
-                "customdata": [[a, b] for a, b in zip(lo, hi)],
-                "hovertemplate": "<b>%{fullData.name}</b><br>trial %{x}<br>executed IQM %{y:.4g} mm"
-                                 "<br>95 % CI [%{customdata[0]:.4g}, %{customdata[1]:.4g}] mm<extra></extra>"}
-            if SYMBOLS[style] is not None:
-                trace.update(mode="lines+markers", marker={"symbol": SYMBOLS[style], "size": 7, "color": colour,
-                                                           "maxdisplayed": MAX_MARKERS, "line": {"width": 1.5}})
-            data.append(trace)
-            ex = r.get("greedy_curve")
-            if ex is not None:
-                data.append({"type": "scatter", "x": t, "y": _mm_list(ex["iqm"]), "mode": "lines",
-                             "name": f"{name} (greedy, not executed)", "legendgroup": lg,
-                             "line": {"color": colour, "width": 1, "dash": "dot"},
-                             "hovertemplate": "<b>%{fullData.name}</b><br>trial %{x}<br>greedy IQM %{y:.4g} mm"
-                                              " (an evaluation, not executed)<extra></extra>"})
-        title = f"{f'{task}, ' if tasks else ''}{scenario}{f', {law} law' if multi_law else ''}"
-        layout: dict[str, Any] = {
-            "title": {"text": f"{html.escape(title, quote=False)}: executed trials, IQM over seeds, 95 % CI"},
-            "xaxis": {"title": {"text": "trial"}, "rangemode": "tozero"},
-            "yaxis": {"title": {"text": "Cartesian RMS error (mm)"}, "type": "log"},
-            "hovermode": "closest", "height": _height(data), "margin": {"l": 70, "r": 20, "t": 50, "b": 50},
-            "legend": {"font": {"size": 11}, "traceorder": "grouped"}, "plot_bgcolor": "white",
-        }
-        layout["xaxis"].update(showgrid=True, gridcolor="#e5e5e5", zeroline=False)
-        layout["yaxis"].update(showgrid=True, gridcolor="#e5e5e5")
-        figures.append((title, {"data": data, "layout": layout}))
-    return figures
-
-
-def _plots_html(records: list[dict[str, Any]]) -> str:
-    import plotly.io as pio
-
-    parts = []
-    for k, (title, fig) in enumerate(curve_figures(records)):
-        div = pio.to_html(fig, include_plotlyjs=(k == 0), full_html=False, validate=False, div_id=f"curves-{k}",
-                          default_height=f"{fig['layout']['height']}px", config={"displaylogo": False, "responsive": True})
-        parts.append(f'<h3>{_e(title)}</h3>\n<div class="plot">{div}</div>')
+def _plots_html(figures: list[tuple[str, str]]) -> str:
+    """The figures ``(title, inline <svg>)`` of :func:`dolc_gym.results.report.plot_curves`, one per section."""
+    parts = [f'<h3>{_e(title)}</h3>\n<div class="plot" id="curves-{k}">{svg}</div>'
+             for k, (title, svg) in enumerate(figures)]
     return "\n".join(parts) or "<p>(no results)</p>"
 
 
@@ -358,14 +235,14 @@ def _provenance_html(prov: Any) -> str:
             + "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in rows) + "</tbody></table>")
 
 
-def write_html(records: list[dict[str, Any]], config: dict[str, Any], out_path: str | os.PathLike,
+def write_html(figures: list[tuple[str, str]], config: dict[str, Any], out_path: str | os.PathLike,
                table: tuple[list[dict[str, str]], list[str], list[str]], definitions: dict[str, str],
                title: str | None = None, legend: str = "",
                suite: list[tuple[str, list[dict[str, str]], list[str], list[str]]] | None = None) -> Path:
     """Write the report page to ``out_path`` (atomically) and return its path.
 
     Args:
-        records: :func:`dolc_gym.results.report.summarise` output.
+        figures: the learning curves, ``(title, inline <svg>)`` (:func:`dolc_gym.results.report.plot_curves`).
         config: the run's configuration (``config.json``), with its ``provenance``.
         out_path: the file to write (``report.html`` of the results folder).
         table: ``(rows, align, legend lines)`` of :func:`dolc_gym.results.report.table_parts`, the
@@ -407,10 +284,11 @@ def write_html(records: list[dict[str, Any]], config: dict[str, Any], out_path: 
 <div class="legend">{_markdown_lite(legend)}</div>
 {suite_html}
 <h2 id="curves">Learning curves</h2>
-<p class="legend">Interquartile mean over seeds of the trials as executed (a line: solid, or dashed with markers
-for the second and later methods of a family such as rlc, so that curves that coincide still show) and its 95 % CI
-(band); dotted: the greedy evaluation (never executed) of methods that explore. Click a legend entry to hide a method, drag to zoom, double-click to reset.</p>
-{_plots_html(records)}
+<p class="legend">Interquartile mean over seeds of the trials as executed (a line: solid, or dashed with open
+markers for the second and later methods of a family such as rlc, so that curves that coincide still show) and its
+95 % CI (band); dotted: the greedy evaluation (never executed) of methods that explore. The PNG files
+<code>learning_curves_*.png</code>, where written, hold the same figures.</p>
+{_plots_html(figures)}
 <h2 id="definitions">Definitions</h2>
 <dl>{"".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in definitions.items())}</dl>
 <h2 id="provenance-section">Provenance</h2>
