@@ -8,7 +8,9 @@ Usage: ``python benchmarks/kernel_profile.py [--arms N] [--reps R] [--use-cache]
    AMD's AVX2 cores) and the vector registers spilled to the stack;
 3. the whole step (serial kernel, every arm running a trial) at N = 1024 and 16384 arms, at 50
    and at one simulation step per call, the per-call passes alone, and the kernel's working set
-   against the last-level cache.
+   against the last-level cache; without the per-sample record (the vector env's and the sweeps'
+   case) and with it (the single env's: 21 numbers per arm-step into ``rec``, at 16384 arms a
+   5.5 GB array whose pages fault in as the trial goes).
 
 The kernels are compiled in this process into a fresh temporary cache (numba cannot show the code
 of kernels loaded from its cache), unless ``--use-cache`` (then only timings are printed). Each
@@ -97,7 +99,7 @@ def main() -> None:
                 fn(min(lo + L.LANES, nb) - lo, pv[c if pv.shape[0] > 1 else 0], scratch[0], h)
 
     n = args.arms
-    sim = BatchSim(SimSettings.build(), num=n, threads=1).start_all()
+    sim = BatchSim(SimSettings.build(record=False), num=n, threads=1).start_all()
     sim.step(20)  # compiles the step kernel, and leaves a running trial's data in every row
     pv = sim._kernel_pv()
     print(f"\n## Passes of one simulation step, {n} arms, one thread (ns per arm-step; {args.reps} runs of each)")
@@ -118,10 +120,11 @@ def main() -> None:
         print(f"  {name:16s} {best:7.1f}  {_code_facts(fn)}{'' if used else '   (not in the default step)'}")
     print(f"  {'sum (default step)':16s} {total:7.1f}")
 
-    print("\n## Whole step, serial kernel, every arm running (ns per arm-step, best of 5)")
+    print("\n## Whole step, serial kernel, every arm running (ns per arm-step, best of 5; record off, as the "
+          "vector env and sweeps run it, and on, as the single env keeps its per-sample record)")
     llc = _llc_bytes()
-    for n in (1024, 16384):
-        sim = BatchSim(SimSettings.build(), num=n, threads=1).start_all()
+    for record, n in ((False, 1024), (False, 16384), (True, 1024), (True, 16384)):
+        sim = BatchSim(SimSettings.build(record=record), num=n, threads=1).start_all()
         sim.step(1)
         many = min(_timed(lambda r: sim.step(r), 50) for _ in range(5)) / (50 * n) * 1e9
         one = min(_timed(lambda r: [sim.step(1) for _ in range(r)], 20) for _ in range(5)) / (20 * n) * 1e9
@@ -129,7 +132,7 @@ def main() -> None:
         assert sim.running().all()
         arrays = (sim._kernel_pv(), sim._state_k, sim._out_k, sim._scratch_k, sim.obs, sim.tau_ff, sim.status, sim.ref)
         ws = sum(a.nbytes for a in arrays)
-        print(f"  N = {n:5d}: {many:6.1f} ns at 50 steps per call, {one:6.1f} ns at one step per call "
+        print(f"  record {'on ' if record else 'off'}, N = {n:5d}: {many:6.1f} ns at 50 steps per call, {one:6.1f} ns at one step per call "
               f"(a call's own begin + finish: {call:5.1f} ns per arm); working set {ws / 2**20:5.1f} MiB"
               + (f" (last-level cache {llc / 2**20:.0f} MiB)" if llc else ""))
 

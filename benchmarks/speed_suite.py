@@ -3,8 +3,9 @@
 Usage: ``python benchmarks/speed_suite.py [--quick] [--profile] [--sections kernel,single,...]``.
 Prints the CPU (model, LLVM target, ISA features), then:
 
-0. the serial kernel's ns per arm-step (one thread) at N = 1024 and 16384 (benchmarks/kernel_profile.py
-   breaks it down pass by pass);
+0. the serial kernel's ns per arm-step (one thread) at N = 1024 and 16384, without the per-sample
+   record (as the vector env and the sweeps run it; the target's case) and with it (the single env's);
+   benchmarks/kernel_profile.py breaks it down pass by pass;
 1. one env through ``gymnasium.make`` vs ``Acrobot-v1`` and MuJoCo's ``Reacher-v5`` (skipped with a
    note if ``mujoco`` is not installed: ``pip install mujoco imageio``);
 2. the native vector env vs Gymnasium's native ``CartPole-v1`` vector env at N = 1, 64, 1024,
@@ -139,27 +140,32 @@ def section_vector(quick: bool) -> None:
 
 
 def section_kernel(quick: bool) -> None:
-    """One thread: ns per arm-step of the serial kernel (the vector env's, 1 kHz, default settings)."""
+    """One thread: ns per arm-step of the serial kernel (1 kHz, default settings), as the vector env
+    and the sweeps run it (``record=False``); and with the per-sample record the single env keeps
+    (``record=True``), which is not what the target is about."""
     from dolc_gym.sim import BatchSim, SimSettings
 
     wide = "avx512f" in (CPU.get("features") or [])
     target = 30.0 if wide else 60.0
     print(f"\n## 0. Kernel, one thread, every arm running a trial (ns per arm-step, best of 5; target for "
-          f"{'AVX-512' if wide else 'AVX2/other'}: <= {target:g})")
-    for n in (1024, 16384):
-        for per_call in (1, 10):  # simulation steps per kernel call (the env's frame_skip)
-            sim = BatchSim(SimSettings.build(), num=n, threads=1).start_all()
-            sim.step(1)
-            calls = (10 if quick else 50) // per_call
-            best = math.inf
-            for _ in range(5):
-                t0 = time.perf_counter()
-                for _ in range(calls):
-                    sim.step(per_call)
-                best = min(best, (time.perf_counter() - t0) / (calls * per_call * n) * 1e9)
-            assert sim.running().all(), "every arm must still be running (a stopped arm costs less)"
-            print(f"N = {n:5d}, {per_call:2d} simulation step(s) per call: {best:6.1f} ns")
-            TARGETS[f"one thread, N={n}, {per_call} step(s)/call: ns per arm-step (lower is better)"] = (best, target)
+          f"{'AVX-512' if wide else 'AVX2/other'}: <= {target:g}; record off, as the vector env and sweeps run it)")
+    for record in (False, True):
+        for n in (1024, 16384):
+            for per_call in (1, 10):  # simulation steps per kernel call (the env's frame_skip)
+                sim = BatchSim(SimSettings.build(record=record), num=n, threads=1).start_all()
+                sim.step(1)
+                calls = (10 if quick else 50) // per_call
+                best = math.inf
+                for _ in range(5):
+                    t0 = time.perf_counter()
+                    for _ in range(calls):
+                        sim.step(per_call)
+                    best = min(best, (time.perf_counter() - t0) / (calls * per_call * n) * 1e9)
+                assert sim.running().all(), "every arm must still be running (a stopped arm costs less)"
+                print(f"N = {n:5d}, {per_call:2d} simulation step(s) per call, record {'on ' if record else 'off'}: "
+                      f"{best:6.1f} ns" + ("   (the single env's per-sample record: not the target's case)" if record else ""))
+                if not record:
+                    TARGETS[f"one thread, N={n}, {per_call} step(s)/call: ns per arm-step (lower is better)"] = (best, target)
 
 
 def section_reproduce() -> None:

@@ -497,6 +497,89 @@ check = _jit(check)
 record_rows = _jit(record_rows)
 
 
+def _none_stopped(lo, hi, status):
+    """Whether no arm ``lo..hi-1`` has a non-zero status (all of a block's arms run this call)."""
+    n_stopped = 0
+    for b in range(lo, hi):
+        n_stopped += 1 if status[b] != 0 else 0
+    return n_stopped == 0
+
+
+def begin_every(lo, hi, st, o, tau_ff, ref, cfg, sc):
+    """``begin`` for a block whose arms all run a call of one or more steps (written to vectorise:
+    selects and plain stores, no branch per arm; the same numbers as ``begin``'s general path)."""
+    n_ref = ref.shape[0] - 1
+    lim1, lim2 = cfg[C_AMAX], cfg[C_AMAX + 1]
+    for i in range(hi - lo):
+        b = lo + i
+        sc[X_RUN0 * ROW + i] = 1.0
+        sc[X_RUN * ROW + i] = 1.0 if st[S_K * ROW + i] < n_ref else 0.0
+        sc[X_STAT * ROW + i] = 0.0
+        sc[X_REW * ROW + i] = 0.0
+        sc[X_NDONE * ROW + i] = 0.0
+        sc[X_NSAT * ROW + i] = 0.0
+        v1, v2 = tau_ff[b, 0], tau_ff[b, 1]
+        hi1, lo1, hi2, lo2 = v1 > lim1, v1 < -lim1, v2 > lim2, v2 < -lim2
+        w1 = lim1 if hi1 else (-lim1 if lo1 else v1)
+        w2 = lim2 if hi2 else (-lim2 if lo2 else v2)
+        f1 = 1.0 if (hi1 or lo1) else 0.0
+        f2 = 1.0 if (hi2 or lo2) else 0.0
+        tau_ff[b, 0], tau_ff[b, 1] = w1, w2
+        o[O_FFSAT * ROW + i], o[(O_FFSAT + 1) * ROW + i] = f1, f2
+        st[S_FFSAT * ROW + i] = st[S_FFSAT * ROW + i] + (1.0 if (hi1 or lo1 or hi2 or lo2) else 0.0)
+        sc[X_TFF * ROW + i], sc[(X_TFF + 1) * ROW + i] = w1, w2
+
+
+def _finish_every_ok(lo, hi, st, sc):
+    """Whether ``finish_every`` applies: every arm ran this call and did a step, and all are at the
+    same sample."""
+    k0 = st[S_K * ROW]
+    n_other = 0
+    for i in range(hi - lo):
+        n_other += 0 if (sc[X_RUN0 * ROW + i] != 0.0 and sc[X_NDONE * ROW + i] > 0.0
+                         and st[S_K * ROW + i] == k0) else 1
+    return n_other == 0
+
+
+def finish_every(lo, hi, st, o, ref, obs, status, sc):
+    """``finish`` for a block whose arms all ran and stepped this call and are at one sample (written
+    to vectorise; the same numbers as ``finish``'s general path)."""
+    k = int(st[S_K * ROW])
+    qd1, qd2, dqd1, dqd2 = ref[k, REF_Q], ref[k, REF_Q + 1], ref[k, REF_DQ], ref[k, REF_DQ + 1]
+    xd1, xd2, sn, cs = ref[k, REF_X], ref[k, REF_X + 1], ref[k, REF_SIN], ref[k, REF_COS]
+    for i in range(hi - lo):
+        q1, q2, dq1, dq2 = st[S_Q * ROW + i], st[(S_Q + 1) * ROW + i], st[S_DQ * ROW + i], st[(S_DQ + 1) * ROW + i]
+        qm1, qm2, dqm1, dqm2 = st[S_QM * ROW + i], st[(S_QM + 1) * ROW + i], st[S_DQM * ROW + i], st[(S_DQM + 1) * ROW + i]
+        e1, e2, de1, de2 = qd1 - qm1, qd2 - qm2, dqd1 - dqm1, dqd2 - dqm2
+        o[O_Q * ROW + i], o[(O_Q + 1) * ROW + i], o[O_DQ * ROW + i], o[(O_DQ + 1) * ROW + i] = q1, q2, dq1, dq2
+        o[O_QM * ROW + i], o[(O_QM + 1) * ROW + i], o[O_DQM * ROW + i], o[(O_DQM + 1) * ROW + i] = qm1, qm2, dqm1, dqm2
+        o[O_QD * ROW + i], o[(O_QD + 1) * ROW + i], o[O_DQD * ROW + i], o[(O_DQD + 1) * ROW + i] = qd1, qd2, dqd1, dqd2
+        o[O_XD * ROW + i], o[(O_XD + 1) * ROW + i] = xd1, xd2
+        o[O_E * ROW + i], o[(O_E + 1) * ROW + i], o[O_DE * ROW + i], o[(O_DE + 1) * ROW + i] = e1, e2, de1, de2
+        o[O_R * ROW + i], o[(O_R + 1) * ROW + i] = _filtered_error(e1, de1), _filtered_error(e2, de2)
+        n_done = sc[X_NDONE * ROW + i]
+        o[O_REW * ROW + i] = sc[X_REW * ROW + i] / n_done
+        o[O_NSUB * ROW + i] = n_done
+        o[O_TSAT * ROW + i] = sc[X_NSAT * ROW + i]
+        o[O_SIN * ROW + i], o[O_COS * ROW + i] = sn, cs
+    for i in range(hi - lo):  # the status and the batch-first observation (scalar stores)
+        b = lo + i
+        status[b] = int(sc[X_STAT * ROW + i])
+        obs[b, 0], obs[b, 1] = o[O_E * ROW + i], o[(O_E + 1) * ROW + i]
+        obs[b, 2], obs[b, 3] = o[O_DE * ROW + i], o[(O_DE + 1) * ROW + i]
+        obs[b, 4], obs[b, 5] = o[O_QM * ROW + i], o[(O_QM + 1) * ROW + i]
+        obs[b, 6], obs[b, 7] = o[O_DQM * ROW + i], o[(O_DQM + 1) * ROW + i]
+        obs[b, 8], obs[b, 9] = qd1, qd2
+        obs[b, 10], obs[b, 11] = dqd1, dqd2
+        obs[b, 12], obs[b, 13] = sn, cs
+
+
+_none_stopped = _jit(_none_stopped)
+begin_every = _jit(begin_every)
+_finish_every_ok = _jit(_finish_every_ok)
+finish_every = _jit(finish_every)
+
+
 def _make_kernels(coulomb: bool):
     """The step kernel's passes over one block of arms, for batches with (``coulomb=True``) or
     without Coulomb/Stribeck friction (a compile-time constant: without it the friction's
@@ -506,6 +589,9 @@ def _make_kernels(coulomb: bool):
         """Per call: which arms run (an arm at the trial's last sample is not stepped: there is no
         reference beyond it), the feed-forward clip to ``+-cfg[C_AMAX]`` (flags in ``out``)."""
         st, o = state[c], out[c]
+        if n_sub > 0 and _none_stopped(lo, hi, status):
+            begin_every(lo, hi, st, o, tau_ff, ref, cfg, sc)
+            return
         n_ref = ref.shape[0] - 1
         for b in range(lo, hi):
             i = b - lo
@@ -601,6 +687,9 @@ def _make_kernels(coulomb: bool):
     def finish(c, lo, hi, pv, state, ref, out, obs, status, sc):
         """Per call: the status, the state-derived outputs and the observation of every arm that ran."""
         st, o, p = state[c], out[c], pv[c if pv.shape[0] > 1 else 0]
+        if _finish_every_ok(lo, hi, st, sc):
+            finish_every(lo, hi, st, o, ref, obs, status, sc)
+            return
         for b in range(lo, hi):
             i = b - lo
             if sc[X_RUN0 * ROW + i] == 0.0:
@@ -647,6 +736,47 @@ def _make_kernels(coulomb: bool):
                              "measure_every": measure_every, "measure_some": measure_some, "measured_reward": measured_reward,
                              "account_every": account_every, "account_some": account_some, "record_rows": record_rows}
     return begin, substep, finish
+def vector_outputs(state, out, status, skip, any_skip, autoreset, n_steps, penalty):
+    """A vector env step's per-arm outputs in one pass over the blocks (its NumPy expressions were
+    ~9 array passes, 55 ns per env-step at N = 1024): ``reward`` (the step's, minus ``penalty`` for
+    an arm that diverged), ``terminated`` (diverged), ``truncated`` (trial complete), ``ff_sat (B,
+    2)``, the sample index, ``diverged`` (terminated and not skipped) and whether any arm ended;
+    ``skip`` arms (reset by this call or frozen) get reward 0 and, with ``autoreset``, neither flag."""
+    nb = status.shape[0]
+    reward = np.empty(nb)
+    terminated = np.empty(nb, np.bool_)
+    truncated = np.empty(nb, np.bool_)
+    ff_sat = np.empty((nb, 2), np.bool_)
+    step = np.empty(nb, np.int64)
+    diverged = np.empty(nb, np.bool_)
+    n_ended = 0
+    for b in range(nb):
+        c, i = b // LANES, b % LANES
+        s = status[b]
+        div = s == STATUS_NONFINITE or s == STATUS_BOUND
+        k = state[c, S_K * ROW + i]
+        trunc = k >= n_steps and not div
+        r = out[c, O_REW * ROW + i]
+        sk = any_skip and skip[b]
+        if div and not sk:
+            r -= penalty
+        if sk:
+            r = 0.0
+            if autoreset:
+                div = False
+                trunc = False
+        reward[b], terminated[b], truncated[b] = r, div, trunc
+        ff_sat[b, 0] = out[c, O_FFSAT * ROW + i] != 0.0
+        ff_sat[b, 1] = out[c, (O_FFSAT + 1) * ROW + i] != 0.0
+        step[b] = int(k)
+        diverged[b] = div and not sk
+        n_ended += 1 if ((div or trunc) and not sk) else 0
+    return reward, terminated, truncated, ff_sat, step, diverged, n_ended > 0
+
+
+vector_outputs = _jit(vector_outputs)
+
+
 #: Chunks of consecutive blocks per thread of numba's pool: each chunk has one block's scratch
 #: rows (not one per block: at 16384 arms that was 5.9 MB of the last-level cache), and several per
 #: thread let TBB balance the work beside a busy process.

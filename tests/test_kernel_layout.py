@@ -146,6 +146,60 @@ def test_a_block_with_held_arms_steps_the_others_as_if_all_ran():
     assert np.array_equal(held.state[:, :][mask], before)
 
 
+def test_a_call_whose_block_has_a_held_arm_gives_the_others_every_output_of_an_all_running_call():
+    """A call's own passes have a path for blocks whose arms all run and step (``begin_every``,
+    ``finish_every``: no branch per arm) and the general one; both give the running arms the same
+    clipped feed-forward, flags, outputs, observations and status, bit for bit (feed-forward beyond
+    the action bound, and -0.0, included)."""
+    n = 64
+    ref, held = _started(n), _started(n)
+    limit = ref.settings.action_limit_nm
+    mask = np.zeros(n, dtype=bool)
+    mask[[0, 63]] = True
+    for k in range(40):
+        ff = np.random.default_rng(k).normal(0.0, 1.2, (n, 2)) * limit  # about 40 % beyond the bound
+        ff[5 + k % 7] = -0.0
+        for sim, hold in ((ref, None), (held, mask)):
+            sim.set_feedforward(ff)
+            sim.obs_last = sim.step(1 + k % 3, hold=hold)
+        run = ~mask
+        assert np.array_equal(held.tau_ff[run].view(np.int64), ref.tau_ff[run].view(np.int64))
+        assert np.array_equal(held.obs_last[run].view(np.int64), ref.obs_last[run].view(np.int64))
+        assert np.array_equal(held.out[:, :][run].view(np.int64), ref.out[:, :][run].view(np.int64))
+        assert np.array_equal(held.status[run], ref.status[run])
+        assert held.ff_saturated()[run].any()  # the bound was reached
+    assert np.array_equal(held.state[:, :][~mask], ref.state[:, :][~mask])
+
+
+def test_the_vector_envs_compiled_outputs_follow_their_definitions():
+    """``BatchSim.step_outputs`` (one compiled pass) against the definitions from the accessors:
+    terminated = diverged, truncated = trial complete and not diverged, reward = the step's reward
+    minus the penalty where diverged; skipped arms reward 0 and, with autoreset, neither flag."""
+    n = 70
+    sim = _started(n)
+    sim.state[::9, L.S_Q] += 4.0  # some arms far off the reference: stopped by the bounds
+    rng = np.random.default_rng(2)
+    penalty = sim.settings.divergence_penalty
+    for k in range(sim.settings.n_steps + 2):
+        sim.step(1)
+        if k % 97 and k < sim.settings.n_steps - 1:
+            continue
+        skip = rng.random(n) < 0.2
+        for autoreset in (False, True):
+            reward, term, trunc, ff_sat, step, diverged, any_ended = sim.step_outputs(skip, bool(skip.any()), autoreset)
+            d = sim.diverged()
+            exp_term = d & ~skip if autoreset else d
+            exp_trunc = sim.trial_complete() & ~d & ~(skip if autoreset else np.zeros(n, bool))
+            exp_reward = np.where(d, sim.rewards() - penalty, sim.rewards())
+            exp_reward[skip] = 0.0
+            assert np.array_equal(term, exp_term) and np.array_equal(trunc, exp_trunc)
+            assert np.array_equal(reward, exp_reward)
+            assert np.array_equal(ff_sat, sim.ff_saturated()) and np.array_equal(step, sim.sample_index)
+            assert np.array_equal(diverged, d & ~skip)
+            assert any_ended == bool(((exp_term | exp_trunc) & ~skip).any())
+    assert sim.diverged().any() and sim.trial_complete().any()
+
+
 def test_the_kernels_sines_and_cosines_are_those_of_its_angles():
     """State rows S_SC (carried from one step's kinematics to the next step's dynamics) hold
     ``_sincos`` of the joint angles, bit for bit, after resets and steps, serial and threaded."""

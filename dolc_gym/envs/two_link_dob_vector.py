@@ -149,14 +149,16 @@ class TwoLinkDOBVectorEnv(VectorEnv):
             seed = seeds[i]
             if seed is not None and self._rngs[i] is not None and st.protocol == "hardware":
                 refuse("re-seeding the plant (a second seeded reset replays its noise)")
-            fresh = seed is not None or self._rngs[i] is None
-            if fresh:
-                self._rngs[i], _ = seeding.np_random(seed)
-                self._constants[i] = st.scenario.draw_constants(self._rngs[i])
+            rng, constants = self._rngs[i], self._constants[i]
+            fresh = seed is not None or rng is None
+            if fresh or rng is None or constants is None:
+                rng, _ = seeding.np_random(seed)
+                constants = st.scenario.draw_constants(rng)
+                self._rngs[i], self._constants[i] = rng, constants
                 self.trial_index[i] = 0
             else:
                 self.trial_index[i] += 1
-            sim.draw(int(i), self._constants[i], self._rngs[i])
+            sim.draw(int(i), constants, rng)
             continuing = st.reset_mode == "continuous" and not fresh and self._started[i] and sim.running(int(i))
             (cont if continuing else at_rest).append(int(i))
         if at_rest:
@@ -216,24 +218,19 @@ class TwoLinkDOBVectorEnv(VectorEnv):
             sim.refresh()
         sim.set_feedforward(a)
         obs = sim.step(st.frame_skip, hold=skip if any_skip else None)  # clips tau_ff and flags it
-        terminated = sim.diverged()
-        truncated = sim.trial_complete() & ~terminated
-        reward = sim.rewards()
-        if terminated.any():
-            reward[terminated & ~skip] -= st.divergence_penalty
-        if any_skip:
-            reward[skip] = 0.0
-            if autoreset:
-                terminated[skip] = False
-                truncated[skip] = False
-        ended = (terminated | truncated) & ~skip
+        # terminated: diverged; truncated: trial complete; skipped arms get reward 0 (and, with
+        # next-step autoreset, neither flag); one compiled pass (dolc_gym.loop.vector_outputs)
+        reward, terminated, truncated, ff_sat, step, diverged, any_ended = sim.step_outputs(
+            skip, bool(any_skip), autoreset)
         self._done |= terminated | truncated
-        info = self._info(sim.info_row() if self.full_info else None)
-        info["ff_saturated"] = sim.ff_saturated()
-        info["diverged"] = terminated & ~skip
-        if ended.any():
+        info: dict[str, Any] = {"step": step, "trial": self.trial_index.copy()}
+        if self.full_info:
+            info.update(sim.info_entries(sim.info_row()))
+        info["ff_saturated"] = ff_sat
+        info["diverged"] = diverged
+        if any_ended:
             info["trial_metrics"] = sim.metrics()
-            info["_trial_metrics"] = ended
+            info["_trial_metrics"] = (terminated | truncated) & ~skip
         return obs, reward, terminated, truncated, info
 
     def _info(self, row: np.ndarray | None) -> dict[str, Any]:
