@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -417,8 +416,10 @@ _CALLED: set[Any] = set()
 
 def _call_kernel(kernel: Any, args: tuple, threads: int | None) -> None:
     """``kernel(*args)`` (on ``threads`` threads if given). Its first call in this process, if it lasts
-    over :data:`ANNOUNCE_AFTER_S`, is announced on stderr, and its end too: a newcomer's first run
-    compiles for minutes, which must not look like a hang."""
+    over :data:`ANNOUNCE_AFTER_S`, is announced, and its end too: a newcomer's first run compiles for
+    minutes, which must not look like a hang. INFO records of the ``dolc_gym.sim`` logger (a tool's
+    ``--quiet`` hides them), on stderr by default: :func:`dolc_gym.cli.status_logger` adds a stderr
+    handler if the application configured no logging, and leaves the choice to it if it did."""
     def call() -> None:
         if threads is not None:
             L.run_on_threads(threads, kernel, args)
@@ -432,12 +433,14 @@ def _call_kernel(kernel: Any, args: tuple, threads: int | None) -> None:
         _CALLED.add(kernel)
         call()
         return
+    from .cli import status_logger
+
+    logger = status_logger(__name__)
     name, t0, said = kernel.py_func.__name__, time.perf_counter(), threading.Event()
 
     def announce() -> None:
         said.set()
-        print(f"dolc_gym: compiling the {name} kernel (its first use on this machine; numba caches it for later "
-              "runs) ...", file=sys.stderr, flush=True)
+        logger.info("compiling the %s kernel (its first use on this machine; numba caches it for later runs) ...", name)
 
     timer = threading.Timer(ANNOUNCE_AFTER_S, announce)
     timer.daemon = True
@@ -448,7 +451,7 @@ def _call_kernel(kernel: Any, args: tuple, threads: int | None) -> None:
     finally:
         timer.cancel()
         if said.is_set():
-            print(f"dolc_gym: {name} kernel ready in {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+            logger.info("%s kernel ready in %.0f s", name, time.perf_counter() - t0)
 
 
 class BatchSim:
@@ -806,6 +809,13 @@ class BatchSim:
         return (o, o.item(L.O_REW), st == L.STATUS_NONFINITE or st == L.STATUS_BOUND,
                 int(self._state_k.item(c, L.S_K * L.ROW + i)), o[L.O_FFSAT:L.O_FFSAT + 2].astype(bool),
                 int(o.item(L.O_TSAT)))
+
+    def step_outputs(self, skip: np.ndarray, any_skip: bool, autoreset: bool) -> tuple[np.ndarray, ...]:
+        """A vector env step's per-arm outputs after :meth:`step`, in one compiled pass
+        (:func:`dolc_gym.loop.vector_outputs`): ``(reward, terminated, truncated, ff_saturated (B, 2),
+        sample index, diverged, any ended)``; the divergence penalty is the settings'."""
+        return L.vector_outputs(self._state_k, self._out_k, self.status, skip, any_skip, autoreset,
+                                self.settings.n_steps, self.settings.divergence_penalty)
 
     def rewards(self) -> np.ndarray:
         """Tracking reward of each arm's last step, ``(B,)`` (mean over its simulation steps)."""
