@@ -170,9 +170,11 @@ def run_trials_vector(venv, agent: Agent, n_trials: int, seed: int | None = 0, p
             info["trial_metrics"] = m
             agent.end_trial(obs, view(info))
             restored = np.broadcast_to(np.asarray(agent.memory_restored, dtype=bool), (B,))
+            # each key's kind once per trial (a scalar, one number per arm, or a row per arm), not per arm
+            kinds = [(key, v, np.ndim(v)) for key, v in m.items()]
             for i, log in enumerate(logs):
-                log.metrics.append({**{key: (v[i] if np.ndim(v) == 1 else v[i].copy()) if np.ndim(v) else v
-                                       for key, v in m.items()}, "memory_restored": bool(restored[i]),
+                log.metrics.append({**{key: (v[i] if nd == 1 else v[i].copy()) if nd else v for key, v, nd in kinds},
+                                    "memory_restored": bool(restored[i]),
                                     "executions": k + 1})  # every arm executes each trial once
             if bar is not None:
                 bar.update(1)

@@ -596,12 +596,13 @@ class BatchSim:
                 real.drawn.update(drawn)
             if not st.scenario.components:
                 self._nominal_cache = real
-        self.realisations[b] = real
-        self.pv[b] = real.params.to_vector()
-        self._pv_shared = None
-        # the kernel with Coulomb/Stribeck friction once any arm has it (it gives the same numbers
-        # for arms without; the one without is the vectorised one)
-        self._coulomb = self._coulomb or bool(np.any(self.pv[b, _COULOMB_ROWS] != 0.0))
+        if real is not self.realisations[b]:  # (the same immutable realisation again, nominal: its rows are loaded)
+            self.realisations[b] = real
+            self.pv[b] = real.params.to_vector()
+            self._pv_shared = None
+            # the kernel with Coulomb/Stribeck friction once any arm has it (it gives the same numbers
+            # for arms without; the one without is the vectorised one)
+            self._coulomb = self._coulomb or bool(np.any(self.pv[b, _COULOMB_ROWS] != 0.0))
         if st.scenario.time_varying:
             self.dist[b, :st.n_steps, L.D_TEXT:L.D_TEXT + 2] = real.tau_ext
             self.dist[b, st.n_steps, L.D_TEXT:L.D_TEXT + 2] = 0.0
