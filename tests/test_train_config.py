@@ -65,6 +65,16 @@ def test_parse_value(text, value):
     assert parse_value(text) == value
 
 
+def test_a_mapping_override_reads_1e_style_numbers_as_floats_at_any_depth():
+    """YAML 1.1 reads ``1e-5`` as a string; inside a mapping or a nested list it must be a float too
+    (SB3 would get ``eps="1e-5"``)."""
+    v = parse_value("{eps: 1e-5, betas: [9e-1, 2], name: adam, deep: {x: [[1e3]]}}")
+    assert v == {"eps": 1e-05, "betas": [0.9, 2], "name": "adam", "deep": {"x": [[1000.0]]}}
+    assert type(v["eps"]) is float and type(v["betas"][1]) is int
+    cfg = load_hyperparams("sac", "nominal", ["policy_kwargs.optimizer_kwargs={eps: 1e-5}"])
+    assert cfg["policy_kwargs"]["optimizer_kwargs"] == {"eps": 1e-05}
+
+
 def test_overrides_nested_and_typed():
     cfg = load_hyperparams("sac", "nominal", ["learning_rate=1e-4", "policy_kwargs.net_arch=[16,16]",
                                               "env.frame_skip=20", "wrapper.reward_scale=1", "tau=0.01"])

@@ -288,8 +288,17 @@ def parse_value(text: str) -> Any:
         v = yaml.safe_load(t)
     except yaml.YAMLError as exc:
         raise ConfigError(f"cannot parse value {text!r}: {str(exc).splitlines()[0]}") from None
-    if isinstance(v, list):  # YAML leaves "1e-3" inside lists as a string too
-        v = [float(x) if isinstance(x, str) and _FLOAT_RE.match(x) else x for x in v]
+    return _floats(v)
+
+
+def _floats(v: Any) -> Any:
+    """``1e-3``-style strings as floats, at any depth of lists and mappings (YAML 1.1 leaves them strings)."""
+    if isinstance(v, str) and _FLOAT_RE.match(v):
+        return float(v)
+    if isinstance(v, list):
+        return [_floats(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _floats(x) for k, x in v.items()}
     return v
 
 
