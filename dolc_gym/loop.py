@@ -507,27 +507,28 @@ def _none_stopped(lo, hi, status):
 
 def begin_every(lo, hi, st, o, tau_ff, ref, cfg, sc):
     """``begin`` for a block whose arms all run a call of one or more steps (written to vectorise:
-    selects and plain stores, no branch per arm; the same numbers as ``begin``'s general path)."""
+    the feed-forward copied into the block, clipped there with selects and plain stores, and copied
+    back; the same numbers as ``begin``'s general path)."""
     n_ref = ref.shape[0] - 1
     lim1, lim2 = cfg[C_AMAX], cfg[C_AMAX + 1]
-    for i in range(hi - lo):
-        b = lo + i
+    for i in range(hi - lo):  # (B, 2) rows in, scalar
+        sc[X_TFF * ROW + i], sc[(X_TFF + 1) * ROW + i] = tau_ff[lo + i, 0], tau_ff[lo + i, 1]
+    for i in range(hi - lo):  # block rows only: vectorises
         sc[X_RUN0 * ROW + i] = 1.0
         sc[X_RUN * ROW + i] = 1.0 if st[S_K * ROW + i] < n_ref else 0.0
         sc[X_STAT * ROW + i] = 0.0
         sc[X_REW * ROW + i] = 0.0
         sc[X_NDONE * ROW + i] = 0.0
         sc[X_NSAT * ROW + i] = 0.0
-        v1, v2 = tau_ff[b, 0], tau_ff[b, 1]
+        v1, v2 = sc[X_TFF * ROW + i], sc[(X_TFF + 1) * ROW + i]
         hi1, lo1, hi2, lo2 = v1 > lim1, v1 < -lim1, v2 > lim2, v2 < -lim2
-        w1 = lim1 if hi1 else (-lim1 if lo1 else v1)
-        w2 = lim2 if hi2 else (-lim2 if lo2 else v2)
-        f1 = 1.0 if (hi1 or lo1) else 0.0
-        f2 = 1.0 if (hi2 or lo2) else 0.0
-        tau_ff[b, 0], tau_ff[b, 1] = w1, w2
-        o[O_FFSAT * ROW + i], o[(O_FFSAT + 1) * ROW + i] = f1, f2
+        sc[X_TFF * ROW + i] = lim1 if hi1 else (-lim1 if lo1 else v1)
+        sc[(X_TFF + 1) * ROW + i] = lim2 if hi2 else (-lim2 if lo2 else v2)
+        o[O_FFSAT * ROW + i] = 1.0 if (hi1 or lo1) else 0.0
+        o[(O_FFSAT + 1) * ROW + i] = 1.0 if (hi2 or lo2) else 0.0
         st[S_FFSAT * ROW + i] = st[S_FFSAT * ROW + i] + (1.0 if (hi1 or lo1 or hi2 or lo2) else 0.0)
-        sc[X_TFF * ROW + i], sc[(X_TFF + 1) * ROW + i] = w1, w2
+    for i in range(hi - lo):  # the clipped feed-forward back, scalar
+        tau_ff[lo + i, 0], tau_ff[lo + i, 1] = sc[X_TFF * ROW + i], sc[(X_TFF + 1) * ROW + i]
 
 
 def _finish_every_ok(lo, hi, st, sc):
