@@ -737,9 +737,11 @@ def _make_kernels(coulomb: bool):
                              "measure_every": measure_every, "measure_some": measure_some, "measured_reward": measured_reward,
                              "account_every": account_every, "account_some": account_some, "record_rows": record_rows}
     return begin, substep, finish
+
+
 def vector_outputs(state, out, status, skip, any_skip, autoreset, n_steps, penalty):
-    """A vector env step's per-arm outputs in one pass over the blocks (its NumPy expressions were
-    ~9 array passes, 55 ns per env-step at N = 1024): ``reward`` (the step's, minus ``penalty`` for
+    """A vector env step's per-arm outputs in one pass over the blocks (not a NumPy pass per quantity;
+    docs/kernel_notes.md, "Portable speed, second round"): ``reward`` (the step's, minus ``penalty`` for
     an arm that diverged), ``terminated`` (diverged), ``truncated`` (trial complete), ``ff_sat (B,
     2)``, the sample index, ``diverged`` (terminated and not skipped) and whether any arm ended;
     ``skip`` arms (reset by this call or frozen) get reward 0 and, with ``autoreset``, neither flag."""

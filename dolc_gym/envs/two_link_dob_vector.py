@@ -151,13 +151,14 @@ class TwoLinkDOBVectorEnv(VectorEnv):
                 refuse("re-seeding the plant (a second seeded reset replays its noise)")
             rng, constants = self._rngs[i], self._constants[i]
             fresh = seed is not None or rng is None
-            if fresh or rng is None or constants is None:
+            if fresh:
                 rng, _ = seeding.np_random(seed)
                 constants = st.scenario.draw_constants(rng)
                 self._rngs[i], self._constants[i] = rng, constants
                 self.trial_index[i] = 0
             else:
                 self.trial_index[i] += 1
+            assert rng is not None and constants is not None  # (set together by a sub-env's first reset)
             sim.draw(int(i), constants, rng)
             continuing = st.reset_mode == "continuous" and not fresh and self._started[i] and sim.running(int(i))
             (cont if continuing else at_rest).append(int(i))
@@ -223,9 +224,7 @@ class TwoLinkDOBVectorEnv(VectorEnv):
         reward, terminated, truncated, ff_sat, step, diverged, any_ended = sim.step_outputs(
             skip, bool(any_skip), autoreset)
         self._done |= terminated | truncated
-        info: dict[str, Any] = {"step": step, "trial": self.trial_index.copy()}
-        if self.full_info:
-            info.update(sim.info_entries(sim.info_row()))
+        info = self._info(sim.info_row() if self.full_info else None, step)
         info["ff_saturated"] = ff_sat
         info["diverged"] = diverged
         if any_ended:
@@ -233,8 +232,11 @@ class TwoLinkDOBVectorEnv(VectorEnv):
             info["_trial_metrics"] = (terminated | truncated) & ~skip
         return obs, reward, terminated, truncated, info
 
-    def _info(self, row: np.ndarray | None) -> dict[str, Any]:
-        info: dict[str, Any] = {"step": self.sim.sample_index, "trial": self.trial_index.copy()}
+    def _info(self, row: np.ndarray | None, step: np.ndarray | None = None) -> dict[str, Any]:
+        """``step`` (the sample index, read from the sim if not given), ``trial``, and with ``full_info``
+        the per-joint entries of ``row``."""
+        info: dict[str, Any] = {"step": self.sim.sample_index if step is None else step,
+                                "trial": self.trial_index.copy()}
         if self.full_info and row is not None:
             info.update(self.sim.info_entries(row))
         return info
